@@ -1,0 +1,112 @@
+"""The paper's equations, one function each, in numpy: the readable reference of the law.
+
+Frames: inertial I = local NED (m, m/s), body B = FRD.  R is the paper's R of eq. (3),
+inertial to body (R = R_mav^T).  g e3 points down.  Units: mu_d, u_t in m/s^2, omega in
+rad/s.  b1 and r1 enter only through their directions (normalised by the caller).
+
+``ObserverFreeController`` in ``controller.py`` computes the same law in plain floats for
+speed; the tests hold the two equal, and ``reference_step`` below is also the
+"straightforward numpy version" the benchmark compares against.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import E3, rotation_paper, skew
+
+
+def h(u) -> np.ndarray:
+    """Bounded function h(u) = (1 + u^T u)^(-1/2) u of section II-C, satisfying (7)."""
+    u = np.asarray(u, dtype=float)
+    return u / np.sqrt(1.0 + u @ u)
+
+
+def phi(u) -> np.ndarray:
+    """phi(u) = dh/du = (1 + u^T u)^(-3/2) (I - S(u)^2), eq. (8)."""
+    u = np.asarray(u, dtype=float)
+    Su = skew(u)
+    return (1.0 + u @ u) ** -1.5 * (np.eye(3) - Su @ Su)
+
+
+def desired_acceleration(e_p, v, kp: float, kv: float) -> np.ndarray:
+    """mu_d = -k_p h(e_p) - k_v h(v), eq. (26), m/s^2 in NED."""
+    return -kp * h(e_p) - kv * h(v)
+
+
+def thrust_from_mu_d(mu_d, g: float) -> float:
+    """u_t = ||mu_d - g e3||, eq. (19), m/s^2 (thrust per unit mass)."""
+    return float(np.linalg.norm(np.asarray(mu_d, float) - g * E3))
+
+
+def desired_attitude(mu_d, g: float) -> tuple[float, np.ndarray]:
+    """Q_d = (eta_d, q_d) from eqs. (20)-(21); valid for mu_d off the set L of eq. (18)."""
+    mu_d = np.asarray(mu_d, dtype=float)
+    u_t = thrust_from_mu_d(mu_d, g)
+    eta_d = np.sqrt(0.5 * (1.0 + (g - mu_d[2]) / u_t))
+    q_d = skew(mu_d) @ E3 / (2.0 * u_t * eta_d)
+    return float(eta_d), q_d
+
+
+def desired_rotation(mu_d, g: float) -> np.ndarray:
+    """R_d = R(eta_d, q_d) by eq. (3): inertial to desired body frame."""
+    eta_d, q_d = desired_attitude(mu_d, g)
+    return rotation_paper(eta_d, q_d)
+
+
+def M_matrix(mu_d, g: float) -> np.ndarray:
+    """M(mu_d) of eq. (24): omega_d = M(mu_d) mu_d_dot (23), rad/s per m/s^3."""
+    mu_d = np.asarray(mu_d, dtype=float)
+    u_t = thrust_from_mu_d(mu_d, g)
+    eta_d, _ = desired_attitude(mu_d, g)
+    S_mu, S_e3 = skew(mu_d), skew(E3)
+    S_a = skew(mu_d - g * E3)
+    inner = (
+        -4.0 * np.outer(S_mu @ E3, E3)
+        + 4.0 * eta_d**2 * u_t * S_e3
+        + 2.0 * S_mu
+        - 2.0 * (E3 @ mu_d) * S_e3
+    )
+    return inner @ S_a @ S_a / (4.0 * eta_d**2 * u_t**4)
+
+
+def f_mu_d(e_p, v, kp: float, kv: float) -> np.ndarray:
+    """f_mu_d = -k_p phi(e_p) v + k_v phi(v) (k_p h(e_p) + k_v h(v)), eq. (33), m/s^3."""
+    return -kp * phi(e_p) @ np.asarray(v, float) + kv * phi(v) @ (kp * h(e_p) + kv * h(v))
+
+
+def beta(R_d, r1, b1, v, v_hat, b2, k1: float, gamma1: float, gamma2: float) -> np.ndarray:
+    """beta = gamma_1 S(R_d r_1) b_1 + gamma_2 k_1 S(R_d (v - v_hat)) b_2, eq. (35), rad/s."""
+    return gamma1 * np.cross(R_d @ r1, b1) + gamma2 * k1 * np.cross(R_d @ (np.asarray(v) - v_hat), b2)
+
+
+def body_rate(M, f_mu, v, R_d, b2, u_t: float, kv: float, beta_) -> np.ndarray:
+    """omega = M(mu_d) (f_mu_d - k_v phi(v) R_d^T (b_2 + u_t e_3)) + beta, eq. (34), rad/s FRD."""
+    return M @ (f_mu - kv * phi(v) @ (R_d.T @ (np.asarray(b2, float) + u_t * E3))) + beta_
+
+
+def v_hat_dot(v, v_hat, R_d, b2, beta_, k1: float, g: float) -> np.ndarray:
+    """Adaptive state dynamics, eq. (36): g e3 + R_d^T b2 + k1 (v - v_hat) + R_d^T S(b2) beta / k1."""
+    b2 = np.asarray(b2, float)
+    return g * E3 + R_d.T @ b2 + k1 * (np.asarray(v, float) - v_hat) + R_d.T @ np.cross(b2, beta_) / k1
+
+
+def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref):
+    """One step of the whole law written straightforwardly in numpy (the benchmark's baseline).
+
+    Returns (u_t, omega, v_hat_next).  v_hat is integrated with forward Euler here; the fast
+    controller uses the exact zero-order-hold solution of the linear part, which agrees with
+    this to O(dt^2).
+    """
+    r1 = np.asarray(r1, float) / np.linalg.norm(r1)
+    b1 = np.asarray(b1, float) / np.linalg.norm(b1)
+    b2 = np.asarray(b2, float)
+    e_p = np.asarray(p, float) - np.asarray(p_ref, float)
+    mu_d = desired_acceleration(e_p, v, gains.kp, gains.kv)
+    u_t = thrust_from_mu_d(mu_d, g)
+    R_d = desired_rotation(mu_d, g)
+    M = M_matrix(mu_d, g)
+    f_mu = f_mu_d(e_p, v, gains.kp, gains.kv)
+    beta_ = beta(R_d, r1, b1, v, v_hat, b2, gains.k1, gains.gamma1, gains.gamma2)
+    omega = body_rate(M, f_mu, v, R_d, b2, u_t, gains.kv, beta_)
+    v_hat_next = v_hat + dt * v_hat_dot(v, v_hat, R_d, b2, beta_, gains.k1, g)
+    return u_t, omega, v_hat_next
