@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from numpy import ndarray as _ndarray
+
 from .gains import GRAVITY, Gains
 
 
@@ -59,6 +61,8 @@ class ControlCommand:
 
 def _vec3(name: str, x) -> tuple[float, float, float]:
     try:
+        if type(x) is _ndarray:
+            x = x.tolist()  # one C call instead of three numpy-scalar conversions
         a, b, c = x
         a, b, c = float(a), float(b), float(c)
     except (TypeError, ValueError) as exc:

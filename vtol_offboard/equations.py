@@ -53,11 +53,16 @@ def desired_rotation(mu_d, g: float) -> np.ndarray:
     return rotation_paper(eta_d, q_d)
 
 
-def M_matrix(mu_d, g: float) -> np.ndarray:
-    """M(mu_d) of eq. (24): omega_d = M(mu_d) mu_d_dot (23), rad/s per m/s^3."""
+def M_matrix(mu_d, g: float, u_t: float | None = None, eta_d: float | None = None) -> np.ndarray:
+    """M(mu_d) of eq. (24): omega_d = M(mu_d) mu_d_dot (23), rad/s per m/s^3.
+
+    u_t and eta_d of (19)-(20) may be passed when already computed.
+    """
     mu_d = np.asarray(mu_d, dtype=float)
-    u_t = thrust_from_mu_d(mu_d, g)
-    eta_d, _ = desired_attitude(mu_d, g)
+    if u_t is None:
+        u_t = thrust_from_mu_d(mu_d, g)
+    if eta_d is None:
+        eta_d, _ = desired_attitude(mu_d, g)
     S_mu, S_e3 = skew(mu_d), skew(E3)
     S_a = skew(mu_d - g * E3)
     inner = (
@@ -103,8 +108,9 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref):
     e_p = np.asarray(p, float) - np.asarray(p_ref, float)
     mu_d = desired_acceleration(e_p, v, gains.kp, gains.kv)
     u_t = thrust_from_mu_d(mu_d, g)
-    R_d = desired_rotation(mu_d, g)
-    M = M_matrix(mu_d, g)
+    eta_d, q_d = desired_attitude(mu_d, g)
+    R_d = rotation_paper(eta_d, q_d)
+    M = M_matrix(mu_d, g, u_t, eta_d)
     f_mu = f_mu_d(e_p, v, gains.kp, gains.kv)
     beta_ = beta(R_d, r1, b1, v, v_hat, b2, gains.k1, gains.gamma1, gains.gamma2)
     omega = body_rate(M, f_mu, v, R_d, b2, u_t, gains.kv, beta_)

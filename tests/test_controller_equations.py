@@ -1,0 +1,285 @@
+"""The law against the paper's equations, the conventions pinned, the fast path against the reference."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from vtol_offboard import equations as eq
+from vtol_offboard.controller import ControlCommand, Gains, InvalidMeasurement, ObserverFreeController
+from vtol_offboard.gains import GRAVITY as g
+from vtol_offboard.geometry import (
+    E3, body_rate_from_quat_derivative, quat_from_euler, quat_inverse, quat_kinematics_matrix,
+    quat_multiply, rotation_mavlink, rotation_paper, skew,
+)
+
+RNG_SEED = 20111
+
+
+def random_unit_quat(rng):
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def random_mu_d(rng, bound):
+    """mu_d with ||mu_d|| < bound < g: always off the singular set L of (18)."""
+    d = rng.normal(size=3)
+    return d / np.linalg.norm(d) * bound * rng.uniform(0, 0.999)
+
+
+# --- conventions --------------------------------------------------------------------------
+
+def test_paper_rotation_is_mavlink_rotation_transposed():
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(50):
+        Q = random_unit_quat(rng)
+        np.testing.assert_allclose(rotation_paper(Q[0], Q[1:]), rotation_mavlink(Q).T, atol=1e-14)
+
+
+def test_paper_rotation_maps_inertial_to_body():
+    # Yawed 90 deg right (nose east): the north unit vector is on the body's left, -y in FRD.
+    Q = quat_from_euler(0.0, 0.0, math.pi / 2)
+    R = rotation_paper(Q[0], Q[1:])
+    np.testing.assert_allclose(R @ [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], atol=1e-12)
+    # Rolled 90 deg right: the right wing (+y) points down.
+    Q = quat_from_euler(math.pi / 2, 0.0, 0.0)
+    R = rotation_paper(Q[0], Q[1:])
+    np.testing.assert_allclose(R @ [0.0, 0.0, 1.0], [0.0, 1.0, 0.0], atol=1e-12)
+
+
+def test_accelerometer_reads_minus_g_level_at_hover():
+    # (12): b2 = R (v_dot - g e3); level (R = I) hovering (v_dot = 0) gives (0, 0, -g).
+    R = rotation_paper(1.0, (0.0, 0.0, 0.0))
+    np.testing.assert_allclose(R @ (np.zeros(3) - g * E3), [0.0, 0.0, -g])
+    # And (10) closes: mu = g e3 - u_t R^T e3 = 0 at u_t = g.
+    np.testing.assert_allclose(g * E3 - g * R.T @ E3, 0.0)
+
+
+def test_rotation_kinematics_R_dot_is_minus_S_omega_R():
+    rng = np.random.default_rng(RNG_SEED)
+    Q, w = random_unit_quat(rng), rng.normal(size=3)
+    h_ = 1e-6
+    Qdot = quat_kinematics_matrix(Q[0], Q[1:]) @ w  # (6)
+    Rp = rotation_paper(*(lambda x: (x[0], x[1:]))((Q + h_ * Qdot) / np.linalg.norm(Q + h_ * Qdot)))
+    Rm = rotation_paper(*(lambda x: (x[0], x[1:]))((Q - h_ * Qdot) / np.linalg.norm(Q - h_ * Qdot)))
+    R_dot = (Rp - Rm) / (2 * h_)
+    np.testing.assert_allclose(R_dot, -skew(w) @ rotation_paper(Q[0], Q[1:]), atol=1e-7)
+    # (6) is also Q (.) (0, omega) / 2
+    np.testing.assert_allclose(Qdot, 0.5 * quat_multiply(Q, np.r_[0.0, w]), atol=1e-14)
+
+
+def test_quaternion_inverse_and_identity():
+    rng = np.random.default_rng(RNG_SEED)
+    Q = random_unit_quat(rng)
+    np.testing.assert_allclose(quat_multiply(Q, quat_inverse(Q)), [1, 0, 0, 0], atol=1e-14)
+
+
+# --- bounded functions (7)-(8) ------------------------------------------------------------
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3))
+def test_h_satisfies_7(u):
+    u = np.array(u)
+    hu = eq.h(u)
+    assert np.linalg.norm(hu) < 1.0
+    if np.linalg.norm(u) > 1e-9:
+        assert u @ hu > 0.0
+    assert 0.0 < np.linalg.norm(eq.phi(u), 2) <= 1.0 + 1e-12
+
+
+def test_phi_is_the_jacobian_of_h():
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(20):
+        u = rng.normal(size=3) * 3
+        J = np.empty((3, 3))
+        for j in range(3):
+            d = np.zeros(3)
+            d[j] = 1e-6
+            J[:, j] = (eq.h(u + d) - eq.h(u - d)) / 2e-6
+        np.testing.assert_allclose(eq.phi(u), J, atol=1e-9)
+
+
+# --- extraction (19)-(21) and the bounds (27)-(28) ---------------------------------------
+
+def test_extraction_satisfies_17_off_L():
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(500):
+        mu_d = rng.normal(size=3) * rng.choice([0.1, 3.0, 30.0])
+        if mu_d[2] >= g and np.hypot(mu_d[0], mu_d[1]) < 1e-6:
+            continue
+        u_t = eq.thrust_from_mu_d(mu_d, g)
+        eta_d, q_d = eq.desired_attitude(mu_d, g)
+        assert abs(eta_d**2 + q_d @ q_d - 1.0) < 1e-12
+        R_d = rotation_paper(eta_d, q_d)
+        np.testing.assert_allclose(g * E3 - u_t * R_d.T @ E3, mu_d, atol=1e-9 * (1 + np.abs(mu_d).max()))
+
+
+def test_mu_d_bounded_and_thrust_inside_28():
+    rng = np.random.default_rng(RNG_SEED)
+    G = Gains()
+    lo, hi = G.thrust_bounds()
+    for _ in range(500):
+        e_p, v = rng.normal(size=3) * 50, rng.normal(size=3) * 20
+        mu_d = eq.desired_acceleration(e_p, v, G.kp, G.kv)
+        assert np.linalg.norm(mu_d) < G.kp + G.kv
+        assert lo <= eq.thrust_from_mu_d(mu_d, g) <= hi
+
+
+# --- M(mu_d) (24) and f_mu_d (33) by finite differences ---------------------------------
+
+def test_M_equals_finite_difference_of_desired_attitude_kinematics():
+    rng = np.random.default_rng(RNG_SEED)
+    h_ = 1e-5
+    for _ in range(50):
+        mu0, mu_dot = random_mu_d(rng, 9.0), rng.normal(size=3)
+        Q = lambda t: np.r_[eq.desired_attitude(mu0 + t * mu_dot, g)[0], eq.desired_attitude(mu0 + t * mu_dot, g)[1]]
+        Q_dot = (Q(h_) - Q(-h_)) / (2 * h_)
+        omega_fd = body_rate_from_quat_derivative(Q(0.0), Q_dot)
+        np.testing.assert_allclose(eq.M_matrix(mu0, g) @ mu_dot, omega_fd, atol=1e-7)
+
+
+def test_M_norm_bound_29():
+    rng = np.random.default_rng(RNG_SEED)
+    G = Gains()
+    c_lo, _ = G.thrust_bounds()
+    for _ in range(300):
+        mu = random_mu_d(rng, G.kp + G.kv)
+        assert np.linalg.norm(eq.M_matrix(mu, g), 2) <= math.sqrt(2) / c_lo + 1e-12
+
+
+def test_f_mu_d_is_mu_d_dot_when_the_acceleration_is_tracked():
+    # (32) with e_mu = 0 and delta = 0: along v_dot = mu_d, mu_d_dot = f_mu_d.
+    rng = np.random.default_rng(RNG_SEED)
+    G = Gains()
+    for _ in range(20):
+        e_p, v = rng.normal(size=3) * 4, rng.normal(size=3) * 2
+        mu = eq.desired_acceleration(e_p, v, G.kp, G.kv)
+        h_ = 1e-6
+        mu_p = eq.desired_acceleration(e_p + h_ * v, v + h_ * mu, G.kp, G.kv)
+        mu_m = eq.desired_acceleration(e_p - h_ * v, v - h_ * mu, G.kp, G.kv)
+        np.testing.assert_allclose(eq.f_mu_d(e_p, v, G.kp, G.kv), (mu_p - mu_m) / (2 * h_), atol=1e-7)
+
+
+# --- the fast controller against the per-equation reference ------------------------------
+
+def test_fast_update_equals_reference_equations():
+    rng = np.random.default_rng(RNG_SEED)
+    r1 = np.array([0.17, 0.01, 0.47])
+    for gains in (Gains(), Gains(kp=6, kv=3.5, k1=30, gamma1=8, gamma2=3)):
+        for _ in range(200):
+            p, v, p_ref = rng.normal(size=3) * 10, rng.normal(size=3) * 3, rng.normal(size=3) * 10
+            b1, b2, v_hat = rng.normal(size=3), rng.normal(size=3) * 8, rng.normal(size=3) * 2
+            ctrl = ObserverFreeController(gains, r1=r1 * 3.7, v_hat0=v_hat)  # r1 in any unit
+            cmd = ctrl.update(1e-4, p, v, b1 * 42.0, b2, p_ref)                # b1 in any unit
+            u_t, omega, _ = eq.reference_step(gains, r1, g, v_hat, 1e-4, p, v, b1, b2, p_ref)
+            assert cmd.thrust == pytest.approx(u_t, rel=1e-12)
+            np.testing.assert_allclose(cmd.body_rate, omega, rtol=1e-9, atol=1e-9)
+            mu_d = eq.desired_acceleration(p - p_ref, v, gains.kp, gains.kv)
+            np.testing.assert_allclose(cmd.mu_d, mu_d, atol=1e-12)
+            eta_d, q_d = eq.desired_attitude(mu_d, g)
+            np.testing.assert_allclose(cmd.q_d, np.r_[eta_d, q_d], atol=1e-12)
+            R_d = eq.desired_rotation(mu_d, g)
+            b1n, r1n = b1 / np.linalg.norm(b1), r1 / np.linalg.norm(r1)
+            beta = eq.beta(R_d, r1n, b1n, v, v_hat, b2, gains.k1, gains.gamma1, gains.gamma2)
+            np.testing.assert_allclose(cmd.beta, beta, rtol=1e-9, atol=1e-9)
+
+
+def test_v_hat_integrates_36_over_the_sample_interval():
+    # Exact zero-order-hold solution: d/dt of v_hat at the start equals (36), and many small
+    # steps agree with one large step (the input held constant).
+    rng = np.random.default_rng(RNG_SEED)
+    G = Gains()
+    p, v, p_ref = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    b1, b2, v_hat = rng.normal(size=3), rng.normal(size=3) * 8, rng.normal(size=3)
+    r1 = np.array([0.2, 0.0, 0.45])
+    ctrl = ObserverFreeController(G, r1=r1, v_hat0=v_hat)
+    dt = 1e-7
+    cmd = ctrl.update(dt, p, v, b1, b2, p_ref)
+    mu_d = eq.desired_acceleration(p - p_ref, v, G.kp, G.kv)
+    R_d = eq.desired_rotation(mu_d, g)
+    beta = np.array(cmd.beta)
+    expected = eq.v_hat_dot(v, v_hat, R_d, b2, beta, G.k1, g)
+    np.testing.assert_allclose((np.array(cmd.v_hat) - v_hat) / dt, expected, rtol=1e-5, atol=1e-5)
+    # Stable for any k1 dt: one 0.4 s step lands on the fixed point v + a / k1 (no blow-up).
+    big = ObserverFreeController(G, r1=r1, v_hat0=v_hat).update(0.4, p, v, b1, b2, p_ref)
+    assert np.all(np.isfinite(big.v_hat)) and np.linalg.norm(big.v_hat) < 10 * (1 + np.linalg.norm(v))
+
+
+def test_hover_is_an_equilibrium():
+    ctrl = ObserverFreeController(Gains(), r1=(0.2, 0.0, 0.45))
+    cmd = ctrl.update(0.004, (1, 2, -5), (0, 0, 0), (0.2, 0.0, 0.45), (0, 0, -g), (1, 2, -5))
+    assert isinstance(cmd, ControlCommand)
+    assert cmd.thrust == pytest.approx(g)
+    np.testing.assert_allclose(cmd.body_rate, 0.0, atol=1e-12)
+    np.testing.assert_allclose(cmd.v_hat, 0.0, atol=1e-12)
+
+
+def test_position_error_north_tilts_the_thrust_towards_the_reference():
+    # Reference 5 m north: mu_d points north, so the desired attitude pitches the nose down,
+    # i.e. the desired body z (thrust along -b3) leans north: R_d^T e3 has a negative north part.
+    ctrl = ObserverFreeController(Gains(), r1=(0.2, 0.0, 0.45))
+    cmd = ctrl.update(0.004, (0, 0, -5), (0, 0, 0), (0.2, 0.0, 0.45), (0, 0, -g), (5, 0, -5))
+    assert cmd.mu_d[0] > 0
+    R_d = rotation_paper(cmd.q_d[0], cmd.q_d[1:])
+    thrust_dir_ned = -R_d.T @ E3
+    assert thrust_dir_ned[0] > 0.05
+
+
+# --- validation ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("gains, fragment", [
+    (Gains(kp=5, kv=5), "(27)"),
+    (Gains(kp=-1), "kp must be positive"),
+    (Gains(k1=0), "k1 must be positive"),
+    (Gains(gamma2=float("nan")), "gamma2 must be a finite number"),
+])
+def test_invalid_gains_name_the_condition(gains, fragment):
+    with pytest.raises(ValueError) as err:
+        ObserverFreeController(gains, r1=(0.2, 0, 0.45))
+    assert fragment in str(err.value)
+
+
+@pytest.mark.parametrize("field, value, fragment", [
+    ("dt", 0.0, "dt must be in"),
+    ("dt", -0.001, "dt must be in"),
+    ("dt", 5.0, "dt must be in"),
+    ("dt", float("nan"), "dt must be in"),
+    ("p", (float("nan"), 0, 0), "p has a non-finite"),
+    ("v", (0, float("inf"), 0), "v has a non-finite"),
+    ("b1", (0, 0, 0), "b1 (magnetometer) is the zero vector"),
+    ("b2", (0, 0, 0), "b2 (accelerometer) is exactly zero"),
+    ("b2", (0, 0, float("-inf")), "b2 has a non-finite"),
+    ("p_ref", (1, 2), "p_ref must be a length-3"),
+])
+def test_bad_inputs_raise_and_leave_the_state_untouched(field, value, fragment):
+    ctrl = ObserverFreeController(Gains(), r1=(0.2, 0, 0.45), v_hat0=(0.1, 0.2, 0.3))
+    args = dict(dt=0.004, p=(0, 0, -5), v=(0, 0, 0), b1=(0.2, 0, 0.45), b2=(0, 0, -g), p_ref=(1, 0, -5))
+    args[field] = value
+    with pytest.raises(InvalidMeasurement) as err:
+        ctrl.update(**args)
+    assert fragment in str(err.value)
+    assert ctrl.v_hat == (0.1, 0.2, 0.3)
+
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(st.lists(finite, min_size=15, max_size=15), st.floats(1e-6, 0.5))
+def test_never_returns_non_finite_for_finite_inputs(xs, dt):
+    p, v, b1, b2, p_ref = (xs[i:i + 3] for i in range(0, 15, 3))
+    if max(map(abs, b1)) < 1e-3 or max(map(abs, b2)) == 0.0:
+        return
+    cmd = ObserverFreeController(Gains(), r1=(0.2, 0, 0.45)).update(dt, p, v, b1, b2, p_ref)
+    values = [cmd.thrust, *cmd.body_rate, *cmd.v_hat, *cmd.q_d]
+    assert all(math.isfinite(x) for x in values)
+    lo, hi = Gains().thrust_bounds()
+    assert lo <= cmd.thrust <= hi
+
+
+def test_accepts_numpy_arrays_and_returns_plain_floats():
+    ctrl = ObserverFreeController(Gains(), r1=np.array([0.2, 0.0, 0.45]))
+    cmd = ctrl.update(np.float64(0.004), np.zeros(3), np.zeros(3), np.array([0.2, 0, 0.45]),
+                      np.array([0, 0, -g]), np.array([1.0, 0, 0]))
+    assert len(cmd.body_rate) == 3 and all(type(x) is float for x in cmd.body_rate)
+    assert type(cmd.thrust) is float
