@@ -1,0 +1,465 @@
+"""``FlightRecorder``: every MAVLink message in and out and every controller step, to MCAP + tlog.
+
+The contract (``docs/interfaces.md``, section Recorder)::
+
+    rec = FlightRecorder(log_dir, metadata={...})   # <log_dir>/flight-<stamp>.mcap and .tlog
+    rec.path                                        # the .mcap path
+    rec.mavlink_in(msg, t_ns) / rec.mavlink_out(msg, t_ns)   # pymavlink messages, raw bytes kept
+    rec.controller_state(fields: dict, t_ns)
+    rec.event(level: str, text: str, t_ns)          # foxglove.Log
+    rec.dropped                                     # messages dropped by the bounded queue
+    rec.close()                                     # idempotent; file complete afterwards
+
+The caller side does one thing: append ``(kind, object, t_ns)`` to a bounded deque (a few
+hundred ns, no lock, no syscall).  A full queue drops the item and counts it in ``dropped``;
+nothing ever waits.  A writer thread serialises (JSON, schemas, raw bytes, derived Foxglove
+messages), writes the MCAP and the tlog, and closes a chunk at least every ``flush_interval``
+seconds (default 0.5 s), so a crash loses at most that much; ``vtol-offboard review --recover``
+rebuilds the index of a file that lost its summary.  The objects handed over (messages, the
+fields dict) must not be mutated afterwards: they are read later, by the writer thread.
+
+``t_ns``: nanoseconds since the Unix epoch (``time.time_ns()``) at which the message was
+received / sent / the step ran; it is written as both log_time and publish_time (the vehicle's
+own clocks are in the message fields: time_usec, time_boot_ms).  Omitted, it is taken at the call.
+
+Channels written (all JSON with a JSON Schema, except the raw ones):
+
+    /mavlink/in/<NAME>, /mavlink/out/<NAME>   the message's fields (pymavlink ``to_dict``)
+    /mavlink/raw/in, /mavlink/raw/out         packets as on the wire, message_encoding "mavlink"
+    /controller/state                         one message per step (schemas.CONTROLLER_STATE_FIELDS)
+    /vehicle/pose, /vehicle/reference         foxglove.PoseInFrame, frame "ned"
+    /tf                                       foxglove.FrameTransform world->ned, ned->base_link
+    /vehicle/fix, /vehicle/gps                foxglove.LocationFix (GLOBAL_POSITION_INT, GPS_RAW_INT)
+    /log                                      foxglove.Log: STATUSTEXT both ways and ``event``s
+
+Metadata records: "vtol-offboard" (the metadata given, plus versions and start time),
+"vehicle" (identity from the autopilot's HEARTBEAT / AUTOPILOT_VERSION, when seen) and
+"recorder" (message counts, drops, errors; written by ``close``).
+
+Conventions the review relies on: ``event("info", "phase: takeoff", t)`` (or ``phase(name, t)``)
+marks flight phases; events at level "error"/"fatal", or whose text names a failsafe, are listed
+as failsafes.
+"""
+from __future__ import annotations
+
+import atexit
+import collections
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import threading
+import time
+import weakref
+
+from . import foxglove as fx
+from .schemas import controller_state_schema, encode_json, mavlink_schema
+from .tlog import TlogWriter
+
+_IN, _OUT, _STATE, _EVENT, _META, _SYNC = range(6)
+_NON_VEHICLE_TYPES = {6, 18, 26, 27}  # GCS, ONBOARD_CONTROLLER, GIMBAL, ADSB
+_MAV_AUTOPILOT_INVALID = 8
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for name in ("vtol_offboard", "pymavlink", "mcap", "numpy"):
+        try:
+            from importlib.metadata import version
+
+            dist = {"vtol_offboard": "vtol-offboard"}.get(name, name)
+            out[name] = version(dist)
+        except Exception:  # noqa: BLE001 - a missing version is not worth failing a flight
+            out[name] = "unknown"
+    return out
+
+
+def _meta_str(value) -> str:
+    """A metadata value: MCAP metadata maps str -> str, so anything else is JSON-encoded."""
+    return value if isinstance(value, str) else encode_json(value).decode()
+
+
+def _unique_path(log_dir: str, stem: str) -> str:
+    path = os.path.join(log_dir, stem + ".mcap")
+    i = 1
+    while os.path.exists(path) or os.path.exists(path[:-5] + ".tlog"):
+        path = os.path.join(log_dir, f"{stem}-{i}.mcap")
+        i += 1
+    return path
+
+
+def _euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+class FlightRecorder:
+    """Records a flight to ``<log_dir>/flight-<UTC stamp>.mcap`` and ``.tlog``; see module doc.
+
+    Keyword options: ``name`` (file stem instead of ``flight-<stamp>``), ``queue_size`` (items
+    the bounded queue holds, default 200 000, i.e. seconds of a fast link), ``flush_interval``
+    (s, default 0.5), ``chunk_size`` (bytes, default 1 MiB), ``compression`` ("zstd", "lz4",
+    "none"), ``tlog`` (write the .tlog, default True).
+    """
+
+    def __init__(self, log_dir, metadata: dict | None = None, *, name: str | None = None,
+                 queue_size: int = 200_000, flush_interval: float = 0.5,
+                 chunk_size: int = 1024 * 1024, compression: str = "zstd", tlog: bool = True):
+        from mcap.writer import CompressionType, Writer
+
+        if not flush_interval > 0 or flush_interval > 1.0:
+            raise ValueError(f"flush_interval must be in (0, 1] s (a crash loses at most that), "
+                             f"got {flush_interval!r}")
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}.get(str(compression).lower())
+        if comp is None:
+            raise ValueError(f"compression must be zstd, lz4 or none, got {compression!r}")
+        log_dir = os.fspath(log_dir)
+        os.makedirs(log_dir, exist_ok=True)
+        self.started = _dt.datetime.now(_dt.timezone.utc)
+        stem = name or "flight-" + self.started.strftime("%Y%m%d-%H%M%S")
+        self.path = _unique_path(log_dir, stem)
+        self.tlog_path = self.path[:-5] + ".tlog"
+        self.flush_interval = float(flush_interval)
+        self.dropped = 0
+        self.errors = 0
+        self.last_error: str | None = None
+        self.written = 0          # messages added to the MCAP
+        self.flushed = 0          # messages in complete chunks on disk (survive a SIGKILL)
+        self._cap = int(queue_size)
+        self._q: collections.deque = collections.deque()
+        self._closing = False
+        self._closed = False
+        self._close_lock = threading.Lock()
+
+        self._file = open(self.path, "wb")
+        self._w = Writer(self._file, chunk_size=chunk_size, compression=comp)
+        self._w.start(profile="", library="vtol-offboard recording (mcap python)")
+        self._tlog = TlogWriter(self.tlog_path) if tlog else None
+        meta = {k: _meta_str(v) for k, v in (metadata or {}).items()}
+        meta.setdefault("versions", json.dumps(_versions()))
+        meta["start_time_utc"] = self.started.isoformat()
+        meta["nonfinite_floats"] = "null"
+        self._w.add_metadata("vtol-offboard", meta)
+        self._file.flush()
+
+        self._schemas: dict[str, int] = {}
+        self._channels: dict = {}
+        self._seq: dict[int, int] = collections.defaultdict(int)
+        self._att = (1.0, 0.0, 0.0, 0.0)
+        self._truth_att: tuple | None = None
+        self._last_ref_pose_ns = 0
+        self._last_world_tf_ns = -10 ** 18
+        self._vehicle: dict | None = None
+        self._stream_counts: collections.Counter = collections.Counter()
+
+        self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
+        self._thread.start()
+        ref = weakref.ref(self)
+        atexit.register(lambda: ref() is not None and ref().close())
+
+    # ---- caller side: append and return ------------------------------------------------------
+
+    def mavlink_in(self, msg, t_ns: int | None = None) -> None:
+        """A message received from the link (a pymavlink message; its raw bytes are kept)."""
+        q = self._q
+        if len(q) >= self._cap or self._closing:
+            self.dropped += 1
+            return
+        q.append((_IN, msg, time.time_ns() if t_ns is None else t_ns))
+
+    def mavlink_out(self, msg, t_ns: int | None = None) -> None:
+        """A message sent on the link (pack it before, e.g. ``mav.send(msg)``, to keep its bytes)."""
+        q = self._q
+        if len(q) >= self._cap or self._closing:
+            self.dropped += 1
+            return
+        q.append((_OUT, msg, time.time_ns() if t_ns is None else t_ns))
+
+    def controller_state(self, fields: dict, t_ns: int | None = None) -> None:
+        """One controller step.  Keys: see ``schemas.CONTROLLER_STATE_FIELDS``; a ControlCommand
+        under key ``"cmd"`` is expanded by the writer thread (mu_d, u_t, omega, q_d, v_hat,
+        v_tilde, beta, e_p, dt), so the caller passes objects, not lists."""
+        q = self._q
+        if len(q) >= self._cap or self._closing:
+            self.dropped += 1
+            return
+        q.append((_STATE, fields, time.time_ns() if t_ns is None else t_ns))
+
+    def event(self, level: str, text: str, t_ns: int | None = None) -> None:
+        """A daemon event to ``/log`` (foxglove.Log); level: debug, info, warning, error, fatal."""
+        q = self._q
+        if len(q) >= self._cap or self._closing:
+            self.dropped += 1
+            return
+        q.append((_EVENT, (level, text), time.time_ns() if t_ns is None else t_ns))
+
+    def phase(self, name: str, t_ns: int | None = None) -> None:
+        """Mark the start of a flight phase (an info event ``"phase: <name>"``)."""
+        self.event("info", f"phase: {name}", t_ns)
+
+    def metadata(self, name: str, data: dict) -> None:
+        """Add a metadata record later in the flight (e.g. the vehicle's parameters)."""
+        if self._closing:
+            self.dropped += 1
+            return
+        self._q.append((_META, (name, dict(data)), 0))
+
+    @property
+    def queued(self) -> int:
+        return len(self._q)
+
+    def stats(self) -> dict:
+        return {"path": self.path, "written": self.written, "flushed": self.flushed,
+                "dropped": self.dropped, "errors": self.errors, "queued": len(self._q),
+                "last_error": self.last_error}
+
+    def sync(self, timeout: float = 10.0) -> bool:
+        """Wait (never on a control path) until everything queued so far is flushed to disk."""
+        if self._closing:
+            return not self._thread.is_alive()
+        done = threading.Event()
+        self._q.append((_SYNC, done, 0))
+        return done.wait(timeout)
+
+    def close(self, timeout: float = 30.0) -> None:
+        """Drain the queue, write the summary; the file is complete afterwards.  Idempotent."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closing = True
+            self._thread.join(timeout)
+            if self._thread.is_alive():  # the writer is stuck (disk?): finish what we can
+                self.last_error = "writer thread did not finish in time"
+            self._closed = True
+
+    def __enter__(self) -> "FlightRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---- writer thread -----------------------------------------------------------------------
+
+    def _run(self) -> None:
+        q = self._q
+        popleft = q.popleft
+        last_flush = time.monotonic()
+        handlers = (self._on_in, self._on_out, self._on_state, self._on_event, self._on_meta,
+                    self._on_sync)
+        while True:
+            n = 0
+            try:
+                while n < 2000:
+                    kind, obj, t_ns = popleft()
+                    try:
+                        handlers[kind](obj, t_ns)
+                    except Exception as exc:  # noqa: BLE001 - one bad message must not stop the log
+                        self.errors += 1
+                        self.last_error = f"{type(exc).__name__}: {exc}"
+                    n += 1
+            except IndexError:
+                pass
+            now = time.monotonic()
+            if now - last_flush >= self.flush_interval:
+                self._flush()
+                last_flush = now
+            if n == 0:
+                if self._closing and not q:
+                    break
+                if self.flushed < self.written:
+                    self._flush()
+                    last_flush = time.monotonic()
+                time.sleep(0.002)
+            else:
+                time.sleep(0)  # let the control thread have the GIL between batches
+        self._finish()
+
+    def _flush(self) -> None:
+        try:
+            self._w.flush()
+            if self._tlog is not None:
+                self._tlog.flush()
+            self.flushed = self.written
+        except Exception as exc:  # noqa: BLE001
+            self.errors += 1
+            self.last_error = f"flush: {type(exc).__name__}: {exc}"
+
+    def _finish(self) -> None:
+        try:
+            stats = {"written": str(self.written), "dropped": str(self.dropped),
+                     "errors": str(self.errors), "last_error": self.last_error or "",
+                     "stream_counts": json.dumps(dict(self._stream_counts))}
+            self._w.add_metadata("recorder", stats)
+            self._w.finish()
+            self.flushed = self.written
+        except Exception as exc:  # noqa: BLE001
+            self.errors += 1
+            self.last_error = f"finish: {type(exc).__name__}: {exc}"
+        finally:
+            try:
+                self._file.close()
+            finally:
+                if self._tlog is not None:
+                    self._tlog.close()
+
+    def _schema_id(self, name: str, make) -> int:
+        sid = self._schemas.get(name)
+        if sid is None:
+            encoding, data = make()
+            sid = self._w.register_schema(name=name, encoding=encoding, data=data)
+            self._schemas[name] = sid
+        return sid
+
+    def _channel(self, topic: str, schema_name: str, make_schema, encoding: str = "json",
+                 metadata: dict | None = None) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schema_id(schema_name, make_schema)
+            cid = self._w.register_channel(topic=topic, message_encoding=encoding, schema_id=sid,
+                                           metadata=metadata or {})
+            self._channels[topic] = cid
+        return cid
+
+    def _add(self, cid: int, data: bytes, t_ns: int) -> None:
+        seq = self._seq[cid] = self._seq[cid] + 1
+        self._w.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns,
+                            sequence=seq & 0xFFFFFFFF)
+        self.written += 1
+
+    def _json_channel(self, topic: str, schema_name: str, schema_fn) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._channel(topic, schema_name,
+                                lambda: ("jsonschema", json.dumps(schema_fn()).encode()))
+        return cid
+
+    def _mavlink(self, msg, t_ns: int, direction: str) -> None:
+        name = msg.get_type()
+        buf = msg.get_msgbuf()
+        if buf:
+            raw_topic = "/mavlink/raw/" + direction
+            cid = self._channels.get(raw_topic)
+            if cid is None:
+                module = type(msg).__module__.rsplit(".", 1)[-1]
+                cid = self._channel(raw_topic, f"mavlink.{module}",
+                                    lambda: ("mavlink", module.encode()), encoding="mavlink",
+                                    metadata={"format": "one MAVLink v1/v2 packet per message, as "
+                                                        "on the wire", "dialect": module})
+            self._add(cid, bytes(buf), t_ns)
+            if self._tlog is not None:
+                self._tlog.write(t_ns // 1000, buf)
+        if name == "BAD_DATA" or name.startswith("UNKNOWN_"):
+            return
+        topic = f"/mavlink/{direction}/{name}"
+        cid = self._channels.get(topic)
+        if cid is None:
+            cls = type(msg)
+            cid = self._channel(topic, f"mavlink.{name}",
+                                lambda: ("jsonschema", json.dumps(mavlink_schema(cls)).encode()),
+                                metadata={"msgid": str(cls.id), "direction": direction,
+                                          "dialect": cls.__module__.rsplit(".", 1)[-1],
+                                          "nonfinite_floats": "null"})
+        self._add(cid, encode_json(msg.to_dict()), t_ns)
+        self._stream_counts[topic] += 1
+        if name == "STATUSTEXT":
+            src = "autopilot" if direction == "in" else "vtol-offboard"
+            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
+            self._log(t_ns, fx.severity_level(msg.severity), text.rstrip("\x00"), src)
+
+    def _log(self, t_ns: int, level, text: str, name: str) -> None:
+        cid = self._json_channel("/log", "foxglove.Log", fx.log_schema)
+        self._add(cid, encode_json(fx.log_message(t_ns, level, text, name=name)), t_ns)
+
+    def _on_in(self, msg, t_ns: int) -> None:
+        self._mavlink(msg, t_ns, "in")
+        name = msg.get_type()
+        if name == "ATTITUDE_QUATERNION":
+            self._att = (msg.q1, msg.q2, msg.q3, msg.q4)
+        elif name == "ATTITUDE":
+            self._att = _euler_to_quat(msg.roll, msg.pitch, msg.yaw)
+        elif name == "LOCAL_POSITION_NED":
+            p = (msg.x, msg.y, msg.z)
+            cid = self._json_channel("/vehicle/pose", "foxglove.PoseInFrame", fx.pose_in_frame_schema)
+            self._add(cid, encode_json(fx.pose_in_frame(t_ns, p, self._att)), t_ns)
+            self._tf(t_ns, p, self._att)
+        elif name == "HIL_STATE_QUATERNION":
+            self._truth_att = tuple(msg.attitude_quaternion)
+        elif name == "GLOBAL_POSITION_INT":
+            cid = self._json_channel("/vehicle/fix", "foxglove.LocationFix", fx.location_fix_schema)
+            self._add(cid, encode_json(fx.location_fix(t_ns, msg.lat * 1e-7, msg.lon * 1e-7,
+                                                       msg.alt * 1e-3, frame_id="vehicle")), t_ns)
+        elif name == "GPS_RAW_INT":
+            h = getattr(msg, "h_acc", 0) or 0
+            v = getattr(msg, "v_acc", 0) or 0
+            cid = self._json_channel("/vehicle/gps", "foxglove.LocationFix", fx.location_fix_schema)
+            self._add(cid, encode_json(fx.location_fix(
+                t_ns, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                h * 1e-3 if h else None, v * 1e-3 if v else None)), t_ns)
+        elif name == "HEARTBEAT" and self._vehicle is None:
+            if msg.autopilot != _MAV_AUTOPILOT_INVALID and msg.type not in _NON_VEHICLE_TYPES:
+                self._vehicle = {"sysid": str(msg.get_srcSystem()), "compid": str(msg.get_srcComponent()),
+                                 "type": str(msg.type), "autopilot": str(msg.autopilot),
+                                 "mavlink_version": str(msg.mavlink_version)}
+                try:
+                    from pymavlink import mavutil
+
+                    self._vehicle["type_name"] = mavutil.mavlink.enums["MAV_TYPE"][msg.type].name
+                    self._vehicle["autopilot_name"] = mavutil.mavlink.enums["MAV_AUTOPILOT"][msg.autopilot].name
+                except Exception:  # noqa: BLE001
+                    pass
+                self._w.add_metadata("vehicle", self._vehicle)
+        elif name == "AUTOPILOT_VERSION":
+            d = {k: str(v) for k, v in msg.to_dict().items() if k != "mavpackettype"}
+            self._w.add_metadata("autopilot_version", d)
+
+    def _tf(self, t_ns: int, p, att) -> None:
+        cid = self._json_channel("/tf", "foxglove.FrameTransform", fx.frame_transform_schema)
+        if t_ns - self._last_world_tf_ns >= 1_000_000_000:
+            self._last_world_tf_ns = t_ns
+            self._add(cid, encode_json(fx.frame_transform(t_ns, "world", "ned", (0, 0, 0),
+                                                          fx.WORLD_TO_NED_WXYZ)), t_ns)
+        self._add(cid, encode_json(fx.frame_transform(t_ns, "ned", "base_link", p, att)), t_ns)
+
+    def _on_out(self, msg, t_ns: int) -> None:
+        self._mavlink(msg, t_ns, "out")
+
+    def _on_state(self, fields: dict, t_ns: int) -> None:
+        d = dict(fields)
+        cmd = d.pop("cmd", None)
+        if cmd is not None:
+            for key, attr in (("mu_d", "mu_d"), ("u_t", "thrust"), ("omega", "body_rate"),
+                              ("q_d", "q_d"), ("v_hat", "v_hat"), ("v_tilde", "v_tilde"),
+                              ("beta", "beta"), ("e_p", "e_p"), ("dt", "dt")):
+                d.setdefault(key, getattr(cmd, attr))
+        if "p_ref" not in d and "p" in d and "e_p" in d:
+            d["p_ref"] = [a - b for a, b in zip(d["p"], d["e_p"])]
+        if "eta_e" not in d and self._truth_att is not None and "q_d" in d:
+            w, x, y, z = self._truth_att
+            wd, xd, yd, zd = d["q_d"]
+            d["eta_e"] = w * wd + x * xd + y * yd + z * zd
+        cid = self._json_channel("/controller/state", "vtol_offboard.ControllerState",
+                                 controller_state_schema)
+        self._add(cid, encode_json(d), t_ns)
+        if "p_ref" in d and t_ns - self._last_ref_pose_ns >= 50_000_000:
+            self._last_ref_pose_ns = t_ns
+            cid = self._json_channel("/vehicle/reference", "foxglove.PoseInFrame",
+                                     fx.pose_in_frame_schema)
+            self._add(cid, encode_json(fx.pose_in_frame(t_ns, d["p_ref"], d.get("q_d", (1, 0, 0, 0)))),
+                      t_ns)
+
+    def _on_event(self, obj, t_ns: int) -> None:
+        level, text = obj
+        self._log(t_ns, level, text, "vtol-offboard")
+
+    def _on_sync(self, done, t_ns: int) -> None:
+        self._flush()
+        done.set()
+
+    def _on_meta(self, obj, t_ns: int) -> None:
+        name, data = obj
+        self._w.add_metadata(name, {k: _meta_str(v) for k, v in data.items()})

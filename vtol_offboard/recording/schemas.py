@@ -1,0 +1,202 @@
+"""JSON Schemas for the recording, generated from pymavlink's own message definitions.
+
+Every MAVLink message class pymavlink generates carries its field names, C types, array lengths,
+units, enum names and display hints; ``mavlink_schema(cls)`` turns one class into a JSON Schema
+(draft 2020-12), so every message type of every dialect is covered without a hand-written
+schema.  Type mapping:
+
+    float, double             {"type": ["number", "null"]}   (null: a non-finite value, see below)
+    int8_t ... uint64_t       {"type": "integer", "minimum": ..., "maximum": ...}
+    char[N]                   {"type": "string", "maxLength": N}
+    T[N] (any other T)        {"type": "array", "items": <T>, "minItems": N, "maxItems": N}
+
+Each property's description names the C type, the unit and the enum (with its values' names),
+e.g. ``"xacc: float [m/s/s]"`` or ``"type: uint8_t, enum MAV_TYPE"``.
+
+Non-finite floats: JSON has no NaN or Infinity, and a file holding them is unreadable to most
+JSON parsers.  ``encode_json`` writes every NaN, +Inf and -Inf as ``null``; that is why float
+properties allow null.  (MAVLink uses NaN for "not available" in many fields, so this is the
+common case, not an error.)
+
+Also here: the schema of ``/controller/state`` and the fast JSON encoder the writer thread uses.
+"""
+from __future__ import annotations
+
+import json
+import math
+from functools import lru_cache
+
+_INT_RANGES = {
+    "int8_t": (-(2 ** 7), 2 ** 7 - 1),
+    "uint8_t": (0, 2 ** 8 - 1),
+    "int16_t": (-(2 ** 15), 2 ** 15 - 1),
+    "uint16_t": (0, 2 ** 16 - 1),
+    "int32_t": (-(2 ** 31), 2 ** 31 - 1),
+    "uint32_t": (0, 2 ** 32 - 1),
+    "int64_t": (-(2 ** 63), 2 ** 63 - 1),
+    "uint64_t": (0, 2 ** 64 - 1),
+    "uint8_t_mavlink_version": (0, 2 ** 8 - 1),
+}
+_FLOAT_TYPES = ("float", "double")
+JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+
+# The encoder: allow_nan=True is the fast C path; its output is checked for non-finite values.
+_dumps = json.JSONEncoder(ensure_ascii=False, separators=(",", ":"), allow_nan=True).encode
+
+
+def _scalar_schema(c_type: str) -> dict:
+    if c_type in _FLOAT_TYPES:
+        return {"type": ["number", "null"]}
+    if c_type in _INT_RANGES:
+        lo, hi = _INT_RANGES[c_type]
+        return {"type": "integer", "minimum": lo, "maximum": hi}
+    raise ValueError(f"unknown MAVLink field type {c_type!r}")
+
+
+def _enum_text(module, enum_name: str, limit: int = 40) -> str:
+    enums = getattr(module, "enums", {}) or {}
+    entries = enums.get(enum_name)
+    if not entries:
+        return f"enum {enum_name}"
+    names = [f"{value}={entry.name}" for value, entry in sorted(entries.items())
+             if not entry.name.endswith("_ENUM_END")]
+    more = "" if len(names) <= limit else f", ... ({len(names)} values)"
+    return f"enum {enum_name} ({', '.join(names[:limit])}{more})"
+
+
+def mavlink_field_specs(cls) -> list[tuple[str, str, int]]:
+    """(name, C type, array length; 0 = scalar) for each field, in the XML (to_dict) order."""
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    return [(name, c_type, lengths.get(name, 0)) for name, c_type in zip(cls.fieldnames, cls.fieldtypes)]
+
+
+@lru_cache(maxsize=None)
+def mavlink_schema(cls) -> dict:
+    """The JSON Schema of one pymavlink message class (e.g. ``MAVLink_highres_imu_message``)."""
+    import sys
+
+    module = sys.modules.get(cls.__module__)
+    units = getattr(cls, "fieldunits_by_name", {}) or {}
+    enums = getattr(cls, "fieldenums_by_name", {}) or {}
+    displays = getattr(cls, "fielddisplays_by_name", {}) or {}
+    props: dict = {
+        "mavpackettype": {"const": cls.msgname, "description": "MAVLink message name"},
+    }
+    for name, c_type, n in mavlink_field_specs(cls):
+        desc = f"{name}: {c_type}" + (f"[{n}]" if n else "")
+        if name in units:
+            desc += f" [{units[name]}]"
+        if name in enums:
+            desc += ", " + (_enum_text(module, enums[name]) if module else f"enum {enums[name]}")
+        if displays.get(name) == "bitmask":
+            desc += ", bitmask"
+        if c_type == "char":
+            prop = {"type": "string", "maxLength": max(n, 1)}
+        elif n:
+            prop = {"type": "array", "items": _scalar_schema(c_type), "minItems": n, "maxItems": n}
+        else:
+            prop = _scalar_schema(c_type)
+        prop["description"] = desc
+        props[name] = prop
+    doc = " ".join((cls.__doc__ or "").split())
+    return {
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": f"mavlink.{cls.msgname}",
+        "description": f"MAVLink {cls.msgname} (id {cls.id}): {doc}  Non-finite floats are null.",
+        "type": "object",
+        "properties": props,
+        "required": ["mavpackettype"] + list(cls.fieldnames),
+        "additionalProperties": False,
+    }
+
+
+def mavlink_values(msg) -> dict:
+    """The message's fields as a JSON-ready dict (pymavlink's ``to_dict`` shape, char[] as str)."""
+    return msg.to_dict()
+
+
+# --- /controller/state ------------------------------------------------------------------------
+
+def _vec(desc: str, n: int = 3) -> dict:
+    return {"type": "array", "items": {"type": ["number", "null"]}, "minItems": n, "maxItems": n,
+            "description": desc}
+
+
+def _num(desc: str) -> dict:
+    return {"type": ["number", "null"], "description": desc}
+
+
+CONTROLLER_STATE_FIELDS: dict = {
+    "p": _vec("position p, NED [m]"),
+    "p_ref": _vec("reference p_ref, NED [m]"),
+    "target": _vec("the mission target the shaped reference is heading to, NED [m]"),
+    "e_p": _vec("position error e_p = p - p_ref, NED [m]"),
+    "v": _vec("velocity v, NED [m/s]"),
+    "b1": _vec("magnetometer b1, FRD [gauss]"),
+    "b2": _vec("accelerometer specific force b2, FRD [m/s^2]"),
+    "mu_d": _vec("desired acceleration mu_d (26), NED [m/s^2]"),
+    "u_t": _num("thrust u_t = T/m (19) [m/s^2]"),
+    "thrust": _num("normalised thrust sent in SET_ATTITUDE_TARGET [0..1]"),
+    "omega": _vec("commanded body rate omega (34), FRD [rad/s]"),
+    "q_d": _vec("desired attitude Q_d (eta_d, q_d1, q_d2, q_d3), MAVLink [w,x,y,z] body->NED", 4),
+    "v_hat": _vec("adaptive state v_hat (36) after the step, NED [m/s]"),
+    "v_tilde": _vec("v - v_hat, NED [m/s]"),
+    "beta": _vec("correction term beta (35), FRD [rad/s]"),
+    "sat_thrust": {"type": "boolean", "description": "normalised thrust clipped to 0..1 this step"},
+    "sat_rate": {"type": "boolean", "description": "a body rate clipped to its limit this step"},
+    "dt": _num("sample interval integrated by this step (from the IMU's time_usec) [s]"),
+    "latency": _num("control-step latency: IMU sample received -> command sent [s]"),
+    "imu_time_usec": {"type": ["integer", "null"], "minimum": 0,
+                      "description": "time_usec of the HIGHRES_IMU sample this step used [us]"},
+    "eta_e": _num("attitude error eta_e = scalar part of Q (.) Q_d^-1 against the truth "
+                  "(HIL_STATE_QUATERNION); filled in by the recorder when truth is in the log"),
+    "phase": {"type": "string", "description": "flight phase of the daemon"},
+}
+
+
+def controller_state_schema() -> dict:
+    return {
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": "vtol_offboard.ControllerState",
+        "description": "Internals of one step of the observer-free law (Roberts & Tayebi). "
+                       "Non-finite floats are null; extra keys are allowed.",
+        "type": "object",
+        "properties": dict(CONTROLLER_STATE_FIELDS),
+        "additionalProperties": True,
+    }
+
+
+# --- encoding ---------------------------------------------------------------------------------
+
+def _sanitise(x):
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _sanitise(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_sanitise(v) for v in x]
+    if isinstance(x, (bytes, bytearray)):
+        return x.decode(errors="backslashreplace")
+    if hasattr(x, "tolist"):  # numpy scalar or array
+        return _sanitise(x.tolist())
+    if x is None or isinstance(x, (bool, int, str)):
+        return x
+    import dataclasses
+
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return _sanitise(dataclasses.asdict(x))
+    return str(x)
+
+
+def encode_json(obj) -> bytes:
+    """UTF-8 JSON with every non-finite float written as null (see the module docstring)."""
+    try:
+        text = _dumps(obj)
+    except TypeError:
+        text = _dumps(_sanitise(obj))
+    else:
+        # The C encoder writes NaN / Infinity / -Infinity bare; these tokens can only occur
+        # inside a string otherwise, so their absence proves the text is strict JSON.
+        if "NaN" in text or "Infinity" in text:
+            text = _dumps(_sanitise(obj))
+    return text.encode("utf-8")
