@@ -1,0 +1,48 @@
+"""ArduCopter (../shared/ARDUPILOT.md): custom_mode is the flight-mode number.
+
+GUIDED (4) accepts SET_ATTITUDE_TARGET; with GUID_OPTIONS bit 3 (8) its ``thrust`` is thrust,
+not climb rate, so the parameter is set (OR-ed into the current value) and read back before
+arming.  Every stream rate starts at 0: all streams are requested.  LOCAL_POSITION_NED starts
+only once the EKF has an origin (~20 s) and arming is refused until GPS is used (~41 s):
+arming is retried every 2.5 s while the console says why.  Hold is LOITER (5), land LAND (9).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .base import (ATTITUDE, ATTITUDE_TARGET, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                   SYS_STATUS, Command, Dialect)
+
+MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+         7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS"}
+GUIDED, LOITER, LAND = 4, 5, 9
+GUID_OPTIONS_THRUST = 8
+
+
+@dataclass
+class ArduPilot(Dialect):
+    name: str = "ardupilot"
+    control_mode: str = "GUIDED"
+    arm_before_mode: bool = False
+    arm_retries_forever: bool = True
+    params_to_set: dict = field(default_factory=lambda: {"GUID_OPTIONS": GUID_OPTIONS_THRUST})
+
+    def mode_name(self, base_mode: int, custom_mode: int) -> str:
+        return MODES.get(int(custom_mode), f"MODE{int(custom_mode)}")
+
+    def _mode(self, number: int) -> Command:
+        return Command.long(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number,
+                            name=MODES[number])
+
+    def cmd_control_mode(self) -> Command:
+        return self._mode(GUIDED)
+
+    def cmd_hold(self) -> Command:
+        return self._mode(LOITER)
+
+    def cmd_land(self) -> Command:
+        return self._mode(LAND)
+
+    def stream_requests(self, imu_hz: float, position_hz: float) -> list:
+        return super().stream_requests(imu_hz, position_hz) + [
+            (ATTITUDE, 10.0), (ATTITUDE_TARGET, 10.0), (SYS_STATUS, 2.0)]

@@ -1,0 +1,51 @@
+"""PX4: custom_mode packs main mode in byte 2 and sub mode in byte 3 (px4_custom_mode.h).
+
+OFFBOARD is main mode 6; hold is AUTO (4) / LOITER (3); land is AUTO (4) / LAND (6).  Modes are
+selected with MAV_CMD_DO_SET_MODE(base_mode = 1 (custom), main, sub).  Offboard needs a setpoint
+stream for ~1 s before the switch (COM_OF_LOSS_T), and PX4 leaves OFFBOARD by itself when the
+stream stops: the sequence streams idle setpoints first.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .base import MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Command, Dialect
+
+MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+        7: "STABILIZED", 8: "RATTITUDE", 9: "TERMINATION"}
+AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
+            8: "FOLLOW_TARGET", 9: "PRECLAND"}
+MAIN_OFFBOARD, MAIN_AUTO, SUB_LOITER, SUB_LAND = 6, 4, 3, 6
+
+
+def custom_mode(main: int, sub: int = 0) -> int:
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+@dataclass
+class PX4(Dialect):
+    name: str = "px4"
+    control_mode: str = "OFFBOARD"
+    arm_before_mode: bool = True
+
+    def mode_name(self, base_mode: int, custom_mode: int) -> str:
+        if not int(base_mode) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return "UNKNOWN"
+        main = (int(custom_mode) >> 16) & 0xFF
+        sub = (int(custom_mode) >> 24) & 0xFF
+        name = MAIN.get(main, f"MAIN{main}")
+        if main == MAIN_AUTO:
+            return f"AUTO.{AUTO_SUB.get(sub, sub)}"
+        return name
+
+    def cmd_control_mode(self) -> Command:
+        return Command.long(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAIN_OFFBOARD,
+                            name="OFFBOARD")
+
+    def cmd_hold(self) -> Command:
+        return Command.long(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAIN_AUTO,
+                            SUB_LOITER, name="AUTO.LOITER")
+
+    def cmd_land(self) -> Command:
+        return Command.long(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAIN_AUTO,
+                            SUB_LAND, name="AUTO.LAND")

@@ -1,0 +1,433 @@
+"""The flight sequence as a pure state machine: messages and times in, commands and a setpoint
+mode out.  No sockets, no clock: the service feeds it and applies ``Out``.
+
+PX4:       wait estimate -> idle setpoints (>= 1 s) -> arm -> OFFBOARD -> take-off -> mission
+           -> hold -> land -> touchdown -> disarm -> done
+ArduPilot: wait estimate -> GUID_OPTIONS bit 3 (read back) -> idle setpoints -> GUIDED -> arm
+           (retried every 2.5 s) -> the same flight.
+Every command is confirmed by COMMAND_ACK *and* by the heartbeat (armed flag, mode), with a
+timeout and a bounded number of retries.  A failsafe (``failsafe(decision)``) is latched: the
+control stops and the autopilot is asked to hold or land; a pilot takeover stops at once.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from ..reference import Geofence, MissionTracker, ReferenceShaper, Waypoint
+from ..safety import Action, Decision, Reason
+from .base import Command, Dialect
+
+MAV_RESULT = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported",
+              4: "failed", 5: "in progress", 6: "cancelled"}
+MAV_LANDED_STATE_ON_GROUND = 1
+
+
+class Phase(str, Enum):
+    WAIT_HEARTBEAT = "wait_heartbeat"
+    WAIT_ESTIMATE = "wait_estimate"
+    CONFIGURE = "configure"
+    DRY_RUN = "dry_run"
+    IDLE = "idle_setpoints"
+    ARMING = "arming"
+    MODE = "mode"
+    TAKEOFF = "takeoff"
+    MISSION = "mission"
+    HOLD = "hold"
+    LAND = "land"
+    DISARM = "disarm"
+    DONE = "done"
+    FAILSAFE = "failsafe"
+    STOPPING = "stopping"
+    STOPPED = "stopped"
+    LINK_LOST = "link_lost"
+    ERROR = "error"
+
+
+CONTROL_PHASES = {Phase.TAKEOFF, Phase.MISSION, Phase.HOLD, Phase.LAND}
+IDLE_PHASES = {Phase.IDLE, Phase.ARMING, Phase.MODE, Phase.DISARM}
+TERMINAL = {Phase.DONE, Phase.STOPPED, Phase.ERROR}
+
+
+@dataclass
+class Out:
+    commands: list = field(default_factory=list)
+    notes: list = field(default_factory=list)    # (severity 0..7, text)
+    reset_controller: bool = False
+
+
+class Sequencer:
+    """Feed with ``on_*`` and call ``tick(t)``; read ``phase``, ``setpoints`` and ``exit_code``.
+
+    ``t`` is the watchdog clock in seconds (vehicle time in lockstep).
+    """
+
+    def __init__(self, dialect: Dialect, cfg, waypoints, *, land: bool = True, dry_run: bool = False):
+        self.d = dialect
+        self.cfg = cfg
+        self.fence = Geofence.from_config(cfg.geofence)
+        self.land = land
+        self.dry_run = dry_run
+        self._notes: list = []
+        self.waypoints = []
+        for w in waypoints:
+            c = self.fence.clamp(w.p)
+            if tuple(c) != tuple(w.p):
+                self._note(4, f"target {w.p} outside the geofence: clamped to {c}")
+            self.waypoints.append(Waypoint(*c, w.hold_s))
+        self.phase = Phase.WAIT_HEARTBEAT
+        self.phase_since = 0.0
+        self.t = 0.0
+        self.exit_code: int | None = None
+        self.reason = ""
+        # vehicle state
+        self.armed = False
+        self.mode = ""
+        self.in_control_mode = False
+        self.p = None
+        self.v = None
+        self.position_since = None
+        self.imu_seen = False
+        self.landed_state = 0
+        self.home = None
+        self.params: dict = {}
+        self._param_verified: set = set()
+        self._param_attempts = 0
+        # command bookkeeping
+        self._pending: Command | None = None
+        self._sent_at = -math.inf
+        self._tries = 0
+        self._last_result = None
+        self._stream_acks: dict = {}
+        self._stream_sent_at = -math.inf
+        self._stream_tries = 0
+        self._last_wait_note = -math.inf
+        self._touch_since = None
+        self._failsafe: Decision | None = None
+        self._fallback_cmd: Command | None = None
+        self._reset = False
+        # reference
+        r = cfg.reference
+        self.shaper = ReferenceShaper((0, 0, 0), v_max=r.max_speed, vz_max=r.max_vertical_speed,
+                                      a_max=r.max_accel)
+        self.tracker: MissionTracker | None = None
+        self.settle_times: list = []
+
+    # ---------------------------------------------------------------- inputs
+    def on_heartbeat(self, t, base_mode, custom_mode):
+        self.armed = self.d.armed(base_mode)
+        self.mode = self.d.mode_name(base_mode, custom_mode)
+        self.in_control_mode = self.d.in_control_mode(base_mode, custom_mode)
+        if self.phase is Phase.WAIT_HEARTBEAT:
+            self._enter(Phase.WAIT_ESTIMATE, t)
+            self._note(6, f"autopilot {self.d.name}: mode {self.mode}, {'armed' if self.armed else 'disarmed'}")
+        elif self.phase is Phase.LINK_LOST:
+            self._note(4, "link back: fresh autopilot heartbeat; not resuming the flight on its own "
+                          f"(mode {self.mode}, {'armed' if self.armed else 'disarmed'})")
+            self._finish(Phase.ERROR, 3, "link lost")
+
+    def on_ack(self, t, command, result):
+        if command == 511:
+            self._stream_acks[command] = result
+        if self._pending is not None and command == self._pending.command and self._pending.kind == "command":
+            self._last_result = result
+            if result not in (0, 5):
+                self._note(4, f"{self._pending.name} {MAV_RESULT.get(result, result)} by the autopilot")
+
+    def on_stream_ack(self, msg_id, result):
+        self._stream_acks[msg_id] = result
+
+    def on_param(self, name, value):
+        self.params[name] = value
+
+    def on_position(self, t, p, v):
+        self.p, self.v = tuple(p), tuple(v)
+        if self.position_since is None:
+            self.position_since = t
+
+    def on_imu(self, t):
+        self.imu_seen = True
+
+    def on_landed_state(self, state):
+        self.landed_state = int(state)
+
+    def on_statustext(self, text):
+        if self.phase in (Phase.ARMING, Phase.WAIT_ESTIMATE, Phase.MODE) and text:
+            self._note(6, f"autopilot says: {text}")
+
+    def set_goal(self, p):
+        """A live target (GCS SET_POSITION_TARGET_LOCAL_NED): clamped, then held."""
+        c = self.fence.clamp(p)
+        if self.phase in (Phase.MISSION, Phase.HOLD):
+            self.shaper.set_goal(c)
+            self.tracker = None
+            if self.phase is not Phase.HOLD:
+                self._enter(Phase.HOLD, self.t)
+            self._note(6, f"new target from the GCS: N {c[0]:.1f} E {c[1]:.1f} D {c[2]:.1f}")
+            return True
+        return False
+
+    def failsafe(self, t, decision: Decision):
+        """Latch a failsafe: stop commanding and ask the autopilot for its own hold/land."""
+        if self._failsafe is not None or self.phase in TERMINAL or self.phase is Phase.LINK_LOST:
+            return
+        self._failsafe = decision
+        self.reason = f"{decision.reason.value}: {decision.detail}"
+        self._note(2, f"FAILSAFE {decision.reason.value}: {decision.detail} -> {decision.action.value}")
+        if decision.action is Action.RECONNECT:
+            self._enter(Phase.LINK_LOST, t)
+            self._failsafe = None  # a link can be lost once more later; no mode command here
+            return
+        if decision.action is Action.STOP:
+            if self.cfg.failsafe.reenter_offboard and decision.reason is Reason.TAKEOVER:
+                self._failsafe = None
+                self._note(4, f"re-entering {self.d.control_mode} (failsafe.reenter_offboard = true)")
+                self._enter(Phase.MODE, t)
+                return
+            self._finish(Phase.ERROR, 2, self.reason)
+            return
+        self._fallback_cmd = self.d.cmd_land() if decision.action is Action.LAND else self.d.cmd_hold()
+        self._enter(Phase.FAILSAFE, t)
+
+    def request_stop(self, t, why="stop requested"):
+        """Ctrl-C / SIGTERM: hand the vehicle to the autopilot's hold, then stop."""
+        if self.phase in TERMINAL or self.phase in (Phase.STOPPING, Phase.FAILSAFE):
+            return
+        self.reason = why
+        if self.armed and self.phase in CONTROL_PHASES | IDLE_PHASES:
+            self._note(5, f"{why}: handing the vehicle to the autopilot's hold")
+            self._fallback_cmd = self.d.cmd_hold()
+            self._enter(Phase.STOPPING, t)
+        else:
+            self._note(5, f"{why}: nothing armed, stopping")
+            self._finish(Phase.STOPPED, 0 if not self.land else 1, why)
+
+    # ---------------------------------------------------------------- outputs
+    @property
+    def setpoints(self) -> str:
+        """'control' (run the law), 'idle' (zero rates, zero thrust) or 'none' (send nothing)."""
+        if self.phase in CONTROL_PHASES:
+            return "control"
+        if self.phase in IDLE_PHASES:
+            return "idle"
+        return "none"
+
+    @property
+    def commanding(self) -> bool:
+        return self.phase in CONTROL_PHASES
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in TERMINAL
+
+    def step_reference(self, dt) -> tuple:
+        return self.shaper.step(dt)
+
+    @property
+    def goal(self) -> tuple:
+        return tuple(self.shaper.goal)
+
+    # ---------------------------------------------------------------- machine
+    def _note(self, sev, text):
+        self._notes.append((sev, text))
+
+    def _enter(self, phase, t):
+        self.phase = phase
+        self.phase_since = t
+        self._pending = None
+        self._tries = 0
+        self._last_result = None
+        self._sent_at = -math.inf
+        self._note(6, f"phase {phase.value}")
+
+    def _finish(self, phase, code, reason=""):
+        self.phase = phase
+        self.exit_code = code
+        if reason:
+            self.reason = reason
+        self._note(6 if code == 0 else 3, f"phase {phase.value}" + (f" ({reason})" if reason else ""))
+
+    def _command(self, out, cmd, t, *, timeout=None, retries=None, forever=False) -> bool:
+        """(Re)send cmd when due; False once the retries are spent."""
+        timeout = self.cfg.sequence.command_timeout_s if timeout is None else timeout
+        retries = self.cfg.sequence.command_retries if retries is None else retries
+        if self._pending is None or self._pending != cmd or t - self._sent_at >= timeout:
+            if self._pending == cmd and not forever and self._tries > retries:
+                return False
+            if self._pending == cmd and self._tries:
+                self._note(5, f"{cmd.name}: no confirmation yet, retry {self._tries}")
+            self._pending = cmd
+            self._sent_at = t
+            self._tries += 1
+            self._last_result = None
+            out.commands.append(cmd)
+        return True
+
+    def tick(self, t) -> Out:
+        self.t = t
+        out = Out()
+        ph = self.phase
+        seq = self.cfg.sequence
+        if ph is Phase.WAIT_ESTIMATE:
+            self._streams(out, t)
+            if self.p is not None and self.imu_seen:
+                self.home = self.p
+                self._note(6, f"position estimate OK at N {self.p[0]:.2f} E {self.p[1]:.2f} D {self.p[2]:.2f}")
+                if self.d.params_to_set:
+                    self._enter(Phase.CONFIGURE, t)
+                elif self.dry_run:
+                    self._enter(Phase.DRY_RUN, t)
+                else:
+                    self._enter(Phase.IDLE, t)
+            else:
+                if t - self._last_wait_note >= 5.0:
+                    self._last_wait_note = t
+                    what = "position estimate" if self.imu_seen else "IMU and position streams"
+                    self._note(5, f"waiting for the {what} ({t - self.phase_since:.0f} s"
+                                  f"{'; ArduPilot needs tens of seconds' if self.d.name == 'ardupilot' else ''})")
+                if t - self.phase_since > seq.estimate_timeout_s:
+                    self._finish(Phase.ERROR, 4, "no position estimate")
+        elif ph is Phase.CONFIGURE:
+            self._streams(out, t)
+            todo = [(n, bits) for n, bits in self.d.params_to_set.items() if n not in self._param_verified]
+            if not todo:
+                self._enter(Phase.DRY_RUN if self.dry_run else Phase.IDLE, t)
+            else:
+                name, bits = todo[0]
+                cur = self.params.get(name)
+                if cur is not None and (int(cur) & bits) == bits:
+                    self._param_verified.add(name)
+                    self._note(6, f"{name} = {int(cur)} (read back, bit mask {bits} set)")
+                else:
+                    if cur is None:
+                        cmd = Command("param_read", name=name)
+                    else:
+                        cmd = Command("param_set", name=name, value=float(int(cur) | bits))
+                        self.params.pop(name, None)  # the PARAM_VALUE answer is the read-back
+                    if self._pending != cmd or t - self._sent_at >= seq.command_timeout_s:
+                        self._param_attempts += 1
+                        if self._param_attempts > 2 * (seq.command_retries + 1):
+                            self._finish(Phase.ERROR, 4, f"could not set {name} (no read-back)")
+                        else:
+                            self._pending, self._sent_at = cmd, t
+                            out.commands.append(cmd)
+        elif ph is Phase.DRY_RUN:
+            self._streams(out, t)
+        elif ph is Phase.IDLE:
+            if t - self.phase_since >= seq.idle_setpoints_s:
+                self._enter(Phase.ARMING if self.d.arm_before_mode else Phase.MODE, t)
+        elif ph is Phase.ARMING:
+            if self.armed:
+                self._note(6, "armed")
+                if self.d.arm_before_mode and not self.in_control_mode:
+                    self._enter(Phase.MODE, t)
+                else:
+                    self._start_flight(out, t)
+            else:
+                self.home = self.p or self.home
+                forever = self.d.arm_retries_forever
+                if not self._command(out, self.d.cmd_arm(True), t,
+                                     timeout=seq.arm_retry_s if forever else None, forever=forever):
+                    self._finish(Phase.ERROR, 4, "arming refused")
+                if forever and t - self.phase_since > seq.estimate_timeout_s:
+                    self._finish(Phase.ERROR, 4, "arming refused until the timeout")
+        elif ph is Phase.MODE:
+            if self.in_control_mode:
+                self._note(6, f"mode {self.mode} confirmed")
+                if self.armed:
+                    self._start_flight(out, t)
+                else:
+                    self._enter(Phase.ARMING, t)
+            elif self.d.arm_before_mode and not self.armed and t - self.phase_since > 0.5:
+                self._note(4, "disarmed while switching mode: arming again")
+                self._enter(Phase.ARMING, t)
+            elif not self._command(out, self.d.cmd_control_mode(), t):
+                self._finish(Phase.ERROR, 4, f"{self.d.control_mode} refused")
+        elif ph in CONTROL_PHASES:
+            self._fly(out, t)
+        elif ph is Phase.DISARM:
+            if not self.armed:
+                self._finish(Phase.DONE, 0, "landed and disarmed")
+            else:
+                force = self._tries >= seq.command_retries
+                if not self._command(out, self.d.cmd_arm(False, force=force), t,
+                                     retries=seq.command_retries + 3):
+                    self._finish(Phase.ERROR, 4, "disarm refused")
+        elif ph in (Phase.FAILSAFE, Phase.STOPPING):
+            cmd = self._fallback_cmd
+            confirmed = self.mode == cmd.name or (not self.armed and ph is Phase.STOPPING)
+            if confirmed or (cmd.name == "AUTO.LAND" and not self.armed):
+                self._note(5, f"autopilot in {self.mode}")
+                if ph is Phase.FAILSAFE:
+                    self._finish(Phase.ERROR, 2, self.reason)
+                else:
+                    self._finish(Phase.STOPPED, 0 if not self.land else 1, self.reason)
+            elif not self._command(out, cmd, t):
+                self._note(2, f"the autopilot did not confirm {cmd.name}")
+                self._finish(Phase.ERROR, 2, self.reason or "fallback mode refused")
+        out.notes, self._notes = self._notes, []
+        out.reset_controller, self._reset = self._reset, False
+        return out
+
+    def _streams(self, out, t):
+        pass  # stream requests are the link's (service.request_streams); kept for symmetry
+
+    def _start_flight(self, out, t):
+        self.home = self.home or self.p
+        n, e, d = self.p
+        self.shaper.reset(self.p)
+        h = self.home
+        goal = self.fence.clamp((h[0], h[1], h[2] - self.cfg.reference.takeoff_altitude_m))
+        self.tracker = MissionTracker([Waypoint(*goal, 0.0)], arrive_radius=max(0.5, self.cfg.reference.arrive_radius_m))
+        self._reset = True
+        self._enter(Phase.TAKEOFF, t)
+
+    def _fly(self, out, t):
+        ph = self.phase
+        if not self.armed:
+            self._note(3, "the autopilot disarmed during the flight")
+            if ph is Phase.LAND:
+                self._finish(Phase.DONE, 0, "landed and disarmed (autopilot)")
+            else:
+                self._finish(Phase.ERROR, 2, "disarmed in flight")
+            return
+        if ph is Phase.TAKEOFF:
+            if self.tracker.update(t, self.p, self.shaper):
+                self._note(6, f"take-off done at D {self.p[2]:.2f}")
+                self.tracker = MissionTracker(self.waypoints, self.cfg.reference.arrive_radius_m)
+                self._enter(Phase.MISSION, t)
+        elif ph is Phase.MISSION:
+            i = self.tracker.index
+            done = self.tracker.update(t, self.p, self.shaper)
+            if self.tracker.settle_times and len(self.tracker.settle_times) > len(self.settle_times):
+                self.settle_times = list(self.tracker.settle_times)
+            if self.tracker.index != i or done:
+                self._note(6, f"waypoint {i + 1}/{len(self.waypoints)} done")
+            if done:
+                if self.land:
+                    self._start_land(t)
+                else:
+                    self._enter(Phase.HOLD, t)
+        elif ph is Phase.HOLD:
+            if self.land and self.tracker is None:
+                pass  # a GCS target holds until the operator ends it
+        elif ph is Phase.LAND:
+            h = self.home
+            near_ground = self.p[2] > h[2] - 0.15
+            still = self.v is not None and math.sqrt(sum(x * x for x in self.v)) < 0.15
+            if self.landed_state == MAV_LANDED_STATE_ON_GROUND or (near_ground and still):
+                if self._touch_since is None:
+                    self._touch_since = t
+                if t - self._touch_since >= self.cfg.sequence.touchdown_s:
+                    self._note(6, f"touchdown at D {self.p[2]:.2f}")
+                    self._enter(Phase.DISARM, t)
+            else:
+                self._touch_since = None
+
+    def _start_land(self, t):
+        g = self.shaper.goal
+        self.shaper.vz_max = min(self.shaper.vz_max, self.cfg.reference.land_speed)
+        self.shaper.set_goal((g[0], g[1], self.home[2] + 0.3))
+        self._touch_since = None
+        self._enter(Phase.LAND, t)

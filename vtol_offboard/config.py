@@ -1,0 +1,342 @@
+"""The daemon's configuration: a TOML file, validated, with errors that name the key and the rule.
+
+Every key has a default, so an empty file (or no file) is a valid configuration; see
+``examples/vtol-offboard.toml`` for all of them with comments.  ``load(path)`` reads and
+validates; ``from_dict(d)`` validates an already parsed table.  A problem raises
+``ConfigError`` whose message is ``<file>: <section.key>: <rule> (got <value>)``, and
+``check(path)`` returns the list of all problems found (for ``vtol-offboard config check``).
+
+Pure: no I/O except reading the file (and the signing key file, which is checked to exist).
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field, fields, replace
+
+from .gains import GRAVITY, Gains
+
+
+class ConfigError(ValueError):
+    """A configuration value breaks a rule; ``.key`` is the dotted key, ``.rule`` the rule."""
+
+    def __init__(self, key: str, rule: str, value=None, source: str = ""):
+        self.key, self.rule, self.value, self.source = key, rule, value, source
+        where = f"{source}: " if source else ""
+        got = "" if value is None else f" (got {value!r})"
+        super().__init__(f"{where}{key}: {rule}{got}")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    system_id: int = 1            # our MAVLink system id (same vehicle as the autopilot)
+    component_id: int = 191       # MAV_COMP_ID_ONBOARD_COMPUTER
+    heartbeat_hz: float = 1.0
+    heartbeat_timeout_s: float = 3.0   # no autopilot heartbeat this long (wall clock): link lost
+    connect_timeout_s: float = 30.0    # give up waiting for the first heartbeat
+    lockstep: bool = False        # the autopilot's clock is simulated: watchdogs use vehicle time
+    target_system: int = 0        # 0: the first autopilot heard
+    target_component: int = 0     # 0: the component of that heartbeat
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    imu_hz: float = 250.0
+    position_hz: float = 50.0
+    rate_tolerance: float = 0.8   # warn when a stream arrives slower than this fraction
+
+
+@dataclass(frozen=True)
+class PositionConfig:
+    source: str = "local"         # "local" (LOCAL_POSITION_NED) or "global" (GLOBAL_POSITION_INT)
+
+
+@dataclass(frozen=True)
+class GeofenceConfig:
+    enabled: bool = True
+    north: tuple = (-50.0, 50.0)  # m, min/max of the local NED x
+    east: tuple = (-50.0, 50.0)
+    down: tuple = (-30.0, 1.0)    # m; -30 = 30 m above home
+    margin_m: float = 2.0         # breach = outside the fence by more than this
+
+
+@dataclass(frozen=True)
+class MagConfig:
+    vector: tuple | None = None   # r1 NED (any unit); None: the WMM at home
+    home_lat_deg: float | None = None   # None: from the autopilot (GLOBAL_POSITION_INT / HOME_POSITION)
+    home_lon_deg: float | None = None
+    home_alt_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    max_speed: float = 2.0        # m/s, horizontal
+    max_vertical_speed: float = 1.0
+    max_accel: float = 1.0        # m/s^2
+    arrive_radius_m: float = 0.2  # a waypoint's hold time starts within this distance
+    takeoff_altitude_m: float = 5.0
+    land_speed: float = 0.5       # m/s, descent speed of the landing reference
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    imu_timeout_s: float = 0.05
+    position_timeout_s: float = 0.3
+    action: str = "hold"          # "hold" (AUTO.LOITER / LOITER) or "land"
+    reenter_offboard: bool = False
+    max_setpoint_errors: int = 5  # consecutive rejected samples (InvalidMeasurement) tolerated
+
+
+@dataclass(frozen=True)
+class SequenceConfig:
+    idle_setpoints_s: float = 1.0
+    command_timeout_s: float = 1.0
+    command_retries: int = 5
+    arm_retry_s: float = 2.5
+    estimate_timeout_s: float = 120.0   # waiting for a position estimate (ArduPilot: tens of s)
+    touchdown_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    key_file: str | None = None   # 32-byte key (raw, or 64 hex characters); None: unsigned
+    allow_unsigned: bool = False  # with a key: accept unsigned messages anyway
+
+
+@dataclass(frozen=True)
+class ThrustConfig:
+    hover_thrust: float = 0.5
+    model: str = "linear"
+
+
+@dataclass(frozen=True)
+class Config:
+    gains: Gains = field(default_factory=Gains)
+    thrust: ThrustConfig = field(default_factory=ThrustConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    streams: StreamConfig = field(default_factory=StreamConfig)
+    position: PositionConfig = field(default_factory=PositionConfig)
+    geofence: GeofenceConfig = field(default_factory=GeofenceConfig)
+    magfield: MagConfig = field(default_factory=MagConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    sequence: SequenceConfig = field(default_factory=SequenceConfig)
+    signing: SigningConfig = field(default_factory=SigningConfig)
+
+    def with_(self, **sections) -> "Config":
+        """A copy with whole sections replaced or keys updated: ``with_(link={'lockstep': True})``."""
+        out = {}
+        for name, value in sections.items():
+            cur = getattr(self, name)
+            out[name] = replace(cur, **value) if isinstance(value, dict) else value
+        return replace(self, **out)
+
+
+_SECTIONS = {
+    "gains": Gains, "thrust": ThrustConfig, "link": LinkConfig, "streams": StreamConfig,
+    "position": PositionConfig, "geofence": GeofenceConfig, "magfield": MagConfig,
+    "reference": ReferenceConfig, "failsafe": FailsafeConfig, "sequence": SequenceConfig,
+    "signing": SigningConfig,
+}
+
+
+def _num(key, v, *, lo=None, hi=None, lo_open=False, integer=False, optional=False):
+    if v is None and optional:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(key, "must be a number", v)
+    if integer and not isinstance(v, int):
+        raise ConfigError(key, "must be an integer", v)
+    if not math.isfinite(v):
+        raise ConfigError(key, "must be finite", v)
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ConfigError(key, f"must be {'>' if lo_open else '>='} {lo}", v)
+    if hi is not None and v > hi:
+        raise ConfigError(key, f"must be <= {hi}", v)
+    return v
+
+
+def _bool(key, v):
+    if not isinstance(v, bool):
+        raise ConfigError(key, "must be true or false", v)
+    return v
+
+
+def _choice(key, v, options):
+    if v not in options:
+        raise ConfigError(key, f"must be one of {', '.join(map(repr, options))}", v)
+    return v
+
+
+def _range(key, v):
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise ConfigError(key, "must be a [min, max] pair of numbers", v)
+    a, b = (_num(key, x) for x in v)
+    if not a < b:
+        raise ConfigError(key, "min must be below max", v)
+    return (float(a), float(b))
+
+
+def _validate_section(name: str, cls, table: dict, source: str):
+    if not isinstance(table, dict):
+        raise ConfigError(name, "must be a table ([" + name + "])", table, source)
+    known = {f.name: f for f in fields(cls)}
+    for k in table:
+        if k not in known:
+            raise ConfigError(f"{name}.{k}", f"unknown key (known: {', '.join(known)})", None, source)
+    values = {}
+    for k, v in table.items():
+        key = f"{name}.{k}"
+        try:
+            values[k] = _check_value(name, k, key, v)
+        except ConfigError as exc:
+            raise ConfigError(exc.key, exc.rule, exc.value, source) from None
+    try:
+        obj = cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(name, str(exc), None, source) from None
+    return obj
+
+
+def _check_value(section, k, key, v):
+    s = section
+    if s == "gains":
+        return float(_num(key, v, lo=0.0, lo_open=True))
+    if s == "thrust":
+        if k == "hover_thrust":
+            v = _num(key, v, lo=0.0, lo_open=True)
+            if not v < 1.0:
+                raise ConfigError(key, "must be < 1 (normalised throttle that hovers)", v)
+            return float(v)
+        return _choice(key, v, ("linear", "quadratic"))
+    if s == "link":
+        if k in ("system_id",):
+            return _num(key, v, lo=1, hi=255, integer=True)
+        if k in ("component_id",):
+            return _num(key, v, lo=1, hi=255, integer=True)
+        if k in ("target_system", "target_component"):
+            return _num(key, v, lo=0, hi=255, integer=True)
+        if k == "lockstep":
+            return _bool(key, v)
+        return float(_num(key, v, lo=0.0, lo_open=True))
+    if s == "streams":
+        if k == "rate_tolerance":
+            return float(_num(key, v, lo=0.0, lo_open=True, hi=1.0))
+        return float(_num(key, v, lo=1.0, hi=1000.0))
+    if s == "position":
+        return _choice(key, v, ("local", "global"))
+    if s == "geofence":
+        if k == "enabled":
+            return _bool(key, v)
+        if k == "margin_m":
+            return float(_num(key, v, lo=0.0))
+        return _range(key, v)
+    if s == "magfield":
+        if k == "vector":
+            if not isinstance(v, (list, tuple)) or len(v) != 3:
+                raise ConfigError(key, "must be a list of three numbers (north, east, down)", v)
+            vec = tuple(float(_num(key, x)) for x in v)
+            if math.hypot(*vec) == 0.0:
+                raise ConfigError(key, "must not be the zero vector", v)
+            return vec
+        if k == "home_lat_deg":
+            return float(_num(key, v, lo=-90.0, hi=90.0))
+        if k == "home_lon_deg":
+            return float(_num(key, v, lo=-180.0, hi=180.0))
+        return float(_num(key, v))
+    if s == "reference":
+        return float(_num(key, v, lo=0.0, lo_open=True))
+    if s == "failsafe":
+        if k == "action":
+            return _choice(key, v, ("hold", "land"))
+        if k == "reenter_offboard":
+            return _bool(key, v)
+        if k == "max_setpoint_errors":
+            return _num(key, v, lo=0, integer=True)
+        return float(_num(key, v, lo=0.0, lo_open=True, hi=10.0))
+    if s == "sequence":
+        if k == "command_retries":
+            return _num(key, v, lo=0, hi=100, integer=True)
+        return float(_num(key, v, lo=0.0, lo_open=True))
+    if s == "signing":
+        if k == "allow_unsigned":
+            return _bool(key, v)
+        if not isinstance(v, str) or not v:
+            raise ConfigError(key, "must be a file name (string)", v)
+        return v
+    raise ConfigError(key, "unknown key", v)  # pragma: no cover
+
+
+def from_dict(d: dict, source: str = "", base_dir: str | None = None) -> Config:
+    """Validate a parsed TOML table; raise ``ConfigError`` on the first problem."""
+    if not isinstance(d, dict):
+        raise ConfigError("<root>", "must be a table", d, source)
+    for k in d:
+        if k not in _SECTIONS:
+            raise ConfigError(k, f"unknown section (known: {', '.join(_SECTIONS)})", None, source)
+    sections = {name: _validate_section(name, _SECTIONS[name], d[name], source)
+                for name in d}
+    cfg = Config(**sections)
+    # cross-key rules
+    try:
+        cfg.gains.validate(GRAVITY)
+    except ValueError as exc:
+        raise ConfigError("gains", str(exc), None, source) from None
+    if cfg.reference.max_speed > 15.0:
+        raise ConfigError("reference.max_speed", "must be <= 15 m/s", cfg.reference.max_speed, source)
+    if cfg.geofence.enabled and cfg.geofence.down[0] > -cfg.reference.takeoff_altitude_m:
+        raise ConfigError("geofence.down", "the take-off altitude (reference.takeoff_altitude_m) "
+                          "must be inside the fence", cfg.geofence.down, source)
+    if cfg.signing.key_file:
+        path = cfg.signing.key_file
+        if base_dir and not os.path.isabs(path):
+            path = os.path.join(base_dir, path)
+        try:
+            load_signing_key(path)
+        except (OSError, ValueError) as exc:
+            raise ConfigError("signing.key_file", str(exc), cfg.signing.key_file, source) from None
+        cfg = replace(cfg, signing=replace(cfg.signing, key_file=path))
+    if (cfg.magfield.home_lat_deg is None) != (cfg.magfield.home_lon_deg is None):
+        raise ConfigError("magfield.home_lat_deg", "home_lat_deg and home_lon_deg go together",
+                          None, source)
+    return cfg
+
+
+def load_signing_key(path: str) -> bytes:
+    """A MAVLink 2 signing key: a file with 32 raw bytes or 64 hex characters."""
+    with open(path, "rb") as f:
+        data = f.read()
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise ValueError("signing key file must hold 32 raw bytes or 64 hex characters")
+
+
+def load(path: str | None) -> Config:
+    """Read and validate a TOML configuration file; ``None`` gives the defaults."""
+    if path is None:
+        return Config()
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            d = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError("<file>", "configuration file not found", path, path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("<file>", f"not valid TOML: {exc}", None, path) from None
+    return from_dict(d, source=path, base_dir=os.path.dirname(os.path.abspath(path)))
+
+
+def check(path: str) -> list[str]:
+    """All problems of a file as messages (empty when valid)."""
+    try:
+        load(path)
+    except ConfigError as exc:
+        return [str(exc)]
+    return []

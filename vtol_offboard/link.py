@@ -1,0 +1,249 @@
+"""The MAVLink link: pymavlink, non-blocking, bound to one autopilot.
+
+- ``Link(url)`` opens any pymavlink URL (``udpin:127.0.0.1:14540``, ``udpout:..``, ``tcp:..``,
+  ``/dev/ttyACM0,921600``) as system ``system_id``, component 191 (onboard computer), MAVLink 2.
+- ``read()`` drains everything readable without blocking and returns the decoded messages;
+  the service calls it from ``loop.add_reader(link.fileno(), ...)``.
+- Identity: a pymavlink ``udpin`` link answers every address that has sent to it (its
+  ``clients`` set), so a stranger writing to the port would receive our commands, and could
+  feed us measurements.  Here the UDP server socket is read directly (``recvfrom``), and once
+  the autopilot's heartbeat is seen the link is *bound* to that address: datagrams from any
+  other address are dropped before parsing (counted), and we send only to the bound address.
+  Messages from other systems (or other components than the autopilot's, except a GCS's
+  setpoints) are dropped by ``accept()``.
+- ``send(msg)`` refuses a message with a non-finite float field (counted, never packed).
+- Signing: ``signing_key`` (32 bytes) signs everything we send and, unless ``allow_unsigned``,
+  unsigned or wrongly signed messages are rejected by pymavlink's parser (counted).
+"""
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # imported earlier as v1
+    mavutil.set_dialect(mavutil.current_dialect)
+
+mavlink = mavutil.mavlink
+
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+
+
+def _finite_fields(msg) -> str:
+    """Name of the first non-finite float field of msg ('' when all are finite)."""
+    for name in msg.get_fieldnames():
+        v = getattr(msg, name, None)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                return name
+        elif isinstance(v, (list, tuple)):
+            for x in v:
+                if isinstance(x, float) and not math.isfinite(x):
+                    return name
+    return ""
+
+
+class Link:
+    def __init__(self, url: str, *, system_id: int = 1, component_id: int = 191,
+                 signing_key: bytes | None = None, allow_unsigned: bool = False,
+                 gcs_system_ids=(255,)):
+        self.url = url
+        self.system_id = int(system_id)
+        self.component_id = int(component_id)
+        self.gcs_system_ids = tuple(gcs_system_ids)
+        self._signing = (signing_key, allow_unsigned)
+        self.peer = None            # bound UDP address
+        self.target_system = None   # the autopilot's ids once bound
+        self.target_component = None
+        self.stats = {"in": 0, "out": 0, "stranger_datagrams": 0, "other_system": 0,
+                      "bad_data": 0, "bad_signature": 0, "blocked_nonfinite": 0, "send_errors": 0}
+        self.on_sent = None         # callback(msg) after each send (the recorder)
+        self._open()
+
+    def _open(self):
+        self.conn = mavutil.mavlink_connection(self.url, source_system=self.system_id,
+                                               source_component=self.component_id,
+                                               autoreconnect=True)
+        self.mav = self.conn.mav
+        self.conn.robust_parsing = True
+        self.mav.robust_parsing = True
+        self.udp_server = isinstance(self.conn, mavutil.mavudp) and self.conn.udp_server
+        if self.udp_server:
+            self.conn.clients = set()
+            self.conn.clients_last_alive = {}
+        key, allow_unsigned = self._signing
+        if key:
+            def _allow(mav, msgid):
+                return bool(allow_unsigned)
+            self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=_allow)
+
+    def fileno(self) -> int:
+        return self.conn.fd if getattr(self.conn, "fd", None) is not None else self.conn.port.fileno()
+
+    def close(self):
+        try:
+            self.conn.close()
+        except Exception:  # noqa: BLE001 - closing a dead link must not raise
+            pass
+
+    def reopen(self):
+        """Link loss: unbind (UDP server) or re-open the connection (TCP, serial, udpout)."""
+        self.unbind()
+        if not self.udp_server:
+            self.close()
+            self._open()
+
+    # ------------------------------------------------------------------ identity
+    def bind(self, addr, system: int, component: int):
+        self.target_system, self.target_component = int(system), int(component)
+        if self.udp_server and addr is not None:
+            self.peer = addr
+            self.conn.clients = {addr}
+            self.conn.clients_last_alive = {addr: time.time()}
+
+    def unbind(self):
+        self.peer = None
+        self.target_system = self.target_component = None
+        if self.udp_server:
+            self.conn.clients = set()
+            self.conn.clients_last_alive = {}
+
+    @property
+    def bound(self) -> bool:
+        return self.target_system is not None
+
+    def accept(self, msg) -> bool:
+        """True for a message from the bound autopilot (any of its components' telemetry is
+        dropped except the autopilot's) or a GCS setpoint addressed to us."""
+        if self.target_system is None:
+            return True
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if src == self.target_system and comp == self.target_component:
+            return True
+        if src in self.gcs_system_ids and msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            return True
+        self.stats["other_system"] += 1
+        return False
+
+    # ------------------------------------------------------------------ I/O
+    def read(self) -> list:
+        """Everything readable now, as (msg, addr) pairs; never blocks."""
+        out = []
+        if self.udp_server:
+            sock = self.conn.port
+            for _ in range(1000):
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break
+                if self.peer is not None and addr != self.peer:
+                    self.stats["stranger_datagrams"] += 1
+                    continue
+                # one datagram holds whole packets: never let a truncated one poison the next
+                self.mav.buf = bytearray()
+                self.mav.buf_index = 0
+                self.mav.expected_length = 8
+                try:
+                    msgs = self.mav.parse_buffer(data) or []
+                except Exception:  # noqa: BLE001 - a malformed datagram is dropped, counted
+                    self.stats["bad_data"] += 1
+                    continue
+                for m in msgs:
+                    out.append((m, addr))
+        else:
+            for _ in range(1000):
+                try:
+                    m = self.conn.recv_msg()
+                except Exception:  # noqa: BLE001
+                    self.stats["bad_data"] += 1
+                    break
+                if m is None:
+                    break
+                out.append((m, None))
+        good = []
+        for m, addr in out:
+            t = m.get_type()
+            if t == "BAD_DATA":
+                reason = getattr(m, "reason", "")
+                self.stats["bad_signature" if "sign" in str(reason).lower() else "bad_data"] += 1
+                continue
+            self.stats["in"] += 1
+            good.append((m, addr))
+        return good
+
+    def send(self, msg) -> bool:
+        """Pack and send msg to the bound autopilot; False (and nothing sent) when a float field
+        is non-finite or the link is not bound yet (heartbeats excepted)."""
+        bad = _finite_fields(msg)
+        if bad:
+            self.stats["blocked_nonfinite"] += 1
+            return False
+        if self.udp_server and self.peer is None:
+            return False
+        try:
+            self.mav.send(msg)
+        except (OSError, socket.error):
+            self.stats["send_errors"] += 1
+            return False
+        except Exception:  # noqa: BLE001 - e.g. a struct error on an out-of-range integer
+            self.stats["send_errors"] += 1
+            return False
+        self.stats["out"] += 1
+        if self.on_sent is not None:
+            self.on_sent(msg)
+        return True
+
+    # ------------------------------------------------------------------ messages
+    def heartbeat(self):
+        return self.send(self.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
+                                                   0, 0, MAV_STATE_ACTIVE))
+
+    def attitude_target(self, time_boot_ms: int, rates, thrust: float):
+        """SET_ATTITUDE_TARGET: type_mask 128 (attitude ignored), body rates + thrust used."""
+        return self.send(self.mav.set_attitude_target_encode(
+            int(time_boot_ms) & 0xFFFFFFFF, self.target_system or 0, self.target_component or 0,
+            128, [1.0, 0.0, 0.0, 0.0], float(rates[0]), float(rates[1]), float(rates[2]),
+            float(thrust)))
+
+    def command_long(self, command: int, params) -> bool:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        return self.send(self.mav.command_long_encode(self.target_system or 0, self.target_component or 0,
+                                                      int(command), 0, *p[:7]))
+
+    def param_set(self, name: str, value: float, param_type: int = 6) -> bool:
+        return self.send(self.mav.param_set_encode(self.target_system or 0, self.target_component or 0,
+                                                   name.encode("ascii"), float(value), int(param_type)))
+
+    def param_read(self, name: str) -> bool:
+        return self.send(self.mav.param_request_read_encode(self.target_system or 0, self.target_component or 0,
+                                                            name.encode("ascii"), -1))
+
+    def statustext(self, severity: int, text: str) -> bool:
+        return self.send(self.mav.statustext_encode(int(severity), text[:50].encode("ascii", "replace")))
+
+
+class RateMeter:
+    """Rate of a stream in its own (sensor) time: count over a window of ``time`` seconds."""
+
+    def __init__(self, window: float = 2.0):
+        self.window = window
+        self._t0 = None
+        self._n = 0
+        self.rate = None
+
+    def add(self, t: float):
+        if self._t0 is None or t < self._t0:
+            self._t0, self._n = t, 0
+            return
+        self._n += 1
+        if t - self._t0 >= self.window:
+            self.rate = self._n / (t - self._t0)
+            self._t0, self._n = t, 0

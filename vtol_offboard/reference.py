@@ -1,0 +1,217 @@
+"""Targets, waypoint missions, geofence clamping and the shaping of a slowly varying reference.
+
+The paper's law assumes a constant (or slowly varying) p_ref; a step of 10 m would saturate the
+bounded terms of (26) and tilt the vehicle hard.  ``ReferenceShaper`` moves p_ref towards the
+goal with bounded speed and acceleration (a trapezoidal profile with braking), so the reference
+the controller sees is C1 and slow.  ``Mission`` is the list of waypoints (with hold times) and
+knows which one is active.  Everything is pure: fed with dt and the vehicle position.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    n: float
+    e: float
+    d: float
+    hold_s: float = 0.0
+
+    @property
+    def p(self) -> tuple:
+        return (self.n, self.e, self.d)
+
+
+@dataclass(frozen=True)
+class Geofence:
+    north: tuple = (-50.0, 50.0)
+    east: tuple = (-50.0, 50.0)
+    down: tuple = (-30.0, 1.0)
+    margin_m: float = 2.0
+    enabled: bool = True
+
+    @classmethod
+    def from_config(cls, gc) -> "Geofence":
+        return cls(tuple(gc.north), tuple(gc.east), tuple(gc.down), gc.margin_m, gc.enabled)
+
+    def clamp(self, p) -> tuple:
+        """p clamped into the fence (targets never leave it)."""
+        if not self.enabled:
+            return tuple(float(x) for x in p)
+        return tuple(min(max(float(x), lo), hi) for x, (lo, hi) in zip(p, (self.north, self.east, self.down)))
+
+    def breached(self, p) -> bool:
+        """True when p is outside the fence by more than the margin."""
+        if not self.enabled:
+            return False
+        m = self.margin_m
+        return any(not (lo - m <= x <= hi + m) for x, (lo, hi) in zip(p, (self.north, self.east, self.down)))
+
+
+def parse_target(text: str) -> tuple:
+    """'N,E,D' -> (n, e, d) floats; ValueError with the reason otherwise."""
+    parts = [s.strip() for s in str(text).split(",")]
+    if len(parts) != 3:
+        raise ValueError(f"target must be N,E,D (three numbers in metres), got {text!r}")
+    try:
+        vals = tuple(float(x) for x in parts)
+    except ValueError:
+        raise ValueError(f"target must be N,E,D (three numbers in metres), got {text!r}") from None
+    if not all(math.isfinite(x) for x in vals):
+        raise ValueError(f"target must be finite, got {text!r}")
+    return vals
+
+
+def load_mission(path: str) -> list[Waypoint]:
+    """A TOML mission: ``[[waypoint]]`` tables with ``n``, ``e``, ``d`` [m] and ``hold`` [s].
+
+    ``d`` may be replaced by ``alt`` (metres above home, positive up).
+    """
+    import tomllib
+
+    with open(path, "rb") as f:
+        data = tomllib.load(f)
+    return mission_from_dict(data, source=path)
+
+
+def mission_from_dict(data: dict, source: str = "mission") -> list[Waypoint]:
+    wps = data.get("waypoint")
+    if not isinstance(wps, list) or not wps:
+        raise ValueError(f"{source}: a mission needs at least one [[waypoint]] table")
+    out = []
+    for i, w in enumerate(wps):
+        where = f"{source}: waypoint[{i}]"
+        if not isinstance(w, dict):
+            raise ValueError(f"{where}: must be a table")
+        unknown = set(w) - {"n", "e", "d", "alt", "hold"}
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} (known: n, e, d, alt, hold)")
+        if ("d" in w) == ("alt" in w):
+            raise ValueError(f"{where}: give exactly one of d (down, m) or alt (up, m)")
+        vals = {}
+        for k in ("n", "e", "d", "alt", "hold"):
+            if k in w:
+                v = w[k]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise ValueError(f"{where}.{k}: must be a finite number, got {v!r}")
+                vals[k] = float(v)
+        for k in ("n", "e"):
+            if k not in vals:
+                raise ValueError(f"{where}.{k}: missing")
+        hold = vals.get("hold", 0.0)
+        if hold < 0:
+            raise ValueError(f"{where}.hold: must be >= 0 s, got {hold}")
+        d = vals["d"] if "d" in vals else -vals["alt"]
+        out.append(Waypoint(vals["n"], vals["e"], d, hold))
+    return out
+
+
+class ReferenceShaper:
+    """p_ref chasing a goal with |v_ref| <= v_max (horizontal), |v_ref_z| <= vz_max and
+    |a_ref| <= a_max, braking so it stops on the goal: a slowly varying reference.
+
+    ``step(dt)`` advances and returns p_ref.  ``set_goal`` may be called at any time (a new
+    waypoint, a GCS setpoint); the reference then bends smoothly towards it.
+    """
+
+    def __init__(self, p0, *, v_max=2.0, vz_max=1.0, a_max=1.0):
+        self.p = [float(x) for x in p0]
+        self.v = [0.0, 0.0, 0.0]
+        self.goal = list(self.p)
+        self.v_max, self.vz_max, self.a_max = float(v_max), float(vz_max), float(a_max)
+
+    def set_goal(self, goal) -> None:
+        self.goal = [float(x) for x in goal]
+
+    def reset(self, p) -> None:
+        self.p = [float(x) for x in p]
+        self.v = [0.0, 0.0, 0.0]
+
+    @property
+    def at_goal(self) -> bool:
+        return self.distance_to_goal < 1e-3 and math.sqrt(sum(x * x for x in self.v)) < 1e-3
+
+    @property
+    def distance_to_goal(self) -> float:
+        return math.sqrt(sum((g - p) ** 2 for g, p in zip(self.goal, self.p)))
+
+    def step(self, dt: float) -> tuple:
+        if not (dt > 0.0 and math.isfinite(dt)):
+            return tuple(self.p)
+        dt = min(dt, 0.1)
+        e = [g - p for g, p in zip(self.goal, self.p)]
+        dist = math.sqrt(sum(x * x for x in e))
+        if dist < 1e-6:
+            v_des = [0.0, 0.0, 0.0]
+        else:
+            u = [x / dist for x in e]
+            # speed limit of the direction: horizontal and vertical bounds as an ellipse
+            h = math.hypot(u[0], u[1])
+            lim = math.inf
+            if h > 1e-9:
+                lim = min(lim, self.v_max / h)
+            if abs(u[2]) > 1e-9:
+                lim = min(lim, self.vz_max / abs(u[2]))
+            # brake so that v^2 = 2 a d (with some margin for the discrete step)
+            speed = min(lim, math.sqrt(2.0 * self.a_max * 0.9 * dist), dist / dt)
+            v_des = [speed * x for x in u]
+        dv = [vd - v for vd, v in zip(v_des, self.v)]
+        ndv = math.sqrt(sum(x * x for x in dv))
+        amax_dt = self.a_max * dt
+        if ndv > amax_dt:
+            dv = [x * amax_dt / ndv for x in dv]
+        self.v = [v + x for v, x in zip(self.v, dv)]
+        self.p = [p + v * dt for p, v in zip(self.p, self.v)]
+        if dist < 1e-4 and math.sqrt(sum(x * x for x in self.v)) < amax_dt:
+            self.p = list(self.goal)
+            self.v = [0.0, 0.0, 0.0]
+        return tuple(self.p)
+
+
+class MissionTracker:
+    """Which waypoint is active: the next one starts once the vehicle has been within
+    ``arrive_radius`` of the current one (with the reference there) for its hold time.
+
+    ``update(t, p, shaper)`` (t: vehicle time, s) returns True once the last hold is over.
+    ``settle_time`` records, per waypoint, the time from its start until the vehicle first
+    stayed inside the radius.
+    """
+
+    def __init__(self, waypoints, arrive_radius=0.2):
+        self.waypoints = list(waypoints)
+        self.radius = float(arrive_radius)
+        self.index = 0
+        self._inside_since = None
+        self._started = None
+        self.settle_times: list[float] = []
+        self.done = not self.waypoints
+
+    @property
+    def current(self) -> Waypoint | None:
+        return self.waypoints[self.index] if self.index < len(self.waypoints) else None
+
+    def update(self, t: float, p, shaper: ReferenceShaper) -> bool:
+        if self.done:
+            return True
+        wp = self.current
+        if self._started is None:
+            self._started = t
+            shaper.set_goal(wp.p)
+        err = math.sqrt(sum((a - b) ** 2 for a, b in zip(p, wp.p)))
+        if err <= self.radius and shaper.distance_to_goal < 1e-3:
+            if self._inside_since is None:
+                self._inside_since = t
+                self.settle_times.append(t - self._started)
+            if t - self._inside_since >= wp.hold_s:
+                self.index += 1
+                self._inside_since = None
+                self._started = None
+                if self.index >= len(self.waypoints):
+                    self.done = True
+        elif self._inside_since is not None and err > 2.0 * self.radius:
+            # left the tolerance well: the hold restarts (the hold is "within the radius")
+            self._inside_since = None
+            self.settle_times.pop()
+        return self.done

@@ -1,0 +1,133 @@
+"""Watchdogs and failsafe decisions: pure functions of the state, no I/O, no clock of their own.
+
+``SafetyMonitor.check(inputs)`` takes a ``SafetyInputs`` snapshot (times in seconds on the
+watchdog clock the service chooses: the vehicle's sensor clock, advanced by the wall clock
+when the link is real time) and returns a ``Decision``: ``OK`` or a failsafe with its reason.
+The service applies the decision: stop commanding, ask the autopilot to hold or land, tell the
+GCS (STATUSTEXT) and the console.
+
+Failsafes (issue 4):
+- IMU stale (no fresh HIGHRES_IMU for ``imu_timeout_s``, default 50 ms)
+- position stale (no position for ``position_timeout_s``, default 300 ms)
+- a non-finite value anywhere (measurement, reference or command)
+- geofence breach
+- pilot takeover: the autopilot left OFFBOARD/GUIDED while we were commanding
+- link lost: no autopilot heartbeat for ``heartbeat_timeout_s`` (wall clock)
+- too many consecutive rejected samples (InvalidMeasurement)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+
+class Reason(str, Enum):
+    OK = "ok"
+    IMU_STALE = "imu_stale"
+    POSITION_STALE = "position_stale"
+    NON_FINITE = "non_finite"
+    GEOFENCE = "geofence"
+    TAKEOVER = "takeover"
+    LINK_LOST = "link_lost"
+    BAD_SAMPLES = "bad_samples"
+
+
+class Action(str, Enum):
+    NONE = "none"
+    HOLD = "hold"          # stop commanding, ask the autopilot to hold (AUTO.LOITER / LOITER)
+    LAND = "land"          # stop commanding, ask the autopilot to land
+    STOP = "stop"          # stop commanding at once, ask nothing (the pilot has the vehicle)
+    RECONNECT = "reconnect"  # stop commanding, wait for a fresh heartbeat, do not resume
+
+
+@dataclass(frozen=True)
+class Decision:
+    reason: Reason = Reason.OK
+    action: Action = Action.NONE
+    detail: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.reason is Reason.OK
+
+
+OK = Decision()
+
+
+@dataclass(frozen=True)
+class SafetyInputs:
+    now: float                       # watchdog clock, s
+    commanding: bool                 # we are flying the vehicle (offboard control active)
+    last_imu: float | None           # watchdog-clock time of the last fresh IMU sample
+    last_position: float | None
+    position: tuple | None = None    # latest NED position
+    in_control_mode: bool = True     # the autopilot's heartbeat says OFFBOARD / GUIDED
+    wall_now: float = 0.0            # wall (monotonic) clock, s
+    last_heartbeat_wall: float | None = None
+    non_finite: str = ""             # name of a non-finite quantity seen, "" if none
+    bad_samples: int = 0             # consecutive rejected samples
+
+
+def _finite(p) -> bool:
+    return p is not None and all(isinstance(x, (int, float)) and math.isfinite(x) for x in p)
+
+
+class SafetyMonitor:
+    """The failsafe policy.  ``check`` is pure given the configuration; the first failsafe that
+    fires is latched by the caller (``latched``), never re-decided into "OK"."""
+
+    def __init__(self, *, imu_timeout_s=0.05, position_timeout_s=0.3, heartbeat_timeout_s=3.0,
+                 action="hold", geofence=None, max_bad_samples=5):
+        self.imu_timeout_s = float(imu_timeout_s)
+        self.position_timeout_s = float(position_timeout_s)
+        self.heartbeat_timeout_s = float(heartbeat_timeout_s)
+        self.action = Action.LAND if action == "land" else Action.HOLD
+        self.geofence = geofence
+        self.max_bad_samples = int(max_bad_samples)
+
+    @classmethod
+    def from_config(cls, cfg, geofence=None) -> "SafetyMonitor":
+        f = cfg.failsafe
+        return cls(imu_timeout_s=f.imu_timeout_s, position_timeout_s=f.position_timeout_s,
+                   heartbeat_timeout_s=cfg.link.heartbeat_timeout_s, action=f.action,
+                   geofence=geofence, max_bad_samples=f.max_setpoint_errors)
+
+    def check(self, s: SafetyInputs) -> Decision:
+        # Link first: without a link nothing else can be acted upon.
+        if s.last_heartbeat_wall is not None and s.wall_now - s.last_heartbeat_wall > self.heartbeat_timeout_s:
+            return Decision(Reason.LINK_LOST, Action.RECONNECT,
+                            f"no autopilot heartbeat for {s.wall_now - s.last_heartbeat_wall:.1f} s")
+        if not s.commanding:
+            return OK
+        if not s.in_control_mode:
+            return Decision(Reason.TAKEOVER, Action.STOP, "autopilot left the offboard mode (pilot takeover?)")
+        if s.non_finite:
+            return Decision(Reason.NON_FINITE, self.action, f"non-finite {s.non_finite}")
+        if s.last_imu is None or s.now - s.last_imu > self.imu_timeout_s:
+            age = math.inf if s.last_imu is None else s.now - s.last_imu
+            return Decision(Reason.IMU_STALE, self.action, f"no fresh IMU for {age * 1e3:.0f} ms")
+        if s.last_position is None or s.now - s.last_position > self.position_timeout_s:
+            age = math.inf if s.last_position is None else s.now - s.last_position
+            return Decision(Reason.POSITION_STALE, self.action, f"no position for {age * 1e3:.0f} ms")
+        if s.position is not None:
+            if not _finite(s.position):
+                return Decision(Reason.NON_FINITE, self.action, "non-finite position")
+            if self.geofence is not None and self.geofence.breached(s.position):
+                n, e, d = s.position
+                return Decision(Reason.GEOFENCE, self.action,
+                                f"geofence breach at N {n:.1f} E {e:.1f} D {d:.1f} m")
+        if s.bad_samples > self.max_bad_samples:
+            return Decision(Reason.BAD_SAMPLES, self.action,
+                            f"{s.bad_samples} consecutive samples rejected by the controller")
+        return OK
+
+
+def finite_command(rates, thrust) -> bool:
+    """True when a SET_ATTITUDE_TARGET payload is safe to pack: finite rates, thrust in [0, 1]."""
+    try:
+        r = tuple(float(x) for x in rates)
+        t = float(thrust)
+    except (TypeError, ValueError):
+        return False
+    return len(r) == 3 and all(math.isfinite(x) for x in r) and math.isfinite(t) and 0.0 <= t <= 1.0
