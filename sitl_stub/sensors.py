@@ -1,0 +1,397 @@
+"""Sensors read from the plant on one simulation clock: IMU, magnetometer, barometer, GPS, and
+the flight stack's position estimate; with the fault hooks the SITL schedules.
+
+``SensorSuite(params=SensorParams(), r1_ned_gauss=(bn, be, bd), seed=0)``; then, as often as
+the SITL wants samples (typically every HIGHRES_IMU period):
+
+* ``imu(plant) -> ImuSample | None``: accelerometer = true specific force (the paper's b2) +
+  bias + white noise; gyro = true body rate + bias + white noise; magnetometer = R_mav^T r1
+  (the paper's b1 = R r1) + bias + disturbance + white noise, refreshed at ``mag_rate_hz`` only
+  (between refreshes the last value is repeated and its ``fields_updated`` bits are clear);
+  barometer (pressure altitude, absolute pressure, temperature) at ``baro_rate_hz``.
+  ``fields_updated`` (HIGHRES_IMU): bits 0-2 acc, 3-5 gyro, 6-8 mag, 9 abs pressure,
+  10 diff pressure (never: no airspeed sensor), 11 pressure altitude, 12 temperature.
+* ``gps(plant) -> GpsFix | None``: fixes sampled at ``gps_rate_hz`` (the first call at or after
+  each sample time; call at least that often), with white position/velocity noise, released
+  ``gps_delay_s`` later through a delay line on simulation time.  Returns the newest fix released
+  since the previous ``gps()`` call, else None.  ``GpsFix.time_usec`` is the measurement time.
+* ``estimate(plant) -> (p, v)``: LOCAL_POSITION_NED as a flight stack's EKF gives it: current
+  (the EKF predicts over the GPS delay with the IMU, so the estimate is not delayed), equal to the
+  truth plus an error that low-pass follows the GPS errors with ``estimate_time_constant`` (so
+  fix noise is smoothed and a GPS glitch appears as a smooth ramp), plus a little white noise.
+  ``position_valid`` says whether a fix arrived within ``no_aid_timeout`` (PX4 EKF2_NOAID_TOUT).
+
+Noise densities are continuous-time (per sqrt(Hz)); a sample taken dt after the previous one gets
+white noise sigma = density / sqrt(dt) and its bias evolves as Gazebo's first-order Gauss-Markov
+process: b <- exp(-dt/tau) b + sigma_rw sqrt(tau/2 (1 - exp(-2 dt/tau))) N(0,1).
+
+Faults (plain attributes, effect from the next sample on):
+* ``accel_bias_fault = (bx, by, bz)`` m/s^2, FRD, added to the accelerometer (a bias step).
+* ``mag_disturbance = (bx, by, bz)`` gauss, FRD, added to the magnetometer (e.g. motor currents).
+* ``imu_dropout = True``: ``imu()`` returns None (no HIGHRES_IMU).
+* ``gps_lost = True``: no GPS sampled or released (queued fixes are dropped); the estimate dead-
+  reckons: its velocity error grows by ``dead_reckoning_accel`` (m/s^2, seeded direction) and the
+  position error integrates it; ``position_valid`` turns False after ``no_aid_timeout``.
+  When GPS returns the error converges back with ``estimate_time_constant``.
+* ``gps_glitch = (dn, de, dd)`` m, NED, added to every fix sampled while set (a jump of N m:
+  ``glitch_gps(north=N)``); the estimate follows it smoothly.
+
+Randomness: one ``random.Random`` per sensor, seeded from ``seed``, so the IMU noise does not
+depend on how often the GPS is polled.  No global state, no wall clock.
+"""
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass, replace
+
+# HIGHRES_IMU fields_updated bits
+ACC_BITS = 0b111
+GYRO_BITS = 0b111 << 3
+MAG_BITS = 0b111 << 6
+ABS_PRESSURE_BIT = 1 << 9
+DIFF_PRESSURE_BIT = 1 << 10
+PRESSURE_ALT_BIT = 1 << 11
+TEMPERATURE_BIT = 1 << 12
+BARO_BITS = ABS_PRESSURE_BIT | PRESSURE_ALT_BIT | TEMPERATURE_BIT
+
+# Earth field at PX4's default SITL home (47.397742 N, 8.545594 E, 488 m), WMM for 2025.5,
+# from vtol_offboard.magfield.r1_ned: gauss, NED.
+DEFAULT_R1_NED_GAUSS = (0.2152, 0.0131, 0.4327)
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Noise and timing of the simulated sensors.
+
+    IMU and magnetometer values: PX4/PX4-SITL_gazebo-classic models/iris/iris.sdf.jinja
+    (libgazebo_imu_plugin, libgazebo_magnetometer_plugin).  The Gazebo turn-on biases
+    (gyro 0.0087 rad/s, accel 0.196 m/s^2) are drawn once per flight there; on a real vehicle
+    PX4's sensor calibration removes them before flight, and HIGHRES_IMU carries calibrated data,
+    so they default to 0 here: set them to model an uncalibrated IMU.
+    GPS and estimate values are estimates for a u-blox M8/M9-class receiver and PX4's EKF2
+    (no single model file gives them); they are marked so below.
+    """
+
+    # IMU (gazebo_imu_plugin in iris.sdf.jinja)
+    gyro_noise_density: float = 0.00018665        # rad/s/sqrt(Hz)
+    gyro_random_walk: float = 3.8785e-05          # rad/s^2/sqrt(Hz)
+    gyro_bias_correlation_time: float = 1000.0    # s
+    gyro_turn_on_bias_sigma: float = 0.0          # rad/s (Gazebo: 0.0087)
+    acc_noise_density: float = 0.00186            # m/s^2/sqrt(Hz)
+    acc_random_walk: float = 0.006                # m/s^3/sqrt(Hz)
+    acc_bias_correlation_time: float = 300.0      # s
+    acc_turn_on_bias_sigma: float = 0.0           # m/s^2 (Gazebo: 0.196)
+    imu_rate_hz: float = 250.0                    # nominal: used for the first sample's dt
+    # Magnetometer (gazebo_magnetometer_plugin in iris.sdf.jinja)
+    mag_rate_hz: float = 100.0                    # pubRate
+    mag_noise_density: float = 0.0004             # gauss/sqrt(Hz)
+    mag_random_walk: float = 6.4e-06              # gauss/s/sqrt(Hz)
+    mag_bias_correlation_time: float = 600.0      # s
+    # Barometer (gazebo_barometer_plugin pubRate 50; noise: estimate, MS5611-class ~0.1 m)
+    baro_rate_hz: float = 50.0
+    baro_alt_noise: float = 0.1                   # m
+    home_alt_m: float = 488.0                     # AMSL of the NED origin (PX4 SITL default home)
+    # GPS (estimates: u-blox M8/M9 class, 10 Hz, ~150 ms latency)
+    gps_rate_hz: float = 10.0
+    gps_delay_s: float = 0.15
+    gps_pos_noise_xy: float = 0.2                 # m, white, per fix
+    gps_pos_noise_z: float = 0.35                 # m
+    gps_vel_noise: float = 0.05                   # m/s, per axis
+    gps_eph: float = 0.8                          # m, reported horizontal accuracy
+    gps_epv: float = 1.2                          # m, reported vertical accuracy
+    gps_satellites: int = 12
+    # Estimate (LOCAL_POSITION_NED; estimates of EKF2 behaviour)
+    estimate_time_constant: float = 1.0           # s: how the estimate follows GPS errors
+    estimate_pos_noise: float = 0.005             # m, white, per call
+    estimate_vel_noise: float = 0.01              # m/s, white, per call
+    no_aid_timeout: float = 5.0                   # s (PX4 EKF2_NOAID_TOUT)
+    dead_reckoning_accel: float = 0.1             # m/s^2 velocity-error growth without GPS
+
+    @classmethod
+    def noiseless(cls, **changes) -> "SensorParams":
+        """Every noise, bias walk and estimate error switched off (timing kept)."""
+        zero = dict(gyro_noise_density=0.0, gyro_random_walk=0.0, acc_noise_density=0.0,
+                    acc_random_walk=0.0, mag_noise_density=0.0, mag_random_walk=0.0,
+                    baro_alt_noise=0.0, gps_pos_noise_xy=0.0, gps_pos_noise_z=0.0,
+                    gps_vel_noise=0.0, estimate_pos_noise=0.0, estimate_vel_noise=0.0)
+        zero.update(changes)
+        return cls(**zero)
+
+    def with_(self, **changes) -> "SensorParams":
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One HIGHRES_IMU worth of data (FRD body axes)."""
+
+    time_usec: int
+    acc: tuple          # m/s^2, specific force
+    gyro: tuple         # rad/s
+    mag: tuple          # gauss
+    fields_updated: int
+    abs_pressure: float = 0.0    # hPa
+    diff_pressure: float = 0.0   # hPa (no airspeed sensor)
+    pressure_alt: float = 0.0    # m AMSL
+    temperature: float = 0.0     # degC
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """A GPS fix in local NED about the home point (``geodetic`` converts)."""
+
+    time_usec: int          # measurement time
+    released_usec: int      # when the receiver delivered it (time_usec + delay)
+    p: tuple                # NED m
+    v: tuple                # NED m/s
+    fix_type: int = 3       # GPS_FIX_TYPE_3D_FIX
+    eph: float = 0.8        # m
+    epv: float = 1.2        # m
+    satellites_visible: int = 12
+
+    def geodetic(self, lat0_deg: float, lon0_deg: float, alt0_m: float) -> tuple:
+        """(lat deg, lon deg, alt m) of ``p`` about the home point (pymap3d, WGS-84)."""
+        import pymap3d
+
+        lat, lon, alt = pymap3d.ned2geodetic(self.p[0], self.p[1], self.p[2], lat0_deg, lon0_deg, alt0_m)
+        return float(lat), float(lon), float(alt)
+
+
+def _isa_pressure_hpa(alt_m: float) -> float:
+    """ISA troposphere: p = 1013.25 (1 - 2.25577e-5 h)^5.25588 hPa."""
+    return 1013.25 * (1.0 - 2.25577e-5 * alt_m) ** 5.25588
+
+
+class _GaussMarkov:
+    """Gazebo's bias model (first-order Gauss-Markov), vectors of 3."""
+
+    __slots__ = ("b", "sigma_rw", "tau")
+
+    def __init__(self, sigma_rw: float, tau: float, b0):
+        self.b = list(b0)
+        self.sigma_rw = sigma_rw
+        self.tau = tau
+
+    def step(self, dt: float, rng: random.Random):
+        if self.sigma_rw <= 0.0 or dt <= 0.0:
+            return
+        phi = math.exp(-dt / self.tau)
+        s = self.sigma_rw * math.sqrt(0.5 * self.tau * (1.0 - phi * phi))
+        b = self.b
+        g = rng.gauss
+        b[0] = phi * b[0] + s * g(0.0, 1.0)
+        b[1] = phi * b[1] + s * g(0.0, 1.0)
+        b[2] = phi * b[2] + s * g(0.0, 1.0)
+
+
+class SensorSuite:
+    """IMU, magnetometer, barometer, GPS and position estimate of one vehicle (see module doc)."""
+
+    def __init__(self, params: SensorParams = SensorParams(), r1_ned_gauss=DEFAULT_R1_NED_GAUSS,
+                 seed: int = 0):
+        self.params = params
+        r1 = tuple(float(c) for c in r1_ned_gauss)
+        if len(r1) != 3 or not all(math.isfinite(c) for c in r1):
+            raise ValueError(f"r1_ned_gauss must be a finite 3-vector, got {r1_ned_gauss!r}")
+        self.r1 = r1
+        self.seed = seed
+        # faults
+        self.accel_bias_fault = (0.0, 0.0, 0.0)
+        self.mag_disturbance = (0.0, 0.0, 0.0)
+        self.imu_dropout = False
+        self.gps_lost = False
+        self.gps_glitch = (0.0, 0.0, 0.0)
+        self.reset()
+
+    def reset(self):
+        """Forget all sensor history (called automatically when the plant's time goes back)."""
+        P = self.params
+        s = self.seed
+        self._rng_imu = random.Random(f"imu-{s}")
+        self._rng_mag = random.Random(f"mag-{s}")
+        self._rng_baro = random.Random(f"baro-{s}")
+        self._rng_gps = random.Random(f"gps-{s}")
+        self._rng_est = random.Random(f"est-{s}")
+        rb = random.Random(f"bias-{s}")
+        self._gyro_bias = _GaussMarkov(P.gyro_random_walk, P.gyro_bias_correlation_time,
+                                       [rb.gauss(0.0, P.gyro_turn_on_bias_sigma) for _ in range(3)])
+        self._acc_bias = _GaussMarkov(P.acc_random_walk, P.acc_bias_correlation_time,
+                                      [rb.gauss(0.0, P.acc_turn_on_bias_sigma) for _ in range(3)])
+        self._mag_bias = _GaussMarkov(P.mag_random_walk, P.mag_bias_correlation_time, [0.0, 0.0, 0.0])
+        self._last_imu_t = None
+        self._last_mag_t = None
+        self._next_mag_t = -math.inf
+        self._next_baro_t = -math.inf
+        self._mag = (0.0, 0.0, 0.0)
+        self._baro = (0.0, 0.0, 0.0)   # abs_pressure, pressure_alt, temperature
+        self._t_last = None            # last time the GPS/estimate clock advanced
+        self._next_gps_t = -math.inf
+        self._queue: deque = deque()   # (release_t, GpsFix, err_p, err_v)
+        self._fresh_fix = None         # newest released fix not yet returned by gps()
+        self._last_fix_release_t = 0.0 # warm start: as if GPS had been running before t = 0
+        self._e_p = [0.0, 0.0, 0.0]    # estimate error (position, velocity)
+        self._e_v = [0.0, 0.0, 0.0]
+        self._drift_dir = None
+        self.position_valid = True
+
+    # ---- helpers ---------------------------------------------------------------------------
+    def glitch_gps(self, north: float = 0.0, east: float = 0.0, down: float = 0.0):
+        """GPS jump of (north, east, down) metres from now on (``gps_glitch``); zeros clear it."""
+        self.gps_glitch = (float(north), float(east), float(down))
+
+    def _check_time(self, t: float, last):
+        if last is not None and t < last - 1e-12:
+            self.reset()
+            return True
+        return False
+
+    # ---- IMU -------------------------------------------------------------------------------
+    def imu(self, plant) -> ImuSample | None:
+        """Accelerometer, gyro, magnetometer and barometer now; None during an IMU dropout."""
+        t = plant.t
+        if self._check_time(t, self._last_imu_t):
+            pass
+        P = self.params
+        dt = (t - self._last_imu_t) if self._last_imu_t is not None else 1.0 / P.imu_rate_hz
+        if dt <= 0.0:
+            dt = 1.0 / P.imu_rate_hz
+        self._last_imu_t = t
+        rng = self._rng_imu
+        self._gyro_bias.step(dt, rng)
+        self._acc_bias.step(dt, rng)
+        if self.imu_dropout:
+            return None
+        g = rng.gauss
+        sa = P.acc_noise_density / math.sqrt(dt)
+        sg = P.gyro_noise_density / math.sqrt(dt)
+        fx, fy, fz = plant.specific_force
+        ba, bf = self._acc_bias.b, self.accel_bias_fault
+        acc = (fx + ba[0] + bf[0] + sa * g(0.0, 1.0),
+               fy + ba[1] + bf[1] + sa * g(0.0, 1.0),
+               fz + ba[2] + bf[2] + sa * g(0.0, 1.0))
+        wx, wy, wz = plant.omega
+        bg = self._gyro_bias.b
+        gyro = (wx + bg[0] + sg * g(0.0, 1.0),
+                wy + bg[1] + sg * g(0.0, 1.0),
+                wz + bg[2] + sg * g(0.0, 1.0))
+        fields = ACC_BITS | GYRO_BITS
+        if t >= self._next_mag_t - 1e-9:
+            self._mag = self._sample_mag(plant, t)
+            self._next_mag_t = self._next_grid(t, P.mag_rate_hz)
+            fields |= MAG_BITS
+        if t >= self._next_baro_t - 1e-9:
+            self._baro = self._sample_baro(plant)
+            self._next_baro_t = self._next_grid(t, P.baro_rate_hz)
+            fields |= BARO_BITS
+        return ImuSample(time_usec=int(round(t * 1e6)), acc=acc, gyro=gyro, mag=self._mag,
+                         fields_updated=fields, abs_pressure=self._baro[0], diff_pressure=0.0,
+                         pressure_alt=self._baro[1], temperature=self._baro[2])
+
+    @staticmethod
+    def _next_grid(t: float, rate: float) -> float:
+        """The first multiple of 1/rate strictly after t (samples stay on a fixed time grid)."""
+        period = 1.0 / rate
+        return (math.floor(t / period + 1e-9) + 1) * period
+
+    def _sample_mag(self, plant, t: float) -> tuple:
+        P = self.params
+        dt = (t - self._last_mag_t) if self._last_mag_t is not None else 1.0 / P.mag_rate_hz
+        if dt <= 0.0:
+            dt = 1.0 / P.mag_rate_hz
+        self._last_mag_t = t
+        rng = self._rng_mag
+        self._mag_bias.step(dt, rng)
+        w, x, y, z = plant.quat
+        rn, re, rd = self.r1
+        # b1 = R_mav^T r1 (the paper's R r1)
+        bx = (1 - 2 * (y * y + z * z)) * rn + 2 * (x * y + w * z) * re + 2 * (x * z - w * y) * rd
+        by = 2 * (x * y - w * z) * rn + (1 - 2 * (x * x + z * z)) * re + 2 * (y * z + w * x) * rd
+        bz = 2 * (x * z + w * y) * rn + 2 * (y * z - w * x) * re + (1 - 2 * (x * x + y * y)) * rd
+        sm = P.mag_noise_density / math.sqrt(dt)
+        bb, dist = self._mag_bias.b, self.mag_disturbance
+        g = rng.gauss
+        return (bx + bb[0] + dist[0] + sm * g(0.0, 1.0),
+                by + bb[1] + dist[1] + sm * g(0.0, 1.0),
+                bz + bb[2] + dist[2] + sm * g(0.0, 1.0))
+
+    def _sample_baro(self, plant) -> tuple:
+        P = self.params
+        alt = P.home_alt_m - plant.p[2] + P.baro_alt_noise * self._rng_baro.gauss(0.0, 1.0)
+        temp_c = 15.0 - 0.0065 * alt              # ISA lapse rate
+        return (_isa_pressure_hpa(alt), alt, temp_c)
+
+    # ---- GPS and estimate ------------------------------------------------------------------
+    def _advance(self, plant):
+        """Sample, delay and release GPS fixes up to the plant's time; update the estimate error."""
+        t = plant.t
+        self._check_time(t, self._t_last)
+        P = self.params
+        dt = 0.0 if self._t_last is None else t - self._t_last
+        self._t_last = t
+        if self.gps_lost:
+            self._queue.clear()
+            self._fresh_fix = None
+            if self._drift_dir is None:
+                r = self._rng_est
+                d = [r.gauss(0.0, 1.0) for _ in range(3)]
+                n = math.sqrt(sum(c * c for c in d)) or 1.0
+                self._drift_dir = [c / n for c in d]
+            if dt > 0.0:
+                a = P.dead_reckoning_accel
+                for i in range(3):
+                    self._e_p[i] += self._e_v[i] * dt + 0.5 * a * self._drift_dir[i] * dt * dt
+                    self._e_v[i] += a * self._drift_dir[i] * dt
+            self._next_gps_t = self._next_grid(t, P.gps_rate_hz)
+        else:
+            self._drift_dir = None
+            if t >= self._next_gps_t - 1e-9:
+                self._sample_gps(plant, t)
+                self._next_gps_t = self._next_grid(t, P.gps_rate_hz)
+            q = self._queue
+            k = 1.0 - math.exp(-1.0 / (P.gps_rate_hz * P.estimate_time_constant))
+            while q and q[0][0] <= t + 1e-9:
+                _, fix, err_p, err_v = q.popleft()
+                self._fresh_fix = fix
+                self._last_fix_release_t = t
+                for i in range(3):
+                    self._e_p[i] += k * (err_p[i] - self._e_p[i])
+                    self._e_v[i] += k * (err_v[i] - self._e_v[i])
+        self.position_valid = (t - self._last_fix_release_t) <= P.no_aid_timeout
+
+    def _sample_gps(self, plant, t: float):
+        P = self.params
+        g = self._rng_gps.gauss
+        gl = self.gps_glitch
+        err_p = (P.gps_pos_noise_xy * g(0.0, 1.0) + gl[0],
+                 P.gps_pos_noise_xy * g(0.0, 1.0) + gl[1],
+                 P.gps_pos_noise_z * g(0.0, 1.0) + gl[2])
+        err_v = (P.gps_vel_noise * g(0.0, 1.0), P.gps_vel_noise * g(0.0, 1.0),
+                 P.gps_vel_noise * g(0.0, 1.0))
+        p, v = plant.p, plant.v
+        fix = GpsFix(time_usec=int(round(t * 1e6)),
+                     released_usec=int(round((t + P.gps_delay_s) * 1e6)),
+                     p=(p[0] + err_p[0], p[1] + err_p[1], p[2] + err_p[2]),
+                     v=(v[0] + err_v[0], v[1] + err_v[1], v[2] + err_v[2]),
+                     eph=P.gps_eph, epv=P.gps_epv, satellites_visible=P.gps_satellites)
+        self._queue.append((t + P.gps_delay_s, fix, err_p, err_v))
+
+    def gps(self, plant) -> GpsFix | None:
+        """The newest fix released since the last call (None if none; always None while lost)."""
+        self._advance(plant)
+        fix, self._fresh_fix = self._fresh_fix, None
+        return fix
+
+    def estimate(self, plant) -> tuple:
+        """(p, v) NED as LOCAL_POSITION_NED; check ``position_valid`` for validity."""
+        self._advance(plant)
+        P = self.params
+        g = self._rng_est.gauss
+        sp, sv = P.estimate_pos_noise, P.estimate_vel_noise
+        p, v = plant.p, plant.v
+        ep, ev = self._e_p, self._e_v
+        return ((p[0] + ep[0] + sp * g(0.0, 1.0), p[1] + ep[1] + sp * g(0.0, 1.0),
+                 p[2] + ep[2] + sp * g(0.0, 1.0)),
+                (v[0] + ev[0] + sv * g(0.0, 1.0), v[1] + ev[1] + sv * g(0.0, 1.0),
+                 v[2] + ev[2] + sv * g(0.0, 1.0)))
