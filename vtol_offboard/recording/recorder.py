@@ -54,7 +54,8 @@ import time
 import weakref
 
 from . import foxglove as fx
-from .schemas import controller_state_schema, encode_json, mavlink_schema
+from ._fastmcap import fast_add_message
+from .schemas import controller_state_schema, encode_json, encode_mavlink, mavlink_schema
 from .tlog import TlogWriter
 
 _IN, _OUT, _STATE, _EVENT, _META, _SYNC = range(6)
@@ -146,6 +147,7 @@ class FlightRecorder:
         meta["nonfinite_floats"] = "null"
         self._w.add_metadata("vtol-offboard", meta)
         self._file.flush()
+        self._add_message = fast_add_message(self._w)
 
         self._schemas: dict[str, int] = {}
         self._channels: dict = {}
@@ -327,8 +329,7 @@ class FlightRecorder:
 
     def _add(self, cid: int, data: bytes, t_ns: int) -> None:
         seq = self._seq[cid] = self._seq[cid] + 1
-        self._w.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns,
-                            sequence=seq & 0xFFFFFFFF)
+        self._add_message(cid, t_ns, data, t_ns, seq & 0xFFFFFFFF)
         self.written += 1
 
     def _json_channel(self, topic: str, schema_name: str, schema_fn) -> int:
@@ -364,7 +365,7 @@ class FlightRecorder:
                                 metadata={"msgid": str(cls.id), "direction": direction,
                                           "dialect": cls.__module__.rsplit(".", 1)[-1],
                                           "nonfinite_floats": "null"})
-        self._add(cid, encode_json(msg.to_dict()), t_ns)
+        self._add(cid, encode_mavlink(msg), t_ns)
         self._stream_counts[topic] += 1
         if name == "STATUSTEXT":
             src = "autopilot" if direction == "in" else "vtol-offboard"
