@@ -1,0 +1,361 @@
+"""Closed loop without a network: any controller of the contract shape flying the plant.
+
+``simulate(controller, scenario, seed) -> Trajectory``.  Used by the tests, by
+``vtol_offboard.certify`` and by the bench campaigns, so they all fly the same vehicle
+(``sitl_stub.plant.Plant``) with the same sensors (``sitl_stub.sensors.SensorSuite``).
+
+Timing (all simulated, no wall clock):
+* the plant steps at ``scenario.plant_rate`` (1 kHz default);
+* every ``plant_rate / imu_rate`` plant steps (250 Hz default) the IMU is sampled and the
+  controller is called with dt = the actual sample interval, the (p, v) of the sensors'
+  position estimate (LOCAL_POSITION_NED-like: smoothed, delayed GPS) or the truth
+  (``position_source="truth"``), b1 = magnetometer, b2 = accelerometer;
+* the command is applied at once and held until the next sample (zero-order hold), as the
+  flight stack holds the last SET_ATTITUDE_TARGET: u_t -> normalised thrust by
+  ``vtol_offboard.thrust.ThrustModel(hover_thrust=vehicle.hover_thrust)`` and the body rates
+  to ``plant.set_command``.
+
+Command limits (``Scenario.rate_limit``): PX4 and ArduPilot pass offboard/guided body-rate
+setpoints to the rate controller without clipping them (PX4's MC_*RATE_MAX applies to its own
+attitude controller, ArduPilot's ATC_RATE_*_MAX defaults to 0 = off), so the default is no
+limit; the plant's rate loop still saturates in torque and its mixer in rotor thrust.  Set
+``rate_limit`` [rad/s, per axis] to model a stack configured with one (e.g. 220 deg/s).
+The thrust is clipped to 0..1 by the thrust map (reported as saturation).
+
+A controller raising ``ValueError`` (e.g. ``InvalidMeasurement``) on a sample keeps the
+previous command (counted in ``Trajectory.rejected``).  Baselines get the extra keywords
+``gyro`` and ``quat_true`` when their ``update`` accepts them.
+
+Scenarios start in the air, high above the ground (z = -100 m NED by default), so that no
+ground contact can end a flight early; ``ground_hit`` reports it if it happens anyway.
+"""
+from __future__ import annotations
+
+import inspect
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from vtol_offboard.thrust import ThrustModel
+
+from .plant import IRIS, Plant, PlantState, VehicleParams
+
+DEFAULT_ALTITUDE = -100.0  # m NED: start and hold point, far from the ground at z = 0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop flight: vehicle start, reference, environment and sensors.
+
+    p0, v0: initial position/velocity, NED m, m/s; quat0: initial attitude [w, x, y, z]
+    body->NED (any, upside down included); omega0: initial body rate FRD rad/s.
+    p_ref: the constant reference (NED m); ref_steps: optional ((t, p_ref), ...) switching the
+    reference at time t [s].  duration [s].  imu_rate, plant_rate [Hz].
+    noise_scale: multiplies every sensor noise density (0 = noise off, 1 = nominal).
+    wind: a ``sitl_stub.wind.WindModel`` (or anything with ``velocity(t)``), or None.
+    gps_rate [Hz], gps_delay [s]: override the sensors' defaults when not None.
+    mag_disturbance: constant magnetometer offset, body FRD, gauss (e.g. a nearby current).
+    r1: Earth field NED [gauss] used both by the simulated magnetometer and (by default) the
+    controller; r1_controller: the field the controller believes in, if different.
+    position_source: "estimate" (sensors' LOCAL_POSITION_NED) or "truth".
+    rate_limit: per-axis body-rate command limit [rad/s] or None (see the module docstring).
+    v_hat_init: "measured": a controller with ``reset(v_hat0)`` (the observer-free law) starts
+    its adaptive state v_hat at the first measured velocity, as a daemon engaging in flight
+    would (v_tilde(0) = 0); "zero": the controller's own default (v_hat = 0), which with a
+    moving start makes beta (35) command hundreds of rad/s on the first samples.
+    """
+
+    name: str = "hover"
+    p0: tuple = (0.0, 0.0, DEFAULT_ALTITUDE)
+    v0: tuple = (0.0, 0.0, 0.0)
+    quat0: tuple = (1.0, 0.0, 0.0, 0.0)
+    omega0: tuple = (0.0, 0.0, 0.0)
+    p_ref: tuple = (0.0, 0.0, DEFAULT_ALTITUDE)
+    ref_steps: tuple = ()
+    duration: float = 15.0
+    imu_rate: float = 250.0
+    plant_rate: float = 1000.0
+    noise_scale: float = 1.0
+    wind: object = None
+    gps_rate: float | None = None
+    gps_delay: float | None = None
+    mag_disturbance: tuple = (0.0, 0.0, 0.0)
+    r1: tuple = (0.2, 0.0, 0.45)
+    r1_controller: tuple | None = None
+    position_source: str = "estimate"
+    rate_limit: float | None = None
+    v_hat_init: str = "measured"
+    vehicle: VehicleParams = IRIS
+
+    def reference_at(self, t: float) -> tuple:
+        ref = self.p_ref
+        for t_s, p_s in self.ref_steps:
+            if t >= t_s:
+                ref = p_s
+        return tuple(float(c) for c in ref)
+
+
+@dataclass
+class Trajectory:
+    """A flown scenario, sampled at the controller rate (arrays of shape (n,) or (n, k)).
+
+    t [s]; p, v, p_ref NED [m, m/s]; quat [w, x, y, z] body->NED (truth); u_t [m/s^2] and
+    omega [rad/s FRD] as commanded; thrust (normalised, as sent); att_err [deg]: the
+    controller's attitude estimate vs the truth (NaN when it has none: the observer-free law);
+    rejected: samples the controller refused; ground_hit: touched the ground.
+    """
+
+    scenario: Scenario
+    seed: int
+    t: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    quat: np.ndarray
+    p_ref: np.ndarray
+    u_t: np.ndarray
+    omega: np.ndarray
+    thrust: np.ndarray
+    att_err: np.ndarray
+    rejected: int = 0
+    ground_hit: bool = False
+    diverged: bool = False
+
+    # ---- metrics ------------------------------------------------------------------------
+    @property
+    def error(self) -> np.ndarray:
+        """|p - p_ref| [m] per sample."""
+        return np.linalg.norm(self.p - self.p_ref, axis=1)
+
+    def final_error(self) -> float:
+        return float(self.error[-1])
+
+    def converged(self, tol: float = 0.1, window: float = 1.0) -> bool:
+        """Within ``tol`` [m] of the reference over the last ``window`` seconds, finite."""
+        if self.diverged or self.ground_hit:
+            return False
+        e = self.error
+        last = self.t >= self.t[-1] - window
+        return bool(np.all(np.isfinite(e)) and np.max(e[last]) < tol)
+
+    def _since_last_step(self) -> float:
+        steps = [t for t, _ in self.scenario.ref_steps if t <= self.t[-1]]
+        return max(steps) if steps else float(self.t[0])
+
+    def settling_time(self, tol: float = 0.1) -> float:
+        """Time [s] after the last reference change until the error stays below ``tol``;
+        inf if it never does."""
+        t0 = self._since_last_step()
+        e = self.error
+        sel = self.t >= t0
+        t, e = self.t[sel], e[sel]
+        outside = np.nonzero(~(e < tol))[0]
+        if len(outside) == 0:
+            return 0.0
+        k = outside[-1]
+        if k == len(e) - 1:
+            return math.inf
+        return float(t[k + 1] - t0)
+
+    def rms_error(self, t_from: float = 0.0) -> float:
+        sel = self.t >= t_from
+        return float(np.sqrt(np.mean(self.error[sel] ** 2)))
+
+    def max_error(self, t_from: float = 0.0) -> float:
+        return float(np.max(self.error[self.t >= t_from]))
+
+    def overshoot(self) -> float:
+        """How far [m] the vehicle went past the reference along its initial approach direction
+        (after the last reference change); 0 when it never crossed."""
+        t0 = self._since_last_step()
+        sel = self.t >= t0
+        e = (self.p - self.p_ref)[sel]
+        n0 = np.linalg.norm(e[0])
+        if n0 < 1e-9:
+            return float(np.max(np.linalg.norm(e, axis=1)))
+        d = -e[0] / n0
+        return float(max(0.0, np.max(e @ d)))
+
+    def tilt_deg(self) -> np.ndarray:
+        """Tilt [deg] per sample: angle of body z from NED down (180 = upside down)."""
+        x, y = self.quat[:, 1], self.quat[:, 2]
+        return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+
+    def peak_tilt(self, t_from: float = 0.0) -> float:
+        return float(np.max(self.tilt_deg()[self.t >= t_from]))
+
+    def effort(self) -> tuple[float, float]:
+        """(integral of u_t^2 [m^2/s^3], integral of |omega|^2 [rad^2/s]) over the flight."""
+        dt = np.diff(self.t, append=self.t[-1] + (self.t[-1] - self.t[-2] if len(self.t) > 1 else 0.0))
+        return float(np.sum(self.u_t ** 2 * dt)), float(np.sum(np.sum(self.omega ** 2, axis=1) * dt))
+
+    def max_att_err(self) -> float:
+        """Largest attitude-estimate error [deg]; NaN when the controller has no estimate."""
+        a = self.att_err
+        return float(np.nanmax(a)) if np.any(np.isfinite(a)) else math.nan
+
+    def u_t_range(self) -> tuple[float, float]:
+        return float(np.min(self.u_t)), float(np.max(self.u_t))
+
+    def summary(self, tol: float = 0.1) -> dict:
+        ie_u, ie_w = self.effort()
+        return {
+            "converged": self.converged(tol), "final_error": self.final_error(),
+            "settling_time": self.settling_time(tol), "rms_error": self.rms_error(),
+            "max_error": self.max_error(), "overshoot": self.overshoot(),
+            "peak_tilt": self.peak_tilt(), "effort_u2": ie_u, "effort_w2": ie_w,
+            "max_att_err": self.max_att_err(), "rejected": self.rejected,
+        }
+
+
+# ------------------------------------------------------------------------------ sensors
+NOISE_FIELDS = ("gyro_noise_density", "gyro_random_walk", "acc_noise_density", "acc_random_walk",
+                "mag_noise_density", "mag_random_walk", "baro_alt_noise", "gps_pos_noise_xy",
+                "gps_pos_noise_z", "gps_vel_noise", "estimate_pos_noise", "estimate_vel_noise")
+
+
+def make_sensors(scenario: Scenario, seed: int):
+    """The SensorSuite configured for the scenario: every noise density and bias walk times
+    ``noise_scale``, GPS rate/delay, magnetometer disturbance, the field r1 and the IMU rate."""
+    from .sensors import SensorParams, SensorSuite
+
+    base = SensorParams()
+    kw = {name: getattr(base, name) * scenario.noise_scale for name in NOISE_FIELDS}
+    kw["imu_rate_hz"] = float(scenario.imu_rate)
+    if scenario.gps_rate is not None:
+        kw["gps_rate_hz"] = float(scenario.gps_rate)
+    if scenario.gps_delay is not None:
+        kw["gps_delay_s"] = float(scenario.gps_delay)
+    suite = SensorSuite(params=base.with_(**kw), r1_ned_gauss=tuple(scenario.r1), seed=seed)
+    suite.mag_disturbance = tuple(float(c) for c in scenario.mag_disturbance)
+    return suite
+
+
+def _accepts_extras(controller) -> bool:
+    try:
+        sig = inspect.signature(controller.update)
+    except (TypeError, ValueError):
+        return False
+    return "quat_true" in sig.parameters or any(
+        p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
+
+
+def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: float = 1e3,
+             sensors=None) -> Trajectory:
+    """Fly ``controller`` through ``scenario``; deterministic for a given seed.
+
+    ``sensors``: an object with ``imu(plant)`` and ``estimate(plant)`` replacing the scenario's
+    SensorSuite (tests of the harness itself).
+    The flight stops early (``diverged``) when the error exceeds ``diverge_limit`` [m] or a
+    state becomes non-finite; the arrays then end there.
+    """
+    sc = scenario
+    veh = sc.vehicle
+    dt_plant = 1.0 / sc.plant_rate
+    n_per = max(1, int(round(sc.plant_rate / sc.imu_rate)))
+    state = PlantState(p=tuple(sc.p0), v=tuple(sc.v0), quat=tuple(sc.quat0), omega=tuple(sc.omega0))
+    plant = Plant(params=veh, state=state, wind=sc.wind, seed=seed, dt=dt_plant)
+    if sensors is None:
+        sensors = make_sensors(sc, seed)
+    thrust_map = ThrustModel(hover_thrust=veh.hover_thrust)
+    extras = _accepts_extras(controller)
+    lim = sc.rate_limit
+    truth = sc.position_source == "truth"
+    if sc.position_source not in ("truth", "estimate"):
+        raise ValueError(f"position_source must be 'truth' or 'estimate', got {sc.position_source!r}")
+
+    n = int(round(sc.duration * sc.imu_rate))
+    T = np.empty(n)
+    P = np.empty((n, 3))
+    V = np.empty((n, 3))
+    Qs = np.empty((n, 4))
+    R = np.empty((n, 3))
+    U = np.empty(n)
+    W = np.empty((n, 3))
+    TH = np.empty(n)
+    AE = np.full(n, np.nan)
+    rejected = 0
+    diverged = False
+    u_t, omega = thrust_map.acceleration(veh.hover_thrust), (0.0, 0.0, 0.0)  # trimmed hover
+    t_prev = None
+    k = 0
+    for k in range(n):
+        t = plant.t
+        imu = sensors.imu(plant)
+        if truth:
+            p, v = plant.p, plant.v
+        else:
+            p, v = sensors.estimate(plant)
+        p_ref = sc.reference_at(t)
+        dt = (t - t_prev) if t_prev is not None else n_per * dt_plant
+        t_prev = t
+        q_true = plant.quat
+        mag = imu.mag
+        if k == 0 and sc.v_hat_init == "measured" and hasattr(controller, "reset"):
+            controller.reset(v_hat0=tuple(v))
+        try:
+            if extras:
+                cmd = controller.update(dt, p, v, mag, imu.acc, p_ref, gyro=imu.gyro, quat_true=q_true)
+            else:
+                cmd = controller.update(dt, p, v, mag, imu.acc, p_ref)
+            u_t = float(cmd.thrust)
+            omega = tuple(float(c) for c in cmd.body_rate)
+            q_est = getattr(cmd, "q_used", None)
+            if q_est is not None:
+                d = abs(sum(a * b for a, b in zip(q_est, q_true)))
+                AE[k] = math.degrees(2.0 * math.acos(min(1.0, d)))
+        except ValueError:
+            rejected += 1
+        if lim is not None:
+            omega = tuple(max(-lim, min(lim, c)) for c in omega)
+        thrust, _sat = thrust_map.normalised(u_t)
+        plant.set_command(omega, thrust)
+        T[k] = t
+        P[k] = plant.p
+        V[k] = plant.v
+        Qs[k] = q_true
+        R[k] = p_ref
+        U[k] = u_t
+        W[k] = omega
+        TH[k] = thrust
+        plant.step_n(n_per)
+        pp = plant.p
+        if not all(math.isfinite(c) for c in pp) or math.dist(pp, p_ref) > diverge_limit:
+            diverged = True
+            break
+    m = k + 1
+    return Trajectory(sc, seed, T[:m], P[:m], V[:m], Qs[:m], R[:m], U[:m], W[:m], TH[:m], AE[:m],
+                      rejected=rejected, ground_hit=plant.on_ground, diverged=diverged)
+
+
+# --------------------------------------------------------------------- random initial states
+def random_quat(rng: np.random.Generator) -> tuple:
+    """Uniformly distributed attitude on SO(3) (normalised Gaussian 4-vector), w >= 0."""
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    if q[0] < 0:
+        q = -q
+    return tuple(float(c) for c in q)
+
+
+def random_ball(rng: np.random.Generator, radius: float) -> tuple:
+    """Uniform in the ball of the given radius."""
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    r = radius * rng.random() ** (1.0 / 3.0)
+    return tuple(float(c) for c in d * r)
+
+
+def random_scenario(seed: int, *, max_pos_error: float = 10.0, max_speed: float = 3.0,
+                    max_rate: float = 0.0, base: Scenario | None = None, name: str = "random") -> Scenario:
+    """A seeded random initial condition: uniform attitude (upside down included), position
+    error uniform in a ball of ``max_pos_error`` [m], velocity in a ball of ``max_speed``
+    [m/s], body rate in a ball of ``max_rate`` [rad/s]; the reference is ``base.p_ref``."""
+    base = base or Scenario()
+    rng = np.random.default_rng([seed, 0x5EED])
+    q = random_quat(rng)
+    e = random_ball(rng, max_pos_error)
+    v = random_ball(rng, max_speed)
+    w = random_ball(rng, max_rate) if max_rate > 0 else (0.0, 0.0, 0.0)
+    p0 = tuple(base.p_ref[i] + e[i] for i in range(3))
+    return replace(base, name=f"{name}-{seed}", p0=p0, v0=v, quat0=q, omega0=w)
