@@ -37,6 +37,7 @@ class LinkConfig:
     lockstep: bool = False        # the autopilot's clock is simulated: watchdogs use vehicle time
     target_system: int = 0        # 0: the first autopilot heard
     target_component: int = 0     # 0: the component of that heartbeat
+    gcs_system_ids: tuple = (255,)  # systems whose SET_POSITION_TARGET_LOCAL_NED we accept
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,11 @@ class ThrustConfig:
 
 
 @dataclass(frozen=True)
+class LimitsConfig:
+    max_body_rate: float = 6.0    # rad/s, each axis of the commanded body rate is clipped
+
+
+@dataclass(frozen=True)
 class Config:
     gains: Gains = field(default_factory=Gains)
     thrust: ThrustConfig = field(default_factory=ThrustConfig)
@@ -122,6 +128,7 @@ class Config:
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     sequence: SequenceConfig = field(default_factory=SequenceConfig)
     signing: SigningConfig = field(default_factory=SigningConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
     def with_(self, **sections) -> "Config":
         """A copy with whole sections replaced or keys updated: ``with_(link={'lockstep': True})``."""
@@ -136,7 +143,7 @@ _SECTIONS = {
     "gains": Gains, "thrust": ThrustConfig, "link": LinkConfig, "streams": StreamConfig,
     "position": PositionConfig, "geofence": GeofenceConfig, "magfield": MagConfig,
     "reference": ReferenceConfig, "failsafe": FailsafeConfig, "sequence": SequenceConfig,
-    "signing": SigningConfig,
+    "signing": SigningConfig, "limits": LimitsConfig,
 }
 
 
@@ -218,6 +225,10 @@ def _check_value(section, k, key, v):
             return _num(key, v, lo=0, hi=255, integer=True)
         if k == "lockstep":
             return _bool(key, v)
+        if k == "gcs_system_ids":
+            if not isinstance(v, list):
+                raise ConfigError(key, "must be a list of system ids (1..255)", v)
+            return tuple(_num(key, x, lo=1, hi=255, integer=True) for x in v)
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "streams":
         if k == "rate_tolerance":
@@ -258,6 +269,8 @@ def _check_value(section, k, key, v):
         if k == "command_retries":
             return _num(key, v, lo=0, hi=100, integer=True)
         return float(_num(key, v, lo=0.0, lo_open=True))
+    if s == "limits":
+        return float(_num(key, v, lo=0.0, lo_open=True, hi=20.0))
     if s == "signing":
         if k == "allow_unsigned":
             return _bool(key, v)

@@ -113,6 +113,7 @@ class Sequencer:
                                       a_max=r.max_accel)
         self.tracker: MissionTracker | None = None
         self.settle_times: list = []
+        self.hold_error = None
 
     # ---------------------------------------------------------------- inputs
     def on_heartbeat(self, t, base_mode, custom_mode):
@@ -405,6 +406,8 @@ class Sequencer:
             if self.tracker.index != i or done:
                 self._note(6, f"waypoint {i + 1}/{len(self.waypoints)} done")
             if done:
+                if self.waypoints:
+                    self.hold_error = math.dist(self.p, self.waypoints[-1].p)
                 if self.land:
                     self._start_land(t)
                 else:

@@ -1,0 +1,196 @@
+"""The daemon against a small scripted lockstep autopilot (PX4-like) built on sitl_stub's plant.
+
+The fake is deliberately minimal: HEARTBEAT, COMMAND_LONG (arm, DO_SET_MODE, message interval)
+with COMMAND_ACK, HIGHRES_IMU at 250 Hz and LOCAL_POSITION_NED at 50 Hz from the plant and the
+sensor suite, SET_ATTITUDE_TARGET applied in OFFBOARD when armed.  Lockstep: after each IMU
+sample it waits (up to a short wall timeout) for the answer before stepping the plant.
+"""
+from __future__ import annotations
+
+import math
+import os
+import socket
+import threading
+import time
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from vtol_offboard.autopilot.px4 import custom_mode  # noqa: E402
+from vtol_offboard.config import Config  # noqa: E402
+from vtol_offboard.reference import Waypoint  # noqa: E402
+from vtol_offboard.service import Console, Daemon  # noqa: E402
+
+plant_mod = pytest.importorskip("sitl_stub.plant")
+sensors_mod = pytest.importorskip("sitl_stub.sensors")
+
+
+def free_udp_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class FakePX4(threading.Thread):
+    def __init__(self, port, *, imu_dropout_at=None, stop_at=None, leave_offboard_at=None,
+                 stranger=False):
+        super().__init__(daemon=True)
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                               source_component=1)
+        self.plant = plant_mod.Plant(plant_mod.IRIS if hasattr(plant_mod, "IRIS") else None)
+        self.sens = sensors_mod.SensorSuite(seed=1)
+        self.armed = False
+        self.mode = custom_mode(3)  # POSCTL
+        self.running = True
+        self.truth = []             # (t, p)
+        self.imu_dropout_at = imu_dropout_at
+        self.leave_offboard_at = leave_offboard_at
+        self.stop_at = stop_at
+        self.sat_count = 0
+        self.strangers_seen = 0
+        self.mode_changes = []
+        self.last_sat_wall = None
+        self.first_sat_after = {}
+
+    def offboard(self):
+        return (self.mode >> 16) & 0xFF == 6
+
+    def send_heartbeat(self):
+        base = 1 | (128 if self.armed else 0)
+        self.conn.mav.heartbeat_send(2, 12, base, self.mode, 4)
+
+    def handle(self, m):
+        t = m.get_type()
+        if t == "SET_ATTITUDE_TARGET":
+            self.sat_count += 1
+            self.last_sat_wall = time.monotonic()
+            self.last_sat_t = self.plant.t
+            if self.armed and self.offboard():
+                self.plant.set_command((m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), m.thrust)
+            return True
+        if t == "COMMAND_LONG":
+            res = 0
+            if m.command == 400:
+                self.armed = m.param1 == 1
+                if not self.armed:
+                    self.plant.set_command((0, 0, 0), 0.0)
+            elif m.command == 176:
+                self.mode = custom_mode(int(m.param2), int(m.param3))
+                self.mode_changes.append((self.plant.t, int(m.param2), int(m.param3)))
+            self.conn.mav.command_ack_send(m.command, res)
+        return False
+
+    def run(self):
+        p = self.plant
+        k = 0
+        while self.running:
+            if self.stop_at is not None and p.t >= self.stop_at:
+                break
+            if self.leave_offboard_at is not None and p.t >= self.leave_offboard_at and self.offboard():
+                self.mode = custom_mode(3)
+                self.leave_at_t = p.t
+            p.step_n(4)
+            k += 1
+            imu = self.sens.imu(p)
+            pe, ve = self.sens.estimate(p)
+            self.truth.append((p.t, p.p, self.armed))
+            if k % 250 == 1:
+                self.send_heartbeat()
+            if k % 5 == 0:
+                self.conn.mav.local_position_ned_send(int(p.t * 1000), *pe, *ve)
+            dropped = self.imu_dropout_at is not None and p.t >= self.imu_dropout_at
+            got = False
+            if imu is not None and not dropped:
+                self.conn.mav.highres_imu_send(imu.time_usec, *imu.acc, *imu.gyro, *imu.mag,
+                                               0, 0, 0, 0, imu.fields_updated)
+            deadline = time.monotonic() + 0.02
+            while time.monotonic() < deadline:
+                m = self.conn.recv_match(blocking=True, timeout=0.005)
+                if m is None:
+                    if not self.armed or dropped:
+                        break
+                    continue
+                if self.handle(m):
+                    got = True
+                    break
+            # drain what else arrived
+            while True:
+                m = self.conn.recv_match(blocking=False)
+                if m is None:
+                    break
+                self.handle(m)
+            del got
+
+
+def lockstep_cfg():
+    return Config().with_(link={"lockstep": True, "connect_timeout_s": 10.0},
+                          magfield={"vector": sensors_mod.DEFAULT_R1_NED_GAUSS})
+
+
+def fly(fake_kwargs=None, waypoints=None, land=True, cfg=None, timeout=120):
+    port = free_udp_port()
+    cfg = cfg or lockstep_cfg()
+    lines = []
+
+    class ListStream:
+        def write(self, s):
+            lines.append(s)
+
+        def flush(self):
+            pass
+
+    d = Daemon(cfg, f"udpin:127.0.0.1:{port}", waypoints or [Waypoint(0, 0, -5, 1.0)], land=land,
+               log_dir=None, console=Console(stream=ListStream()))
+    fake = FakePX4(port, **(fake_kwargs or {}))
+    import asyncio
+
+    async def main():
+        fake.start()
+        return await asyncio.wait_for(d.run(), timeout)
+
+    try:
+        code = asyncio.run(main())
+    finally:
+        fake.running = False
+        fake.join(5)
+    return code, d, fake, "".join(lines)
+
+
+@pytest.mark.timeout(180)
+def test_takeoff_hover_land_disarm_against_fake_px4():
+    code, d, fake, out = fly(waypoints=[Waypoint(2, 1, -4, 2.0)])
+    assert code == 0, out
+    assert not fake.armed
+    # ground truth: the hold was within 0.2 m
+    assert d.summary["final_error_m"] < 0.2, out
+    truth = fake.truth
+    peak = min(p[2] for _, p, _ in truth)
+    assert -5.3 < peak < -4.6, peak  # the take-off altitude (5 m), then the waypoint
+    assert truth[-1][1][2] > -0.1  # on the ground at the end
+    assert "phase takeoff" in out and "phase land" in out and "landed and disarmed" in out
+
+
+@pytest.mark.timeout(120)
+def test_imu_dropout_failsafe_reaction_time():
+    code, d, fake, out = fly(fake_kwargs={"imu_dropout_at": 6.0}, waypoints=[Waypoint(0, 0, -3, 30.0)])
+    assert code == 2, out
+    reason, delay = d.failsafe_reaction
+    assert reason == "imu_stale"
+    assert 0.05 < delay <= 0.07, delay   # 50 ms timeout, detected on the next position sample
+    # the autopilot was asked for AUTO.LOITER
+    assert fake.mode_changes[-1][1:] == (4, 3)
+    assert "FAILSAFE imu_stale" in out
+
+
+@pytest.mark.timeout(120)
+def test_pilot_takeover_stops_commanding_at_once():
+    code, d, fake, out = fly(fake_kwargs={"leave_offboard_at": 6.0}, waypoints=[Waypoint(0, 0, -3, 30.0)])
+    assert code == 2, out
+    assert d.failsafe_reaction[0] == "takeover"
+    # no OFFBOARD re-entry, no hold command: the pilot has it
+    assert all(main != 6 or t < 6.0 for t, main, sub in fake.mode_changes)
+    assert "FAILSAFE takeover" in out

@@ -1,0 +1,87 @@
+"""`vtol-offboard run`: fly the vehicle to a target (or a mission) and back, over MAVLink."""
+from __future__ import annotations
+
+HELP = "fly to a target with the observer-free law (the companion daemon)"
+DESCRIPTION = """Fly the vehicle with the observer-free controller through MAVLink.
+
+  vtol-offboard run --connect udpin:127.0.0.1:14540 --target 10,5,-8 --hold 5 --land
+
+URL as pymavlink takes it: udpin:127.0.0.1:14540 (PX4 SITL / onboard link), udpout:HOST:PORT,
+tcp:HOST:PORT, /dev/ttyACM0,921600.  With --land: exit 0 after landing and disarming, non-zero
+on any failsafe or error.  Without --land: hold at the target until Ctrl-C / SIGTERM, then hand
+the vehicle to the autopilot's hold mode.  --dry-run connects, streams and records, never arms.
+Exit codes: 0 ok, 1 stopped before landing with --land, 2 failsafe, 3 link lost, 4 sequence
+error (refused/timeout), 5 no autopilot, 6 vehicle already armed, 64 bad arguments/config."""
+
+
+def add_arguments(p):
+    p.add_argument("--connect", required=True, metavar="URL", help="pymavlink URL of the autopilot link")
+    p.add_argument("--target", metavar="N,E,D", help="target in local NED metres (D negative = up)")
+    p.add_argument("--mission", metavar="FILE", help="TOML mission ([[waypoint]] n, e, d|alt, hold)")
+    p.add_argument("--hold", type=float, default=0.0, metavar="SECONDS", help="hold time at the target")
+    p.add_argument("--land", action="store_true", help="land and disarm after the mission, then exit")
+    p.add_argument("--config", metavar="FILE", help="TOML configuration (see examples/vtol-offboard.toml)")
+    p.add_argument("--log-dir", default="logs", metavar="DIR", help="where the MCAP/tlog go (default logs/)")
+    p.add_argument("--dry-run", action="store_true", help="connect, stream and log; never arm")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the autopilot is a lockstep simulator: watchdogs use its clock only")
+    p.add_argument("--no-log", action="store_true", help=argparse_suppress())
+
+
+def argparse_suppress():
+    import argparse
+    return argparse.SUPPRESS
+
+
+def build(args):
+    """(cfg, waypoints) from the arguments; ValueError with a clear message otherwise."""
+    from .. import config as config_mod
+    from ..reference import Waypoint, load_mission, parse_target
+
+    cfg = config_mod.load(args.config)
+    if args.lockstep:
+        cfg = cfg.with_(link={"lockstep": True})
+    if args.hold is not None and (args.hold < 0 or args.hold != args.hold):
+        raise ValueError(f"--hold must be >= 0 seconds, got {args.hold}")
+    waypoints = []
+    if args.mission:
+        waypoints = load_mission(args.mission)
+    if args.target:
+        waypoints.append(Waypoint(*parse_target(args.target), args.hold))
+    if not waypoints and not args.dry_run:
+        raise ValueError("give --target N,E,D or --mission FILE (or --dry-run)")
+    return cfg, waypoints
+
+
+def print_summary(summary, out=None):
+    import sys
+    out = out or sys.stdout
+    fe = summary.get("final_error_m")
+    st = summary.get("settle_times_s") or []
+    print(f"summary: {summary.get('phase')} {('(' + summary['reason'] + ')') if summary.get('reason') else ''}",
+          file=out)
+    print(f"  final error at the last hold: {'n/a' if fe is None else f'{fe:.3f} m'}", file=out)
+    print(f"  time to settle per waypoint: {', '.join(f'{x:.1f} s' for x in st) or 'n/a'}", file=out)
+    print(f"  controller steps: {summary.get('steps')}, thrust saturations: "
+          f"{summary.get('thrust_saturations')}, recorder drops: {summary.get('recorder_dropped')}", file=out)
+    print(f"  log: {summary.get('log') or '(none)'}", file=out)
+
+
+def main(args) -> int:
+    import sys
+
+    from ..config import ConfigError
+    from ..service import run_daemon
+
+    try:
+        cfg, waypoints = build(args)
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"vtol-offboard run: {exc}", file=sys.stderr)
+        return 64
+    code, summary = run_daemon(cfg, args.connect, waypoints, land=args.land, dry_run=args.dry_run,
+                               log_dir=None if args.no_log else args.log_dir)
+    print_summary(summary)
+    if code != 0:
+        print(f"vtol-offboard run: FAILED (exit {code}): {summary.get('reason') or summary.get('phase')}",
+              file=sys.stderr)
+    return code

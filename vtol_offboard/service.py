@@ -1,0 +1,612 @@
+"""The daemon: wires the link, the autopilot dialect, the safety monitor, the sequencer, the
+controller and the recorder in one asyncio loop (the imperative shell around pure parts).
+
+Control path (``_on_readable`` -> ``_on_imu``): the link's fd is registered with
+``loop.add_reader``; every fresh HIGHRES_IMU sample runs one controller step with the latest
+position/velocity and sends SET_ATTITUDE_TARGET at once, with ``time_boot_ms`` set to the IMU
+sample's time (for latency pairing).  dt comes from ``time_usec``; a gap or a backward jump
+restarts the sample clock and is logged.  Nothing on this path waits: the recorder has a
+bounded queue of its own and console lines go to a deque printed by another task.
+
+The watchdog clock ``now()`` is the vehicle's sensor clock (aligned across streams); when the
+link is real time (``link.lockstep = false``) it also advances with the wall clock between
+messages, so a silent stream is noticed; in lockstep only the simulated clock counts, so a
+slow machine never trips a watchdog.  Link loss is on the wall clock (no heartbeat for
+``link.heartbeat_timeout_s``).
+"""
+from __future__ import annotations
+
+import asyncio
+import collections
+import math
+import signal
+import sys
+import time
+
+from . import safety as safety_mod
+from .autopilot import dialect_for
+from .autopilot.sequence import Phase, Sequencer
+from .config import Config, load_signing_key
+from .controller import InvalidMeasurement, ObserverFreeController
+from .link import Link, RateMeter
+from .reference import Geofence
+from .safety import Reason, SafetyInputs, SafetyMonitor
+from .thrust import ThrustModel
+
+SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
+ACC_BITS, MAG_BITS = 0x7, 0x1C0
+
+
+class NullRecorder:
+    path = None
+    dropped = 0
+
+    def mavlink_in(self, msg, t_ns=None): pass
+    def mavlink_out(self, msg, t_ns=None): pass
+    def controller_state(self, fields, t_ns=None): pass
+    def event(self, level, text, t_ns=None): pass
+    def phase(self, name, t_ns=None): pass
+    def metadata(self, name, data): pass
+    def close(self, timeout=30.0): pass
+
+
+def make_recorder(log_dir, metadata):
+    if log_dir is None:
+        return NullRecorder()
+    try:
+        from .recording import FlightRecorder
+    except ImportError:  # pragma: no cover - the recorder is part of the package
+        return NullRecorder()
+    return FlightRecorder(log_dir, metadata=metadata)
+
+
+class Console:
+    """Lines for the operator; ``put`` never blocks, a task prints them."""
+
+    def __init__(self, stream=None, prefix="vtol-offboard"):
+        self.q = collections.deque(maxlen=1000)
+        self.stream = stream or sys.stdout
+        self.prefix = prefix
+
+    def put(self, text):
+        self.q.append(text)
+
+    def flush(self):
+        while self.q:
+            try:
+                print(f"[{self.prefix}] {self.q.popleft()}", file=self.stream, flush=True)
+            except Exception:  # noqa: BLE001 - a closed terminal must not stop the flight
+                self.q.clear()
+
+
+class Daemon:
+    def __init__(self, cfg: Config, url: str, waypoints, *, land=True, dry_run=False,
+                 log_dir="logs", console: Console | None = None, recorder=None,
+                 status_period_s=1.0):
+        self.cfg = cfg
+        self.url = url
+        self.waypoints = list(waypoints)
+        self.land = land
+        self.dry_run = dry_run
+        self.log_dir = log_dir
+        self.console = console or Console()
+        self._recorder_arg = recorder
+        self.status_period_s = status_period_s
+        self.thrust_model = ThrustModel(cfg.thrust.hover_thrust, model=cfg.thrust.model)
+        self.fence = Geofence.from_config(cfg.geofence)
+        self.safety = SafetyMonitor.from_config(cfg, self.fence)
+        self.seq: Sequencer | None = None
+        self.dialect = None
+        self.ctrl: ObserverFreeController | None = None
+        self.r1 = tuple(cfg.magfield.vector) if cfg.magfield.vector else None
+        self.home_geo = None if cfg.magfield.home_lat_deg is None else (
+            cfg.magfield.home_lat_deg, cfg.magfield.home_lon_deg, cfg.magfield.home_alt_m)
+        # measurements
+        self.p = None
+        self.v = None
+        self.b1 = None
+        self.last_imu_us = None
+        self.last_imu_t = None
+        self.last_pos_t = None
+        self.last_hb_wall = None
+        self.non_finite = ""
+        self.bad_samples = 0
+        self.counters = collections.Counter()
+        self.imu_rate = RateMeter()
+        self.pos_rate = RateMeter()
+        self._rates_checked = False
+        self._stream_acks = {}
+        self._stream_sent_wall = None
+        self._stream_tries = 0
+        self._stream_started_t = None
+        # clocks
+        self._vt = None          # vehicle time, s
+        self._vt_wall = None     # wall time at the last vehicle-time update
+        self._offsets = {}       # source -> offset to the common vehicle clock
+        self._failsafe_t = None
+        self.failsafe_reaction = None   # (reason, vehicle-time delay from the last good sample)
+        self.last_cmd = None
+        self.last_thrust = 0.0
+        self.saturations = 0
+        self.rate_clips = 0
+        self.steps = 0
+        self.exit_code = None
+        self._stop = None
+        self.summary = {}
+        self.link: Link | None = None
+
+    # ---------------------------------------------------------------- clocks
+    def _vehicle_time(self, source, t):
+        """Align a sensor timestamp (s) to the common vehicle clock and advance it."""
+        off = self._offsets.get(source)
+        if off is None:
+            base = self.now() if self._vt is not None else t
+            off = t - base
+            self._offsets[source] = off
+        vt = t - off
+        if self._vt is None or vt > self._vt:
+            self._vt = vt
+            self._vt_wall = time.monotonic()
+        return vt
+
+    def now(self) -> float:
+        if self._vt is None:
+            return 0.0
+        if self.cfg.link.lockstep:
+            return self._vt
+        return self._vt + (time.monotonic() - self._vt_wall)
+
+    # ---------------------------------------------------------------- main
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        cfg = self.cfg
+        key = load_signing_key(cfg.signing.key_file) if cfg.signing.key_file else None
+        self.link = Link(self.url, system_id=cfg.link.system_id, component_id=cfg.link.component_id,
+                         signing_key=key, allow_unsigned=cfg.signing.allow_unsigned,
+                         gcs_system_ids=cfg.link.gcs_system_ids)
+        self.rec = self._recorder_arg or make_recorder(self.log_dir, {
+            "config": repr(cfg), "url": self.url, "waypoints": [w.__dict__ for w in self.waypoints],
+            "land": self.land, "dry_run": self.dry_run})
+        self.link.on_sent = lambda m: self.rec.mavlink_out(m, time.time_ns())
+        self._say(6, f"listening on {self.url} as system {cfg.link.system_id} component "
+                     f"{cfg.link.component_id}; waiting for the autopilot heartbeat")
+        if getattr(self.rec, "path", None):
+            self._say(6, f"recording to {self.rec.path}")
+        loop.add_reader(self.link.fileno(), self._on_readable)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self.request_stop, sig)
+            except (ValueError, RuntimeError, NotImplementedError):
+                pass
+        tasks = [asyncio.create_task(self._heartbeat_task()),
+                 asyncio.create_task(self._supervisor_task()),
+                 asyncio.create_task(self._console_task())]
+        started = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                try:
+                    await asyncio.wait_for(self._stop.wait(), 0.2)
+                except asyncio.TimeoutError:
+                    pass
+                if self.seq is None and time.monotonic() - started > cfg.link.connect_timeout_s:
+                    self._say(3, f"no autopilot heartbeat on {self.url} within "
+                                 f"{cfg.link.connect_timeout_s:.0f} s")
+                    self.exit_code = 5
+                    break
+        finally:
+            try:
+                loop.remove_reader(self.link.fileno())
+            except Exception:  # noqa: BLE001
+                pass
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.remove_signal_handler(sig)
+                except Exception:  # noqa: BLE001
+                    pass
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            self._finish_summary()
+            self.console.flush()
+            self.rec.close()
+            self.link.close()
+        return self.exit_code if self.exit_code is not None else 1
+
+    def request_stop(self, sig=None):
+        name = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}.get(sig, "stop")
+        if self.seq is None:
+            self._say(5, f"{name}: stopping (no autopilot seen)")
+            self.exit_code = 130 if sig == signal.SIGINT else 0
+            self._stop.set()
+            return
+        if self.seq.phase in (Phase.STOPPING, Phase.FAILSAFE):
+            self._say(4, f"{name} again: leaving now")
+            self.exit_code = 130
+            self._stop.set()
+            return
+        self.seq.request_stop(self.now(), f"{name} received")
+        self._apply(self.seq.tick(self.now()))
+
+    # ---------------------------------------------------------------- console / GCS
+    def _say(self, severity, text, gcs=False):
+        self.console.put(text)
+        self.rec.event(SEVERITY_LEVEL.get(severity, "info"), text, time.time_ns()) if hasattr(self, "rec") else None
+        if gcs and self.link is not None and self.link.bound:
+            self.link.statustext(severity, text)
+
+    async def _console_task(self):
+        last_status = time.monotonic()
+        while True:
+            await asyncio.sleep(0.05)
+            self.console.flush()
+            if time.monotonic() - last_status >= self.status_period_s:
+                last_status = time.monotonic()
+                if self.seq is not None and self.seq.phase not in (Phase.WAIT_HEARTBEAT,):
+                    self.console.put(self.status_line())
+
+    def status_line(self) -> str:
+        s = self.seq
+        p = self.p or (math.nan,) * 3
+        ref = tuple(s.shaper.p) if s else (math.nan,) * 3
+        err = math.dist(p, s.goal) if (s and self.p) else math.nan
+        ir = self.imu_rate.rate
+        pr = self.pos_rate.rate
+        return (f"{s.phase.value:<14} t={self.now():7.2f}s pos N{p[0]:6.2f} E{p[1]:6.2f} D{p[2]:6.2f} "
+                f"ref N{ref[0]:6.2f} E{ref[1]:6.2f} D{ref[2]:6.2f} |e|={err:5.2f}m "
+                f"thr={self.last_thrust:.2f} imu={ir or 0:.0f}Hz pos={pr or 0:.0f}Hz "
+                f"sat={self.saturations} rec_drop={getattr(self.rec, 'dropped', 0)}")
+
+    # ---------------------------------------------------------------- periodic
+    async def _heartbeat_task(self):
+        period = 1.0 / self.cfg.link.heartbeat_hz
+        while True:
+            if self.link.bound:
+                self.link.heartbeat()
+            await asyncio.sleep(period)
+
+    async def _supervisor_task(self):
+        while True:
+            await asyncio.sleep(0.01)
+            try:
+                self._supervise()
+            except Exception as exc:  # noqa: BLE001 - report, fail safe, never die silently
+                self._say(2, f"internal error: {exc!r}")
+                if self.seq is not None and self.seq.commanding:
+                    self.seq.failsafe(self.now(), safety_mod.Decision(Reason.NON_FINITE, self.safety.action,
+                                                                      f"internal error {exc!r}"))
+                raise
+
+    def _supervise(self):
+        if self.seq is None:
+            return
+        self._check_safety()
+        self._request_streams()
+        self._apply(self.seq.tick(self.now()))
+        self._check_rates()
+        if self.seq.finished and not self._stop.is_set():
+            self.exit_code = self.seq.exit_code
+            self._stop.set()
+
+    def _request_streams(self):
+        if self.dialect is None or not self.link.bound:
+            return
+        reqs = self.dialect.stream_requests(self.cfg.streams.imu_hz, self.cfg.streams.position_hz)
+        missing = [(mid, hz) for mid, hz in reqs if self._stream_acks.get(mid) != 0]
+        if not missing:
+            return
+        w = time.monotonic()
+        if self._stream_sent_wall is not None and w - self._stream_sent_wall < 1.0:
+            return
+        if self._stream_tries >= 5:
+            if self._stream_tries == 5:
+                self._say(4, f"stream requests not acknowledged for message ids {[m for m, _ in missing]}", gcs=True)
+                self._stream_tries += 1
+            return
+        self._stream_tries += 1
+        self._stream_sent_wall = w
+        for mid, hz in missing:
+            c = self.dialect.cmd_interval(mid, hz)
+            self.link.command_long(c.command, c.params)
+
+    def _check_rates(self):
+        if self._rates_checked or self._stream_started_t is None:
+            return
+        if self.now() - self._stream_started_t < 3.0:
+            return
+        self._rates_checked = True
+        for name, meter, want in (("HIGHRES_IMU", self.imu_rate, self.cfg.streams.imu_hz),
+                                  ("position", self.pos_rate, self.cfg.streams.position_hz)):
+            got = meter.rate
+            if got is None or got < self.cfg.streams.rate_tolerance * want:
+                self._say(4, f"WARNING: {name} arrives at {got or 0:.0f} Hz, {want:.0f} Hz requested", gcs=True)
+            else:
+                self._say(6, f"{name} at {got:.0f} Hz ({want:.0f} Hz requested)")
+
+    def _check_safety(self):
+        s = self.seq
+        if s is None or s.finished:
+            return
+        now = self.now()
+        d = self.safety.check(SafetyInputs(
+            now=now, commanding=s.commanding, last_imu=self.last_imu_t, last_position=self.last_pos_t,
+            position=self.p, in_control_mode=s.in_control_mode, wall_now=time.monotonic(),
+            last_heartbeat_wall=self.last_hb_wall if s.phase is not Phase.LINK_LOST else None,
+            non_finite=self.non_finite, bad_samples=self.bad_samples))
+        if not d.ok:
+            last_good = {Reason.IMU_STALE: self.last_imu_t, Reason.POSITION_STALE: self.last_pos_t}.get(d.reason)
+            self.failsafe_reaction = (d.reason.value, None if last_good is None else now - last_good)
+            self.seq.failsafe(now, d)
+            if d.action is safety_mod.Action.RECONNECT:
+                self.link.reopen()
+                self.last_hb_wall = None
+            self._apply(self.seq.tick(now))
+
+    def _apply(self, out):
+        for sev, text in out.notes:
+            self._say(sev, text, gcs=True)
+            if text.startswith("phase "):
+                self.rec.phase(text[6:], time.time_ns())
+        for c in out.commands:
+            if c.kind == "command":
+                self.link.command_long(c.command, c.params)
+            elif c.kind == "param_set":
+                self.link.param_set(c.name, c.value, c.param_type)
+            elif c.kind == "param_read":
+                self.link.param_read(c.name)
+        if out.reset_controller:
+            self._make_controller()
+
+    def _make_controller(self):
+        if self.r1 is None:
+            self.r1 = self._resolve_r1()
+        self.ctrl = ObserverFreeController(self.cfg.gains, self.r1, v_hat0=self.v or (0, 0, 0))
+
+    def _resolve_r1(self):
+        from .magfield import r1_ned
+        lat, lon, alt = self.home_geo
+        return r1_ned(lat, lon, alt, __import__("datetime").datetime.now(__import__("datetime").timezone.utc))
+
+    # ---------------------------------------------------------------- input path
+    def _on_readable(self):
+        try:
+            msgs = self.link.read()
+        except Exception as exc:  # noqa: BLE001
+            self.counters["read_errors"] += 1
+            self._say(3, f"link read error: {exc!r}")
+            return
+        t_ns = time.time_ns()
+        for msg, addr in msgs:
+            try:
+                self._dispatch(msg, addr, t_ns)
+            except Exception as exc:  # noqa: BLE001 - one bad message must not kill the daemon
+                self.counters["dispatch_errors"] += 1
+                if self.counters["dispatch_errors"] < 10:
+                    self._say(3, f"error handling {msg.get_type()}: {exc!r}")
+        if self.seq is not None and msgs:
+            self._check_safety()
+
+    def _dispatch(self, msg, addr, t_ns):
+        link = self.link
+        typ = msg.get_type()
+        if not link.bound:
+            if typ != "HEARTBEAT" or not self._is_autopilot(msg):
+                self.counters["ignored_before_bind"] += 1
+                return
+            self._bind(msg, addr)
+        if not link.accept(msg):
+            return
+        self.rec.mavlink_in(msg, t_ns)
+        if typ == "HIGHRES_IMU":
+            self._on_imu(msg, t_ns)
+        elif typ == "LOCAL_POSITION_NED":
+            if self.cfg.position.source == "local":
+                self._on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        elif typ == "GLOBAL_POSITION_INT":
+            self._on_global(msg)
+        elif typ == "HOME_POSITION":
+            if self.home_geo is None:
+                self.home_geo = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        elif typ == "HEARTBEAT":
+            if msg.get_srcComponent() != link.target_component:
+                return
+            self.last_hb_wall = time.monotonic()
+            self.seq.on_heartbeat(self.now(), msg.base_mode, msg.custom_mode)
+            if self.seq.phase is Phase.WAIT_ESTIMATE and self.seq.armed and not self.dry_run \
+                    and not getattr(self, "_armed_warned", False):
+                self._armed_warned = True
+                self._say(3, "the vehicle is already armed: not taking it over", gcs=True)
+                self.seq._finish(Phase.ERROR, 6, "vehicle already armed at start")
+        elif typ == "COMMAND_ACK":
+            if msg.command == 511 and self._pending_interval_ack(msg):
+                return
+            self.seq.on_ack(self.now(), msg.command, msg.result)
+        elif typ == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+            self.seq.on_param(name.rstrip("\x00"), msg.param_value)
+        elif typ == "EXTENDED_SYS_STATE":
+            self.seq.on_landed_state(msg.landed_state)
+        elif typ == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+            self.seq.on_statustext(text.rstrip("\x00"))
+        elif typ == "SET_POSITION_TARGET_LOCAL_NED":
+            self._on_gcs_target(msg)
+
+    def _pending_interval_ack(self, msg):
+        # SET_MESSAGE_INTERVAL acks do not say which message: the requests go out together,
+        # so an accepted ack marks the oldest unacknowledged request.
+        reqs = self.dialect.stream_requests(self.cfg.streams.imu_hz, self.cfg.streams.position_hz)
+        for mid, _ in reqs:
+            if self._stream_acks.get(mid) != 0:
+                self._stream_acks[mid] = msg.result
+                if msg.result != 0:
+                    self._say(4, f"message interval for id {mid} refused (result {msg.result})")
+                    self._stream_acks[mid] = 0  # do not insist: the rate check warns
+                break
+        return True
+
+    def _is_autopilot(self, msg):
+        cfg = self.cfg.link
+        if cfg.target_system and msg.get_srcSystem() != cfg.target_system:
+            return False
+        if cfg.target_component and msg.get_srcComponent() != cfg.target_component:
+            return False
+        # an autopilot heartbeat: not a GCS (6), not an onboard controller (18), autopilot set
+        return msg.type not in (6, 18, 26, 27) and msg.autopilot != 8
+
+    def _bind(self, msg, addr):
+        self.link.bind(addr, msg.get_srcSystem(), msg.get_srcComponent())
+        self.last_hb_wall = time.monotonic()
+        if self.seq is None:
+            self.dialect = dialect_for(msg.autopilot)
+            self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run)
+        self._say(6, f"autopilot heartbeat from system {msg.get_srcSystem()} component "
+                     f"{msg.get_srcComponent()} at {addr or self.url}: dialect {self.dialect.name}; link bound")
+        self.link.heartbeat()
+        self._stream_tries = 0
+        self._stream_acks = {}
+        self._stream_sent_wall = None
+        self._request_streams()
+
+    def _on_gcs_target(self, msg):
+        if msg.target_system != self.cfg.link.system_id or msg.target_component not in (0, self.cfg.link.component_id):
+            return
+        if msg.coordinate_frame != 1 or (msg.type_mask & 0x7):
+            self.counters["gcs_target_ignored"] += 1
+            return
+        p = (msg.x, msg.y, msg.z)
+        if not all(math.isfinite(x) for x in p):
+            self.counters["gcs_target_nonfinite"] += 1
+            return
+        if not self.seq.set_goal(p):
+            self._say(5, "GCS target ignored: not in the mission or hold phase")
+
+    def _on_global(self, msg):
+        lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+        if self.home_geo is None:
+            self.home_geo = (lat, lon, alt)
+        if self.cfg.position.source != "global":
+            return
+        import pymap3d
+        h = self.home_geo
+        n, e, d = pymap3d.geodetic2ned(lat, lon, alt, h[0], h[1], h[2])
+        self._on_position(msg.time_boot_ms * 1e-3, (n, e, d), (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01))
+
+    def _on_position(self, t_s, p, v):
+        if not all(math.isfinite(x) for x in (*p, *v)):
+            if self.seq is not None and self.seq.commanding:
+                self.non_finite = "position"
+            self.counters["nonfinite_position"] += 1
+            return
+        t = self._vehicle_time("pos", t_s)
+        self.pos_rate.add(t_s)
+        self.p, self.v = p, v
+        self.last_pos_t = self.now()
+        if self.seq is not None:
+            self.seq.on_position(t, p, v)
+
+    def _on_imu(self, msg, t_ns):
+        fu = msg.fields_updated
+        if not fu & ACC_BITS:
+            return
+        tus = int(msg.time_usec)
+        acc = (msg.xacc, msg.yacc, msg.zacc)
+        mag = (msg.xmag, msg.ymag, msg.zmag)
+        if not all(math.isfinite(x) for x in acc) or (fu & MAG_BITS and not all(math.isfinite(x) for x in mag)):
+            if self.seq.commanding:
+                self.non_finite = "IMU"
+            self.counters["nonfinite_imu"] += 1
+            return
+        prev = self.last_imu_us
+        if prev is not None and tus <= prev:
+            self.counters["imu_backwards"] += 1
+            if self.counters["imu_backwards"] <= 5:
+                self._say(4, f"IMU time_usec went backwards or repeated ({prev} -> {tus}): sample skipped")
+            if prev - tus > 1_000_000:  # a reboot: restart the sample clock
+                self.last_imu_us = tus
+                self._offsets.pop("imu", None)
+            return
+        self.last_imu_us = tus
+        self._vehicle_time("imu", tus * 1e-6)
+        self.imu_rate.add(tus * 1e-6)
+        if self._stream_started_t is None:
+            self._stream_started_t = self.now()
+        self.last_imu_t = self.now()
+        if fu & MAG_BITS and any(mag):
+            self.b1 = mag
+        self.seq.on_imu(self.last_imu_t)
+        if prev is None:
+            return
+        dt = (tus - prev) * 1e-6
+        if dt > 0.1:
+            self.counters["imu_gaps"] += 1
+            self._say(4, f"IMU gap of {dt * 1e3:.0f} ms: no step over it")
+            return
+        mode = self.seq.setpoints
+        if mode == "none":
+            return
+        tb_ms = tus // 1000
+        if mode == "idle" or self.ctrl is None or self.p is None or self.b1 is None:
+            self.link.attitude_target(tb_ms, (0.0, 0.0, 0.0), 0.0)
+            self.last_thrust = 0.0
+            return
+        p_ref = self.seq.step_reference(dt)
+        try:
+            cmd = self.ctrl.update(dt, self.p, self.v, self.b1, acc, p_ref)
+        except InvalidMeasurement as exc:
+            self.bad_samples += 1
+            self.counters["rejected_samples"] += 1
+            if self.bad_samples <= 3:
+                self._say(4, f"sample rejected: {exc}")
+            return
+        self.bad_samples = 0
+        thrust, sat = self.thrust_model.normalised(cmd.thrust)
+        lim = self.cfg.limits.max_body_rate
+        rates = tuple(min(max(w, -lim), lim) for w in cmd.body_rate)
+        sat_rate = rates != tuple(cmd.body_rate)
+        if sat:
+            self.saturations += 1
+        if sat_rate:
+            self.rate_clips += 1
+        if not safety_mod.finite_command(rates, thrust):
+            self.non_finite = "command"
+            return
+        self.link.attitude_target(tb_ms, rates, thrust)
+        self.last_thrust = thrust
+        self.last_cmd = cmd
+        self.steps += 1
+        self.rec.controller_state({"cmd": cmd, "p": self.p, "v": self.v, "b1": self.b1, "b2": acc,
+                                   "p_ref": p_ref, "target": self.seq.goal, "thrust": thrust,
+                                   "sat_thrust": sat, "sat_rate": sat_rate, "imu_time_usec": tus,
+                                   "latency": (time.time_ns() - t_ns) * 1e-9,
+                                   "phase": self.seq.phase.value}, t_ns)
+
+    # ---------------------------------------------------------------- end
+    def _finish_summary(self):
+        s = self.seq
+        goal = s.waypoints[-1].p if s and s.waypoints else None
+        self.summary = {
+            "exit_code": self.exit_code,
+            "phase": s.phase.value if s else "no autopilot",
+            "reason": s.reason if s else "",
+            "settle_times_s": list(s.settle_times) if s else [],
+            "final_position": self.p,
+            "final_error_m": s.hold_error if s else None,
+            "log": getattr(self.rec, "path", None),
+            "steps": self.steps,
+            "thrust_saturations": self.saturations,
+            "rate_clips": self.rate_clips,
+            "failsafe": self.failsafe_reaction,
+            "link": dict(self.link.stats) if self.link else {},
+            "counters": dict(self.counters),
+            "recorder_dropped": getattr(self.rec, "dropped", 0),
+        }
+        if s is not None:
+            msg = f"end: {s.phase.value}" + (f" ({s.reason})" if s.reason else "") + f", exit {self.exit_code}"
+            self.console.put(msg)
+
+
+def run_daemon(cfg, url, waypoints, **kwargs) -> tuple[int, dict]:
+    d = Daemon(cfg, url, waypoints, **kwargs)
+    code = asyncio.run(d.run())
+    return code, d.summary
