@@ -17,8 +17,9 @@ the SITL wants samples (typically every HIGHRES_IMU period):
   since the previous ``gps()`` call, else None.  ``GpsFix.time_usec`` is the measurement time.
 * ``estimate(plant) -> (p, v)``: LOCAL_POSITION_NED as a flight stack's EKF gives it: current
   (the EKF predicts over the GPS delay with the IMU, so the estimate is not delayed), equal to the
-  truth plus an error that low-pass follows the GPS errors with ``estimate_time_constant`` (so
-  fix noise is smoothed and a GPS glitch appears as a smooth ramp), plus a little white noise.
+  truth plus an error that follows the newest released GPS error through a continuous first-order
+  low-pass with ``estimate_time_constant`` (so fix noise is smoothed, the estimate does not step
+  when a fix arrives, and a GPS glitch appears as a smooth ramp), plus a little white noise.
   ``position_valid`` says whether a fix arrived within ``no_aid_timeout`` (PX4 EKF2_NOAID_TOUT).
 
 Noise densities are continuous-time (per sqrt(Hz)); a sample taken dt after the previous one gets
@@ -233,6 +234,8 @@ class SensorSuite:
         self._last_fix_release_t = 0.0 # warm start: as if GPS had been running before t = 0
         self._e_p = [0.0, 0.0, 0.0]    # estimate error (position, velocity)
         self._e_v = [0.0, 0.0, 0.0]
+        self._target_p = (0.0, 0.0, 0.0)  # GPS error of the newest released fix
+        self._target_v = (0.0, 0.0, 0.0)
         self._drift_dir = None
         self.position_valid = True
 
@@ -350,14 +353,19 @@ class SensorSuite:
                 self._sample_gps(plant, t)
                 self._next_gps_t = self._next_grid(t, P.gps_rate_hz)
             q = self._queue
-            k = 1.0 - math.exp(-1.0 / (P.gps_rate_hz * P.estimate_time_constant))
             while q and q[0][0] <= t + 1e-9:
                 _, fix, err_p, err_v = q.popleft()
                 self._fresh_fix = fix
                 self._last_fix_release_t = t
+                self._target_p, self._target_v = err_p, err_v
+            # the estimate error follows the newest GPS error continuously (first order, tau):
+            # smooth between fixes, as an EKF output is
+            if dt > 0.0:
+                k = 1.0 - math.exp(-dt / P.estimate_time_constant)
+                tp, tv = self._target_p, self._target_v
                 for i in range(3):
-                    self._e_p[i] += k * (err_p[i] - self._e_p[i])
-                    self._e_v[i] += k * (err_v[i] - self._e_v[i])
+                    self._e_p[i] += k * (tp[i] - self._e_p[i])
+                    self._e_v[i] += k * (tv[i] - self._e_v[i])
         self.position_valid = (t - self._last_fix_release_t) <= P.no_aid_timeout
 
     def _sample_gps(self, plant, t: float):
