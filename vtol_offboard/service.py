@@ -407,6 +407,7 @@ class Daemon:
         elif typ == "HOME_POSITION":
             if self.home_geo is None:
                 self.home_geo = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+                self._home_known()
         elif typ == "HEARTBEAT":
             if msg.get_srcComponent() != link.target_component:
                 return
@@ -460,6 +461,8 @@ class Daemon:
         if self.seq is None:
             self.dialect = dialect_for(msg.autopilot)
             self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run)
+            if self.r1 is None and self.home_geo is None:
+                self.seq.extra_wait = "home position (for the World Magnetic Model r1)"
         self._say(6, f"autopilot heartbeat from system {msg.get_srcSystem()} component "
                      f"{msg.get_srcComponent()} at {addr or self.url}: dialect {self.dialect.name}; link bound")
         self.link.heartbeat()
@@ -485,12 +488,21 @@ class Daemon:
         lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
         if self.home_geo is None:
             self.home_geo = (lat, lon, alt)
+            self._home_known()
         if self.cfg.position.source != "global":
             return
         import pymap3d
         h = self.home_geo
         n, e, d = pymap3d.geodetic2ned(lat, lon, alt, h[0], h[1], h[2])
         self._on_position(msg.time_boot_ms * 1e-3, (n, e, d), (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01))
+
+    def _home_known(self):
+        if self.seq is not None and self.seq.extra_wait:
+            self.seq.extra_wait = ""
+        if self.r1 is None:
+            self.r1 = self._resolve_r1()
+            self._say(6, f"r1 from the World Magnetic Model at {self.home_geo[0]:.5f}, "
+                         f"{self.home_geo[1]:.5f}: N {self.r1[0]:.4f} E {self.r1[1]:.4f} D {self.r1[2]:.4f} gauss")
 
     def _on_position(self, t_s, p, v):
         if not all(math.isfinite(x) for x in (*p, *v)):

@@ -114,6 +114,7 @@ class Sequencer:
         self.tracker: MissionTracker | None = None
         self.settle_times: list = []
         self.hold_error = None
+        self.extra_wait = ""        # something else the service still waits for (e.g. home for WMM)
 
     # ---------------------------------------------------------------- inputs
     def on_heartbeat(self, t, base_mode, custom_mode):
@@ -272,7 +273,7 @@ class Sequencer:
         seq = self.cfg.sequence
         if ph is Phase.WAIT_ESTIMATE:
             self._streams(out, t)
-            if self.p is not None and self.imu_seen:
+            if self.p is not None and self.imu_seen and not self.extra_wait:
                 self.home = self.p
                 self._note(6, f"position estimate OK at N {self.p[0]:.2f} E {self.p[1]:.2f} D {self.p[2]:.2f}")
                 if self.d.params_to_set:
@@ -284,7 +285,8 @@ class Sequencer:
             else:
                 if t - self._last_wait_note >= 5.0:
                     self._last_wait_note = t
-                    what = "position estimate" if self.imu_seen else "IMU and position streams"
+                    what = ("position estimate" if self.imu_seen else "IMU and position streams") \
+                        if not (self.p is not None and self.imu_seen) else self.extra_wait
                     self._note(5, f"waiting for the {what} ({t - self.phase_since:.0f} s"
                                   f"{'; ArduPilot needs tens of seconds' if self.d.name == 'ardupilot' else ''})")
                 if t - self.phase_since > seq.estimate_timeout_s:

@@ -1,0 +1,62 @@
+import math
+
+import pytest
+
+from vtol_offboard.reference import (Geofence, MissionTracker, ReferenceShaper, Waypoint,
+                                     mission_from_dict, parse_target)
+
+
+def test_parse_target():
+    assert parse_target("10,5,-8") == (10.0, 5.0, -8.0)
+    for bad in ("10,5", "a,b,c", "1,2,nan"):
+        with pytest.raises(ValueError):
+            parse_target(bad)
+
+
+def test_shaper_is_slowly_varying_and_arrives():
+    s = ReferenceShaper((0, 0, 0), v_max=2.0, vz_max=1.0, a_max=1.0)
+    s.set_goal((10, 5, -8))
+    dt = 0.004
+    prev_v = (0, 0, 0)
+    prev_p = (0, 0, 0)
+    for _ in range(int(40 / dt)):
+        p = s.step(dt)
+        v = tuple((a - b) / dt for a, b in zip(p, prev_p))
+        assert math.hypot(v[0], v[1]) <= 2.0 + 1e-6
+        assert abs(v[2]) <= 1.0 + 1e-6
+        acc = math.dist(v, prev_v) / dt
+        # bounded acceleration (the final snap onto the goal is below 1e-4 m)
+        assert acc <= 1.0 + 1e-3 or math.dist(p, (10, 5, -8)) < 1e-4
+        prev_v, prev_p = v, p
+    assert s.at_goal and math.dist(s.p, (10, 5, -8)) < 1e-9
+
+
+def test_geofence_clamp_and_breach():
+    f = Geofence(north=(-10, 10), east=(-10, 10), down=(-20, 1), margin_m=1.0)
+    assert f.clamp((50, -50, -100)) == (10, -10, -20)
+    assert not f.breached((10.5, 0, -5))
+    assert f.breached((11.5, 0, -5))
+    assert not Geofence(enabled=False).breached((1e6, 0, 0))
+
+
+def test_mission_parsing_and_errors():
+    wps = mission_from_dict({"waypoint": [{"n": 1, "e": 2, "alt": 5, "hold": 3}, {"n": 0, "e": 0, "d": -4}]})
+    assert wps == [Waypoint(1, 2, -5, 3), Waypoint(0, 0, -4, 0)]
+    with pytest.raises(ValueError, match="exactly one of d"):
+        mission_from_dict({"waypoint": [{"n": 1, "e": 2}]})
+    with pytest.raises(ValueError, match="hold"):
+        mission_from_dict({"waypoint": [{"n": 1, "e": 2, "d": -1, "hold": -1}]})
+    with pytest.raises(ValueError, match="at least one"):
+        mission_from_dict({})
+
+
+def test_tracker_holds_then_advances():
+    s = ReferenceShaper((0, 0, -5))
+    tr = MissionTracker([Waypoint(0, 0, -5, 2.0), Waypoint(1, 0, -5, 0.0)], arrive_radius=0.2)
+    t = 0.0
+    while not tr.update(t, tuple(s.p), s):
+        s.step(0.01)
+        t += 0.01
+        assert t < 10
+    assert 2.0 <= t < 6.0
+    assert len(tr.settle_times) == 2
