@@ -1,0 +1,148 @@
+"""`python -m sitl_stub`: one simulated quadrotor speaking MAVLink 2 over UDP like PX4 SITL.
+
+With no arguments: PX4 personality, iris at PX4's default home (Zurich), real time,
+companion link 127.0.0.1:14580 -> 127.0.0.1:14540 and GCS link 127.0.0.1:18570 -> 127.0.0.1:14550
+(PX4 SITL instance 0's ports). Prints one line "sitl_stub ready ..." on stdout once the sockets are
+bound (test fixtures wait for it), and a statistics line on stderr at exit (SIGINT/SIGTERM or
+--duration).
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from .faults import HELP as FAULT_HELP, FaultSyntaxError, parse_fault
+
+EPILOG = """\
+ports (PX4 SITL, instance N adds N to each):
+  companion: bound to 14580, sends to 14540    GCS: bound to 18570, sends to 14550
+  each link answers whoever last sent to its bound port.
+
+lockstep:
+  With --lockstep the simulation advances one IMU period (1/--imu-rate s) per
+  SET_ATTITUDE_TARGET received on the companion link: a client that answers each
+  HIGHRES_IMU with one setpoint flies a reproducible closed loop as fast as both
+  processes allow. Before the first setpoint, and after --lockstep-timeout wall seconds
+  without one (counted, reported as NAMED_VALUE_INT "LS_TMO" at 1 Hz and at exit),
+  the simulation free-runs at --speed.
+
+faults (--fault, repeatable): KIND[.TARGET]@START[:DURATION][=VALUE[,VALUE,VALUE]]
+""" + FAULT_HELP + """
+  Also at run time through parameters SIM_FLT_GPS_LOSS, SIM_FLT_GPS_JUMP, SIM_FLT_MAG_DIST,
+  SIM_FLT_IMU_DROP, SIM_FLT_ACC_BIAS, SIM_FLT_LOSS_PCT, SIM_FLT_LAT_MS, SIM_FLT_GUST, SIM_FLT_ROTOR.
+
+personalities:
+  px4        HEARTBEAT autopilot 12, PX4 custom modes (POSCTL at boot), default streams on.
+  ardupilot  HEARTBEAT autopilot 3, ArduCopter modes (STABILIZE at boot), no streams until
+             requested, position estimate after --ekf-delay s, arming after --arm-delay s,
+             GUID_OPTIONS / GUID_TIMEOUT semantics for SET_ATTITUDE_TARGET.
+"""
+
+
+def _addr(text: str):
+    host, _, port = text.rpartition(":")
+    return (host or "127.0.0.1", int(port))
+
+
+def _home(text: str):
+    parts = [float(x) for x in text.split(",")]
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError("--home is LAT,LON,ALT (deg, deg, m AMSL)")
+    return tuple(parts)
+
+
+def _fault(text: str) -> str:
+    try:
+        parse_fault(text)
+    except FaultSyntaxError as e:
+        raise argparse.ArgumentTypeError(str(e))
+    return text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m sitl_stub", description=__doc__.split("\n\n")[0],
+                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4", help="flight-stack personality (default px4)")
+    ap.add_argument("--vehicle", default="iris", help="vehicle preset: iris | x500 (default iris)")
+    ap.add_argument("--home", type=_home, default=None, metavar="LAT,LON,ALT",
+                    help="home position, deg, deg, m AMSL (default PX4's 47.397742,8.545594,488)")
+    ap.add_argument("--seed", type=int, default=0, help="random seed of sensor noise and wind (default 0)")
+    ap.add_argument("--hover-thrust", type=float, default=None,
+                    help="normalised thrust that hovers (sets the plant and MPC_THR_HOVER; default: preset, 0.5)")
+    ap.add_argument("--imu-rate", type=int, default=250, choices=(50, 100, 125, 200, 250, 500, 1000),
+                    help="IMU sample rate = simulation tick [Hz] (default 250; HIGHRES_IMU up to this)")
+    ap.add_argument("--speed", type=float, default=1.0, help="real-time factor when free-running (default 1)")
+    ap.add_argument("--lockstep", action="store_true", help="advance one IMU period per companion SET_ATTITUDE_TARGET")
+    ap.add_argument("--lockstep-timeout", type=float, default=0.2, metavar="S",
+                    help="wall seconds without a setpoint before free-running again (default 0.2)")
+    ap.add_argument("--duration", type=float, default=None, metavar="S", help="exit after S seconds of simulation time")
+    ap.add_argument("-i", "--instance", type=int, default=0, help="PX4 instance number: adds N to every default port")
+    ap.add_argument("--bind", default="127.0.0.1", help="local address to bind both links to (default 127.0.0.1)")
+    ap.add_argument("--companion-port", type=int, default=None, help="companion link local port (default 14580+N)")
+    ap.add_argument("--companion-remote", type=_addr, default=None, metavar="HOST:PORT",
+                    help="where the companion link sends until someone talks to it (default 127.0.0.1:14540+N)")
+    ap.add_argument("--gcs-port", type=int, default=None, help="GCS link local port (default 18570+N)")
+    ap.add_argument("--gcs-remote", type=_addr, default=None, metavar="HOST:PORT",
+                    help="where the GCS link sends until someone talks to it (default 127.0.0.1:14550)")
+    ap.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    ap.add_argument("--fault", action="append", type=_fault, default=[], metavar="SPEC",
+                    help="schedule a fault (repeatable); syntax below")
+    ap.add_argument("--wind", type=_home, default=(0.0, 0.0, 0.0), metavar="N,E,D", help="steady wind NED m/s")
+    ap.add_argument("--turbulence", type=float, default=0.0, metavar="SIGMA", help="Dryden turbulence sigma m/s")
+    ap.add_argument("--noiseless", action="store_true", help="switch every sensor noise off")
+    ap.add_argument("--ekf-delay", type=float, default=None, metavar="S",
+                    help="ardupilot: s until the EKF origin / LOCAL_POSITION_NED (default 2; real SITL ~20)")
+    ap.add_argument("--arm-delay", type=float, default=None, metavar="S",
+                    help="ardupilot: s until arming checks pass (default 3; real SITL ~41)")
+    ap.add_argument("--no-mag-quirk", action="store_true", help="ardupilot: send HIGHRES_IMU magnetometer in gauss")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
+    ap.add_argument("-v", "--verbose", action="store_true", help="log STATUSTEXTs on stderr")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from .mavlink_io import Server, ServerConfig
+    from .sim import DEFAULT_HOME, SimConfig, Simulation
+
+    n = args.instance
+    sim_cfg = SimConfig(autopilot=args.autopilot, vehicle=args.vehicle, home=args.home or DEFAULT_HOME,
+                        seed=args.seed, imu_rate=args.imu_rate, hover_thrust=args.hover_thrust,
+                        faults=list(args.fault), wind=tuple(args.wind), turbulence=args.turbulence,
+                        noiseless=args.noiseless, ekf_origin_delay=args.ekf_delay,
+                        arm_ready_delay=args.arm_delay, mag_quirk=False if args.no_mag_quirk else None)
+    sim = Simulation(sim_cfg)
+    for kv in args.param:
+        name, _, val = kv.partition("=")
+        if not sim.params.set(name.strip(), float(val)):
+            print(f"unknown parameter {name!r}", file=sys.stderr)
+            return 2
+    cfg = ServerConfig(bind=args.bind,
+                       companion_port=args.companion_port if args.companion_port is not None else 14580 + n,
+                       companion_remote=args.companion_remote or ("127.0.0.1", 14540 + n),
+                       gcs_port=args.gcs_port if args.gcs_port is not None else 18570 + n,
+                       gcs_remote=args.gcs_remote or ("127.0.0.1", 14550),
+                       speed=args.speed, lockstep=args.lockstep, lockstep_timeout=args.lockstep_timeout,
+                       duration=args.duration, sysid=args.sysid, verbose=args.verbose)
+    srv = Server(sim, cfg)
+
+    def stop(signum, frame):
+        srv.running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"sitl_stub ready autopilot={args.autopilot} companion={cfg.bind}:{srv.companion.port}"
+          f"->{cfg.companion_remote[0]}:{cfg.companion_remote[1]} gcs={cfg.bind}:{srv.gcs.port}"
+          f"->{cfg.gcs_remote[0]}:{cfg.gcs_remote[1]} lockstep={int(cfg.lockstep)} speed={cfg.speed:g}",
+          flush=True)
+    try:
+        srv.run()
+    finally:
+        print(srv.stats_line(), file=sys.stderr, flush=True)
+        srv.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,245 @@
+"""The simulated vehicle without any I/O: plant + sensors + flight-stack logic + faults.
+
+`Simulation.tick()` advances one IMU period (1/imu_rate s, several 1 kHz plant steps) and
+samples the sensors, exactly as a flight stack's main loop would see them. It is a pure
+function of (seed, configuration, the sequence of inputs given between ticks): the link layer
+(mavlink_io.py) decides *when* to call it (real time, N x real time or lockstep), which is why
+the same seed gives the same trajectory at any speed.
+
+Order inside one tick (so that a setpoint received before a tick acts on that tick):
+  1. faults active at t are applied to plant (rotor efficiency, wind) and sensors;
+  2. the vehicle logic steps on the current estimate and gives the plant its command;
+  3. the plant advances one IMU period;
+  4. sensors are sampled: IMU, GPS (when a fix is released), estimate.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import List, Optional, Tuple
+
+from .faults import ActiveFaults, FaultSchedule, parse_fault
+from .plant import Plant, PlantState, preset
+from .sensors import DEFAULT_R1_NED_GAUSS, GpsFix, ImuSample, SensorParams, SensorSuite
+from .vehicle import Actuation, Px4Vehicle, VehicleInputs
+from .wind import Gust, WindModel
+
+# PX4 SITL's default home (PX4_HOME_LAT/LON/ALT defaults in PX4's posix startup): Zurich.
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+
+
+@dataclass
+class SimConfig:
+    """Everything that determines a run (with the inputs): same config + seed -> same run."""
+
+    autopilot: str = "px4"            # "px4" | "ardupilot"
+    vehicle: str = "iris"             # plant preset name (presets.py)
+    home: Tuple[float, float, float] = DEFAULT_HOME  # lat deg, lon deg, alt m AMSL
+    seed: int = 0
+    imu_rate: int = 250               # Hz; must divide physics_rate
+    physics_rate: int = 1000          # Hz
+    hover_thrust: Optional[float] = None  # override the preset's hover thrust (MPC_THR_HOVER)
+    faults: List[str] = field(default_factory=list)
+    wind: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # steady wind NED m/s
+    turbulence: float = 0.0           # Dryden sigma m/s
+    r1_ned_gauss: Optional[Tuple[float, float, float]] = None  # None: WMM at home, else default
+    noiseless: bool = False
+    ekf_origin_delay: Optional[float] = None  # ArduPilot: s until LOCAL_POSITION_NED (param)
+    arm_ready_delay: Optional[float] = None   # ArduPilot: s until arming checks pass (param)
+    mag_quirk: Optional[bool] = None          # ArduPilot: HIGHRES_IMU mag x1e3 quirk (param)
+
+
+class FaultWind:
+    """Wind seen by the plant: the configured model plus the wind_gust faults.
+
+    A gust with a duration uses the (1 - cos) shape (peak at mid-gust); one without a
+    duration is a step to a steady extra wind. The SIM_FLT_GUST parameter adds a steady one.
+    """
+
+    def __init__(self, base: Optional[WindModel], schedule: FaultSchedule):
+        self.base = base
+        self.params = schedule.params
+        self.gusts = []
+        self.steps = []
+        for f in schedule.faults:
+            if f.kind == "wind_gust":
+                if f.duration is None:
+                    self.steps.append((f.start, f.vec3()))
+                else:
+                    self.gusts.append(Gust(f.start, f.duration, f.vec3()))
+
+    def velocity(self, t: float) -> tuple:
+        wn, we, wd = self.base.velocity(t) if self.base is not None else (0.0, 0.0, 0.0)
+        for g in self.gusts:
+            a = g.velocity(t)
+            wn += a[0]; we += a[1]; wd += a[2]
+        for t0, a in self.steps:
+            if t >= t0:
+                wn += a[0]; we += a[1]; wd += a[2]
+        if self.params is not None:
+            wn += self.params.get("SIM_FLT_GUST", 0.0)
+        return (wn, we, wd)
+
+
+def _home_field(home) -> Tuple[float, float, float]:
+    try:
+        import datetime
+
+        from vtol_offboard.magfield import r1_ned
+
+        return tuple(r1_ned(home[0], home[1], home[2], datetime.date(2025, 7, 1)))
+    except Exception:  # pragma: no cover - pygeomag missing: fall back to the Zurich value
+        return DEFAULT_R1_NED_GAUSS
+
+
+def make_vehicle(cfg: SimConfig, hover: float):
+    if cfg.autopilot == "ardupilot":
+        from .ardupilot import ArduCopterVehicle
+
+        v = ArduCopterVehicle(hover_thrust=hover)
+        if cfg.ekf_origin_delay is not None:
+            v.params.set("SIM_EKF_ORIGIN", cfg.ekf_origin_delay)
+        if cfg.arm_ready_delay is not None:
+            v.params.set("SIM_ARM_READY", cfg.arm_ready_delay)
+        if cfg.mag_quirk is not None:
+            v.params.set("SIM_MAG_QUIRK", 1 if cfg.mag_quirk else 0)
+    elif cfg.autopilot == "px4":
+        v = Px4Vehicle(hover_thrust=hover)
+    else:
+        raise ValueError(f"unknown autopilot {cfg.autopilot!r} (px4 | ardupilot)")
+    v.home_amsl = cfg.home[2]
+    v.params.set("SIM_SEED", cfg.seed)
+    v.params.set("SIM_IMU_RATE", cfg.imu_rate)
+    return v
+
+
+class Simulation:
+    """One vehicle; call `tick()` once per IMU period. No sockets, no wall clock."""
+
+    def __init__(self, cfg: SimConfig = SimConfig()):
+        if cfg.physics_rate % cfg.imu_rate:
+            raise ValueError(f"imu rate {cfg.imu_rate} Hz must divide the physics rate {cfg.physics_rate} Hz")
+        self.cfg = cfg
+        vp = preset(cfg.vehicle)
+        if cfg.hover_thrust is not None:
+            vp = vp.with_(hover_thrust=float(cfg.hover_thrust))
+        self.vehicle = make_vehicle(cfg, vp.hover_thrust)
+        self.params = self.vehicle.params
+        self.schedule = FaultSchedule([parse_fault(f) for f in cfg.faults], self.params)
+        base_wind = None
+        if any(cfg.wind) or cfg.turbulence > 0:
+            base_wind = WindModel(steady=cfg.wind, turbulence_sigma=cfg.turbulence, seed=cfg.seed)
+        self.wind = FaultWind(base_wind, self.schedule)
+        self.plant = Plant(params=vp, state=PlantState(), wind=self.wind, seed=cfg.seed,
+                           dt=1.0 / cfg.physics_rate)
+        sp = SensorParams.noiseless() if cfg.noiseless else SensorParams()
+        sp = sp.with_(imu_rate_hz=float(cfg.imu_rate), home_alt_m=float(cfg.home[2]))
+        r1 = cfg.r1_ned_gauss or _home_field(cfg.home)
+        self.r1 = tuple(r1)
+        self.sensors = SensorSuite(params=sp, r1_ned_gauss=r1, seed=cfg.seed)
+        self.steps_per_tick = cfg.physics_rate // cfg.imu_rate
+        self.tick_s = 1.0 / cfg.imu_rate
+        self.ticks = 0
+        self.faults = ActiveFaults()
+        self.imu: Optional[ImuSample] = None        # sample of the last tick (None: dropout)
+        self.imu_fields_pending = 0                 # fields updated since last HIGHRES_IMU sent
+        self.gps: Optional[GpsFix] = None           # newest fix (kept until the next one)
+        self.gps_fresh = False                      # a fix was released this tick
+        self.est_p = (0.0, 0.0, 0.0)
+        self.est_v = (0.0, 0.0, 0.0)
+        self.position_valid = True
+        self.actuation = Actuation()
+        self.battery_mah = 0.0
+        self._sample()
+
+    # ----- time -------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulation time [s] since boot, from the tick count (exact, no float drift)."""
+        return self.ticks * self.tick_s
+
+    @property
+    def time_usec(self) -> int:
+        return (self.ticks * 1_000_000) // self.cfg.imu_rate
+
+    @property
+    def time_boot_ms(self) -> int:
+        return (self.ticks * 1000) // self.cfg.imu_rate
+
+    # ----- one tick -----------------------------------------------------------------------------
+    def _apply_faults(self) -> None:
+        a = self.schedule.active(self.t) if (self.schedule.faults or self._param_faults()) else ActiveFaults()
+        self.faults = a
+        s = self.sensors
+        s.accel_bias_fault = a.acc_bias
+        s.mag_disturbance = a.mag_offset
+        s.imu_dropout = a.imu_dropped
+        s.gps_lost = a.gps_lost
+        s.gps_glitch = a.gps_offset
+        eff = self.plant.rotor_efficiency
+        for i in range(4):
+            eff[i] = 1.0 - a.rotor_loss_pct.get(i, 0.0) / 100.0
+
+    def _param_faults(self) -> bool:
+        p = self.params
+        return any(p.get(n, 0.0) for n in ("SIM_FLT_GPS_LOSS", "SIM_FLT_GPS_JUMP", "SIM_FLT_MAG_DIST",
+                                           "SIM_FLT_IMU_DROP", "SIM_FLT_ACC_BIAS", "SIM_FLT_LOSS_PCT",
+                                           "SIM_FLT_LAT_MS", "SIM_FLT_GUST", "SIM_FLT_ROTOR"))
+
+    def inputs(self) -> VehicleInputs:
+        pl = self.plant
+        return VehicleInputs(t=self.t, p=self.est_p, v=self.est_v, quat=pl.quat, omega=pl.omega,
+                             landed=pl.landed, position_valid=self.position_valid,
+                             imu_ok=not self.faults.imu_dropped, gps_ok=not self.faults.gps_lost)
+
+    def tick(self) -> None:
+        self._apply_faults()
+        act = self.vehicle.step(self.inputs())
+        self.actuation = act
+        self.plant.set_command(act.body_rate, act.thrust if act.armed else 0.0)
+        self.plant.step_n(self.steps_per_tick)
+        self.ticks += 1
+        # Battery: 4S 5000 mAh; current ~ 1 A avionics + 30 A at full thrust.
+        current = 1.0 + 30.0 * (act.thrust if act.armed else 0.0)
+        self.battery_mah += current * self.tick_s / 3.6
+        self._sample()
+
+    def _sample(self) -> None:
+        s = self.sensors
+        self.imu = s.imu(self.plant)
+        if self.imu is not None:
+            self.imu_fields_pending |= self.imu.fields_updated
+        fix = s.gps(self.plant)
+        self.gps_fresh = fix is not None
+        if fix is not None:
+            self.gps = fix
+        self.est_p, self.est_v = s.estimate(self.plant)
+        self.position_valid = bool(s.position_valid)
+
+    def run_for(self, seconds: float) -> None:
+        """Advance `seconds` of simulation time (tests and the closed loop without network)."""
+        for _ in range(int(round(seconds / self.tick_s))):
+            self.tick()
+
+    # ----- derived reports ------------------------------------------------------------------
+    @property
+    def current_a(self) -> float:
+        a = self.actuation
+        return 1.0 + 30.0 * (a.thrust if a.armed else 0.0)
+
+    @property
+    def battery_remaining(self) -> float:
+        return max(0.0, 1.0 - self.battery_mah / 5000.0)
+
+    @property
+    def battery_voltage(self) -> float:
+        # 4S LiPo: 16.8 V full, ~14.0 V empty, minus sag of 10 mOhm per cell pack-wide.
+        return 14.0 + 2.8 * self.battery_remaining - 0.04 * self.current_a
+
+    def geodetic(self, p) -> Tuple[float, float, float]:
+        """NED about home -> (lat deg, lon deg, alt m AMSL), WGS-84 (pymap3d)."""
+        import pymap3d
+
+        h = self.cfg.home
+        lat, lon, alt = pymap3d.ned2geodetic(p[0], p[1], p[2], h[0], h[1], h[2])
+        return float(lat), float(lon), float(alt)
