@@ -210,8 +210,8 @@ def encode_mavlink(msg) -> bytes:
 # --- /controller/state ------------------------------------------------------------------------
 
 def _vec(desc: str, n: int = 3) -> dict:
-    return {"type": "array", "items": {"type": ["number", "null"]}, "minItems": n, "maxItems": n,
-            "description": desc}
+    return {"type": ["array", "null"], "items": {"type": ["number", "null"]}, "minItems": n,
+            "maxItems": n, "description": desc + " (null: not available)"}
 
 
 def _num(desc: str) -> dict:
@@ -234,15 +234,15 @@ CONTROLLER_STATE_FIELDS: dict = {
     "v_hat": _vec("adaptive state v_hat (36) after the step, NED [m/s]"),
     "v_tilde": _vec("v - v_hat, NED [m/s]"),
     "beta": _vec("correction term beta (35), FRD [rad/s]"),
-    "sat_thrust": {"type": "boolean", "description": "normalised thrust clipped to 0..1 this step"},
-    "sat_rate": {"type": "boolean", "description": "a body rate clipped to its limit this step"},
+    "sat_thrust": {"type": ["boolean", "null"], "description": "normalised thrust clipped to 0..1 this step"},
+    "sat_rate": {"type": ["boolean", "null"], "description": "a body rate clipped to its limit this step"},
     "dt": _num("sample interval integrated by this step (from the IMU's time_usec) [s]"),
     "latency": _num("control-step latency: IMU sample received -> command sent [s]"),
     "imu_time_usec": {"type": ["integer", "null"], "minimum": 0,
                       "description": "time_usec of the HIGHRES_IMU sample this step used [us]"},
     "eta_e": _num("attitude error eta_e = scalar part of Q (.) Q_d^-1 against the truth "
                   "(HIL_STATE_QUATERNION); filled in by the recorder when truth is in the log"),
-    "phase": {"type": "string", "description": "flight phase of the daemon"},
+    "phase": {"type": ["string", "null"], "description": "flight phase of the daemon"},
 }
 
 
