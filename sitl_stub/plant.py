@@ -82,7 +82,7 @@ class Plant:
             raise ValueError(f"dt must be a positive finite number, got {dt!r}")
         if len(params.rotor_positions) != 4 or len(params.rotor_spin) != 4:
             raise ValueError("the plant models a 4-rotor X quadrotor")
-        self.params = params
+        self._params = params
         self.wind = wind
         self.seed = seed
         self.dt = float(dt)
@@ -94,6 +94,16 @@ class Plant:
         self.reset(state)
 
     # ---- construction ------------------------------------------------------------------
+    @property
+    def params(self) -> VehicleParams:
+        return self._params
+
+    @params.setter
+    def params(self, value: VehicleParams):
+        """Swap the vehicle parameters in flight (the state is kept, constants recomputed)."""
+        self._params = value
+        self._setup_constants()
+
     def _setup_constants(self):
         P = self.params
         self._m = P.mass
@@ -108,6 +118,19 @@ class Plant:
         self._km_s = [P.moment_constant * s for s in P.rotor_spin]
         self._tq_scale = P.torque_scale
         self._low_thrust = P.thr_min + 0.3 * (P.hover_thrust - P.thr_min)
+        dt = self.dt
+        Kr, Kp, Ky = P.rate_k
+        # Everything step_n needs, flattened once so that a call unpacks a single tuple
+        # (keeps the per-call overhead of step() small).
+        self._k = (
+            dt, GRAVITY, 1.0 / P.mass, self._Ixx, self._Iyy, self._Izz, self._tmax, self._alpha,
+            self._c_drag, *[c for row in self._mix for c in row], *[c for xy in self._pos for c in xy],
+            *self._km_s, *self._tq_scale,
+            P.rate_p[0] * Kr, P.rate_p[1] * Kp, P.rate_p[2] * Ky,
+            P.rate_i[0] * Kr * dt, P.rate_i[1] * Kp * dt, P.rate_i[2] * Ky * dt,
+            P.rate_d[0] * Kr / dt, P.rate_d[1] * Kp / dt, P.rate_d[2] * Ky / dt,
+            *P.rate_ff, *P.rate_int_lim, _BOOST_FRACTION * self._tmax,
+        )
 
     def reset(self, state: PlantState | None = None):
         """Start again from ``state`` (default: on the ground at home); clears the rate loop."""
@@ -251,26 +274,10 @@ class Plant:
         n = int(n)
         if n <= 0:
             return
-        P = self.params
-        dt = self.dt
-        g = self.g
-        m = self._m
-        inv_m = 1.0 / m
-        Ixx, Iyy, Izz = self._Ixx, self._Iyy, self._Izz
-        tmax = self._tmax
-        alpha = self._alpha
-        cd = self._c_drag
-        (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = self._mix
-        (x0, y0), (x1, y1), (x2, y2), (x3, y3) = self._pos
-        k0, k1, k2, k3 = self._km_s
-        sr, sp_, sy = self._tq_scale
-        Kr, Kp, Ky = P.rate_k
-        Pr, Pp, Py = P.rate_p[0] * Kr, P.rate_p[1] * Kp, P.rate_p[2] * Ky
-        Ir, Ip, Iy = P.rate_i[0] * Kr * dt, P.rate_i[1] * Kp * dt, P.rate_i[2] * Ky * dt
-        Dr, Dp, Dy = P.rate_d[0] * Kr / dt, P.rate_d[1] * Kp / dt, P.rate_d[2] * Ky / dt
-        Fr, Fp, Fy = P.rate_ff
-        Lr, Lp, Ly = P.rate_int_lim
-        boost = _BOOST_FRACTION * tmax
+        (dt, g, inv_m, Ixx, Iyy, Izz, tmax, alpha, cd,
+         m00, m01, m02, m03, m10, m11, m12, m13, m20, m21, m22, m23, m30, m31, m32, m33,
+         x0, y0, x1, y1, x2, y2, x3, y3, k0, k1, k2, k3, sr, sp_, sy,
+         Pr, Pp, Py, Ir, Ip, Iy, Dr, Dp, Dy, Fr, Fp, Fy, Lr, Lp, Ly, boost) = self._k
         e0, e1, e2, e3 = self.rotor_efficiency
         fx_e, fy_e, fz_e = self.external_force
         tx_e, ty_e, tz_e = self.external_torque
@@ -470,4 +477,4 @@ class Plant:
         self.touchdown_speed = touchdown
         self._landed_timer = land_t
         # land detector (PX4-like): on the ground with low thrust for land_detect_time
-        self._landed = on_ground and land_t >= P.land_detect_time - 1e-9
+        self._landed = on_ground and land_t >= self.params.land_detect_time - 1e-9
