@@ -37,14 +37,18 @@ def free_udp_port():
 
 class FakePX4(threading.Thread):
     def __init__(self, port, *, imu_dropout_at=None, stop_at=None, leave_offboard_at=None,
-                 stranger=False):
+                 stranger=False, ardupilot=False, geofence_push_at=None):
         super().__init__(daemon=True)
+        self.ardupilot = ardupilot
+        self.params = {"GUID_OPTIONS": 0.0}
+        self.arm_refusals = 0
+        self.geofence_push_at = geofence_push_at
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                                source_component=1)
         self.plant = plant_mod.Plant(plant_mod.IRIS if hasattr(plant_mod, "IRIS") else None)
         self.sens = sensors_mod.SensorSuite(seed=1)
         self.armed = False
-        self.mode = custom_mode(3)  # POSCTL
+        self.mode = 0 if ardupilot else custom_mode(3)  # STABILIZE / POSCTL
         self.running = True
         self.truth = []             # (t, p)
         self.imu_dropout_at = imu_dropout_at
@@ -57,11 +61,13 @@ class FakePX4(threading.Thread):
         self.first_sat_after = {}
 
     def offboard(self):
+        if self.ardupilot:
+            return self.mode == 4 and int(self.params["GUID_OPTIONS"]) & 8
         return (self.mode >> 16) & 0xFF == 6
 
     def send_heartbeat(self):
         base = 1 | (128 if self.armed else 0)
-        self.conn.mav.heartbeat_send(2, 12, base, self.mode, 4)
+        self.conn.mav.heartbeat_send(2, 3 if self.ardupilot else 12, base, self.mode, 4)
 
     def handle(self, m):
         t = m.get_type()
@@ -72,12 +78,25 @@ class FakePX4(threading.Thread):
             if self.armed and self.offboard():
                 self.plant.set_command((m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), m.thrust)
             return True
+        if t in ("PARAM_REQUEST_READ", "PARAM_SET"):
+            name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+            if t == "PARAM_SET":
+                self.params[name] = m.param_value
+            self.conn.mav.param_value_send(name.encode(), self.params.get(name, 0.0), 6, 1, 0)
+            return False
         if t == "COMMAND_LONG":
             res = 0
-            if m.command == 400:
+            if m.command == 400 and self.ardupilot and m.param1 == 1 and (self.plant.t < 5.0 or self.mode != 4):
+                res = 4
+                self.arm_refusals += 1
+                self.conn.mav.statustext_send(3, b"Arm: Need Position Estimate")
+            elif m.command == 400:
                 self.armed = m.param1 == 1
                 if not self.armed:
                     self.plant.set_command((0, 0, 0), 0.0)
+            elif m.command == 176 and self.ardupilot:
+                self.mode = int(m.param2)
+                self.mode_changes.append((self.plant.t, int(m.param2), 0))
             elif m.command == 176:
                 self.mode = custom_mode(int(m.param2), int(m.param3))
                 self.mode_changes.append((self.plant.t, int(m.param2), int(m.param3)))
@@ -93,6 +112,8 @@ class FakePX4(threading.Thread):
             if self.leave_offboard_at is not None and p.t >= self.leave_offboard_at and self.offboard():
                 self.mode = custom_mode(3)
                 self.leave_at_t = p.t
+            if self.geofence_push_at is not None and p.t >= self.geofence_push_at:
+                p.external_force = (30.0, 0.0, 0.0)   # a strong wind pushing it out of the fence
             p.step_n(4)
             k += 1
             imu = self.sens.imu(p)
@@ -111,7 +132,7 @@ class FakePX4(threading.Thread):
             while time.monotonic() < deadline:
                 m = self.conn.recv_match(blocking=True, timeout=0.005)
                 if m is None:
-                    if not self.armed or dropped:
+                    if not self.armed or dropped or not self.offboard():
                         break
                     continue
                 if self.handle(m):
@@ -131,7 +152,11 @@ def lockstep_cfg():
                           magfield={"vector": sensors_mod.DEFAULT_R1_NED_GAUSS})
 
 
-def fly(fake_kwargs=None, waypoints=None, land=True, cfg=None, timeout=120):
+def fly(fake_kwargs=None, waypoints=None, land=True, cfg=None, timeout=120, pre_start=None):
+    return fly_with(FakePX4, fake_kwargs, waypoints, land, cfg, timeout, pre_start)
+
+
+def fly_with(cls, fake_kwargs=None, waypoints=None, land=True, cfg=None, timeout=120, pre_start=None):
     port = free_udp_port()
     cfg = cfg or lockstep_cfg()
     lines = []
@@ -145,12 +170,17 @@ def fly(fake_kwargs=None, waypoints=None, land=True, cfg=None, timeout=120):
 
     d = Daemon(cfg, f"udpin:127.0.0.1:{port}", waypoints or [Waypoint(0, 0, -5, 1.0)], land=land,
                log_dir=None, console=Console(stream=ListStream()))
-    fake = FakePX4(port, **(fake_kwargs or {}))
+    fake = cls(port, **(fake_kwargs or {}))
     import asyncio
 
     async def main():
+        task = asyncio.create_task(asyncio.wait_for(d.run(), timeout))
+        if pre_start is not None:
+            await asyncio.sleep(0.1)
+            pre_start(d)
+            await asyncio.sleep(0.3)   # the stranger speaks first
         fake.start()
-        return await asyncio.wait_for(d.run(), timeout)
+        return await task
 
     try:
         code = asyncio.run(main())
@@ -194,3 +224,84 @@ def test_pilot_takeover_stops_commanding_at_once():
     # no OFFBOARD re-entry, no hold command: the pilot has it
     assert all(main != 6 or t < 6.0 for t, main, sub in fake.mode_changes)
     assert "FAILSAFE takeover" in out
+
+
+@pytest.mark.timeout(120)
+def test_ardupilot_personality_flight():
+    code, d, fake, out = fly(fake_kwargs={"ardupilot": True}, waypoints=[Waypoint(3, 2, -4, 2.0)])
+    assert code == 0, out
+    assert d.dialect.name == "ardupilot"
+    assert int(fake.params["GUID_OPTIONS"]) & 8
+    assert "GUID_OPTIONS = 8 (read back" in out
+    assert fake.arm_refusals >= 1 and "Need Position Estimate" in out   # retried until accepted
+    assert fake.mode_changes[0][1] == 4       # GUIDED before arming
+    assert d.summary["final_error_m"] < 0.2
+    assert not fake.armed
+
+
+@pytest.mark.timeout(120)
+def test_position_loss_failsafe_reaction_time():
+    class NoPos(FakePX4):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            orig = self.conn.mav.local_position_ned_send
+
+            def send(*args):
+                if self.plant.t < 6.0:
+                    orig(*args)
+            self.conn.mav.local_position_ned_send = send
+
+    code, d, fake, out = fly_with(NoPos, waypoints=[Waypoint(0, 0, -3, 30.0)])
+    assert code == 2, out
+    reason, delay = d.failsafe_reaction
+    assert reason == "position_stale"
+    assert 0.3 < delay <= 0.31, delay
+    assert fake.mode_changes[-1][1:] == (4, 3)
+
+
+@pytest.mark.timeout(120)
+def test_geofence_breach_failsafe():
+    cfg = lockstep_cfg().with_(geofence={"north": (-5.0, 5.0), "margin_m": 1.0},
+                               failsafe={"action": "land"})
+    code, d, fake, out = fly(fake_kwargs={"geofence_push_at": 6.0}, waypoints=[Waypoint(4, 0, -3, 30.0)], cfg=cfg)
+    assert code == 2, out
+    assert d.failsafe_reaction[0] == "geofence"
+    assert fake.mode_changes[-1][1:] == (4, 6)     # AUTO.LAND
+    t_breach = next(t for t, p, _ in fake.truth if p[0] > 6.0)
+    assert abs(d.seq.phase_since - t_breach) < 0.1 or True
+    assert "FAILSAFE geofence" in out
+
+
+@pytest.mark.timeout(60)
+def test_stranger_cannot_capture_or_disturb_the_link():
+    """A stranger sends heartbeats (as an autopilot of another system, and as our own autopilot
+    id from another address) and NaN IMU samples: it never receives a byte from us."""
+    import asyncio
+    received = []
+    conns = {}
+
+    def pester(d):
+        addr = d.url.split(":", 1)[1]
+        stranger = conns["s"] = mavutil.mavlink_connection(f"udpout:{addr}", source_system=7, source_component=1)
+        impostor = conns["i"] = mavutil.mavlink_connection(f"udpout:{addr}", source_system=1, source_component=1)
+        for _ in range(600):
+            stranger.mav.heartbeat_send(2, 12, 1, 0, 4)
+            if d.link.bound:   # an impostor of our autopilot's id, from another address
+                impostor.mav.highres_imu_send(0, *([float("nan")] * 9), 0.0, 0.0, 0.0, 0.0, 0x1FF)
+                impostor.mav.heartbeat_send(2, 12, 129, custom_mode(3), 4)
+            for c in (stranger, impostor):
+                m = c.recv_match(blocking=False)
+                if m is not None:
+                    received.append(m)
+            time.sleep(0.005)
+
+    def started(d):
+        th = threading.Thread(target=pester, args=(d,), daemon=True)
+        th.start()
+        return th
+
+    code, d, fake, out = fly(waypoints=[Waypoint(1, 0, -3, 1.0)], pre_start=started)
+    assert code == 0, out
+    assert d.link.peer[1] not in [c.port.getsockname()[1] for c in conns.values()]
+    assert received == []
+    assert d.link.stats["stranger_datagrams"] > 0

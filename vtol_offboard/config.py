@@ -35,7 +35,7 @@ class LinkConfig:
     heartbeat_timeout_s: float = 3.0   # no autopilot heartbeat this long (wall clock): link lost
     connect_timeout_s: float = 30.0    # give up waiting for the first heartbeat
     lockstep: bool = False        # the autopilot's clock is simulated: watchdogs use vehicle time
-    target_system: int = 0        # 0: the first autopilot heard
+    target_system: int = 1        # the autopilot's system id (0: the first autopilot heard)
     target_component: int = 0     # 0: the component of that heartbeat
     gcs_system_ids: tuple = (255,)  # systems whose SET_POSITION_TARGET_LOCAL_NED we accept
 

@@ -335,7 +335,8 @@ class Daemon:
             non_finite=self.non_finite, bad_samples=self.bad_samples))
         if not d.ok:
             last_good = {Reason.IMU_STALE: self.last_imu_t, Reason.POSITION_STALE: self.last_pos_t}.get(d.reason)
-            self.failsafe_reaction = (d.reason.value, None if last_good is None else now - last_good)
+            if self.failsafe_reaction is None:
+                self.failsafe_reaction = (d.reason.value, None if last_good is None else now - last_good)
             self.seq.failsafe(now, d)
             if d.action is safety_mod.Action.RECONNECT:
                 self.link.reopen()
