@@ -241,11 +241,14 @@ def _accepts_extras(controller) -> bool:
 
 
 def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: float = 1e3,
-             sensors=None) -> Trajectory:
+             sensors=None, stop_when_settled: tuple | None = None) -> Trajectory:
     """Fly ``controller`` through ``scenario``; deterministic for a given seed.
 
     ``sensors``: an object with ``imu(plant)`` and ``estimate(plant)`` replacing the scenario's
     SensorSuite (tests of the harness itself).
+    ``stop_when_settled=(tol, hold)``: end the flight once the true error has stayed below
+    ``tol`` [m] for ``hold`` [s] after the last reference change (campaigns: saves CPU; the
+    ``converged(tol, window<=hold)`` verdict is unchanged by it).
     The flight stops early (``diverged``) when the error exceeds ``diverge_limit`` [m] or a
     state becomes non-finite; the arrays then end there.
     """
@@ -279,6 +282,9 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
     u_t, omega = thrust_map.acceleration(veh.hover_thrust), (0.0, 0.0, 0.0)  # trimmed hover
     t_prev = None
     k = 0
+    settle_tol, settle_hold = stop_when_settled if stop_when_settled else (None, None)
+    last_step_t = max([t for t, _ in sc.ref_steps], default=0.0)
+    inside_since = None
     for k in range(n):
         t = plant.t
         imu = sensors.imu(plant)
@@ -320,9 +326,18 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
         TH[k] = thrust
         plant.step_n(n_per)
         pp = plant.p
-        if not all(math.isfinite(c) for c in pp) or math.dist(pp, p_ref) > diverge_limit:
+        err = math.dist(pp, p_ref)
+        if not all(math.isfinite(c) for c in pp) or err > diverge_limit:
             diverged = True
             break
+        if settle_tol is not None:
+            if err < settle_tol and t >= last_step_t:
+                if inside_since is None:
+                    inside_since = t
+                elif t - inside_since >= settle_hold:
+                    break
+            else:
+                inside_since = None
     m = k + 1
     return Trajectory(sc, seed, T[:m], P[:m], V[:m], Qs[:m], R[:m], U[:m], W[:m], TH[:m], AE[:m],
                       rejected=rejected, ground_hit=plant.on_ground, diverged=diverged)

@@ -1,0 +1,211 @@
+"""A gain certificate by simulation: Theorem 1 asks k1, gamma1, gamma2 to be "large enough".
+
+The paper gives no usable bound (its constants depend on the initial condition), and kp + kv < g
+(27) alone does not make a gain set fly (``../shared/FRAMES.md``).  So a gain set is certified by
+flying it in the closed-loop harness (``sitl_stub.closed_loop``: the plant with its PX4 rate
+loop, rotor lag, drag and the sensor suite with noise) from seeded random initial conditions:
+uniform random attitude (upside down included), position error uniform in a ball of
+``max_pos_error`` m, velocity in a ball of ``max_speed`` m/s.  A run succeeds when the true
+position error stays below ``tol`` m for ``hold`` s within ``duration`` s, u_t stays in (28)
+and nothing diverged.
+
+``certify(gains, n=..., seed=...) -> Certificate`` with the success rate, the worst case (its
+seed and final error: rerun it with ``case_scenario(seed, ...)``), settling-time statistics.
+Runs are independent, so they go to parallel processes (``processes``), or to any executor with
+``map`` (``executor=``, e.g. a dask ``Client``'s futures via ``bench/bench_control.py``).
+
+Pure apart from the process pool; deterministic for given arguments (seeds fix everything).
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass, field
+
+from .gains import GRAVITY, Gains
+
+CONTROLLERS = ("observer_free", "oracle", "mahony", "px4")
+
+
+@dataclass(frozen=True)
+class CaseSpec:
+    """One run of a campaign: which controller, which gains, which initial condition."""
+
+    controller: str
+    gains: Gains
+    seed: int
+    max_pos_error: float = 10.0
+    max_speed: float = 3.0
+    duration: float = 60.0
+    tol: float = 0.1
+    hold: float = 2.0
+    noise_scale: float = 1.0
+    r1: tuple = (0.2, 0.0, 0.45)
+    position_source: str = "estimate"
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    seed: int
+    converged: bool
+    final_error: float       # m, at the end of the run
+    max_error: float         # m, over the run
+    settling_time: float     # s (inf when it did not settle)
+    u_t_min: float           # m/s^2
+    u_t_max: float
+    u_t_in_band: bool        # inside (28)
+    diverged: bool
+    ground_hit: bool
+    max_att_err: float       # deg, NaN for the observer-free law
+
+
+def make_controller(name: str, gains: Gains, r1, hover_thrust: float = 0.5):
+    """A fresh controller of the contract shape by name (see ``CONTROLLERS``)."""
+    from . import baselines
+    from .controller import ObserverFreeController
+
+    if name == "observer_free":
+        return ObserverFreeController(gains=gains, r1=r1)
+    if name == "oracle":
+        return baselines.AttitudeOracleController(gains, r1)
+    if name == "mahony":
+        return baselines.MahonyController(gains, r1)
+    if name == "px4":
+        return baselines.PX4CascadeController(gains, r1, hover_thrust=hover_thrust)
+    raise ValueError(f"unknown controller {name!r}; one of {CONTROLLERS}")
+
+
+def case_scenario(spec: CaseSpec):
+    """The ``Scenario`` of one case (to rerun the worst case by hand)."""
+    from sitl_stub.closed_loop import Scenario, random_scenario
+
+    base = Scenario(duration=spec.duration, noise_scale=spec.noise_scale, r1=tuple(spec.r1),
+                    position_source=spec.position_source)
+    return random_scenario(spec.seed, max_pos_error=spec.max_pos_error, max_speed=spec.max_speed,
+                           base=base, name="certify")
+
+
+def run_case(spec: CaseSpec) -> CaseResult:
+    """Fly one case (top-level so process pools and dask workers can pickle it)."""
+    from sitl_stub.closed_loop import simulate
+
+    sc = case_scenario(spec)
+    ctrl = make_controller(spec.controller, spec.gains, spec.r1, sc.vehicle.hover_thrust)
+    tr = simulate(ctrl, sc, spec.seed, stop_when_settled=(spec.tol, spec.hold))
+    lo, hi = tr.u_t_range()
+    c_lo, c_hi = spec.gains.thrust_bounds(GRAVITY)
+    in_band = spec.controller != "observer_free" or (lo >= c_lo - 1e-9 and hi <= c_hi + 1e-9)
+    e = tr.error
+    settled = tr.converged(spec.tol, 0.99 * spec.hold)  # False if diverged or on the ground
+    return CaseResult(spec.seed, bool(settled and in_band), float(e[-1]), float(e.max()),
+                      tr.settling_time(spec.tol) if settled else math.inf, lo, hi, bool(in_band),
+                      tr.diverged, tr.ground_hit, tr.max_att_err())
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """The verdict on one gain set over n seeded initial conditions."""
+
+    gains: Gains
+    controller: str
+    n: int
+    successes: int
+    success_rate: float
+    required_rate: float
+    passed: bool
+    worst_seed: int
+    worst_final_error: float
+    worst_max_error: float
+    median_settling_time: float
+    max_settling_time: float
+    u_t_band_violations: int
+    failures: tuple = field(default=())     # seeds that failed
+    settings: dict = field(default_factory=dict)
+
+    def summary(self) -> str:
+        g = self.gains
+        verdict = "PASS" if self.passed else "FAIL"
+        return (f"{verdict}: kp={g.kp:g} kv={g.kv:g} k1={g.k1:g} gamma1={g.gamma1:g} gamma2={g.gamma2:g} "
+                f"({self.controller}): {self.successes}/{self.n} converged "
+                f"({100 * self.success_rate:.1f} %, required {100 * self.required_rate:.1f} %); "
+                f"settling median {self.median_settling_time:.1f} s, max {self.max_settling_time:.1f} s; "
+                f"worst case seed {self.worst_seed}: final error {self.worst_final_error:.3g} m "
+                f"(max {self.worst_max_error:.3g} m); u_t outside (28): {self.u_t_band_violations}")
+
+
+def _map(fn, items, processes, executor, progress):
+    if executor is not None:
+        results = []
+        for r in executor.map(fn, items):
+            results.append(r)
+            if progress:
+                progress(len(results), len(items), r)
+        return results
+    if processes is None:
+        processes = min(2, os.cpu_count() or 1)
+    if processes <= 1:
+        out = []
+        for it in items:
+            out.append(fn(it))
+            if progress:
+                progress(len(out), len(items), out[-1])
+        return out
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    out = [None] * len(items)
+    with ctx.Pool(processes) as pool:
+        done = 0
+        for i, r in pool.imap_unordered(_indexed, [(fn, i, it) for i, it in enumerate(items)]):
+            out[i] = r
+            done += 1
+            if progress:
+                progress(done, len(items), r)
+    return out
+
+
+def _indexed(arg):
+    fn, i, item = arg
+    return i, fn(item)
+
+
+def certify(gains: Gains, n: int = 50, seed: int = 0, *, controller: str = "observer_free",
+            max_pos_error: float = 10.0, max_speed: float = 3.0, duration: float = 60.0,
+            tol: float = 0.1, hold: float = 2.0, noise_scale: float = 1.0,
+            r1=(0.2, 0.0, 0.45), required_rate: float = 1.0, processes: int | None = None,
+            executor=None, progress=None) -> Certificate:
+    """Fly ``n`` seeded random initial conditions (seeds seed .. seed+n-1) and judge.
+
+    ``required_rate``: the success rate a pass needs (1.0: every run).  ``progress(done, n,
+    CaseResult)`` is called after each run.  ``processes``: pool size (default: up to 2);
+    ``executor``: anything with ``map`` (used instead of the pool).
+    """
+    gains = gains.validate(GRAVITY)
+    if n < 1:
+        raise ValueError("n must be at least 1")
+    specs = [CaseSpec(controller, gains, seed + i, max_pos_error, max_speed, duration, tol, hold,
+                      noise_scale, tuple(r1)) for i in range(n)]
+    results = _map(run_case, specs, processes, executor, progress)
+    return summarise(gains, controller, results, required_rate,
+                     settings=dict(seed=seed, max_pos_error=max_pos_error, max_speed=max_speed,
+                                   duration=duration, tol=tol, hold=hold, noise_scale=noise_scale,
+                                   r1=tuple(r1)))
+
+
+def summarise(gains, controller, results, required_rate=1.0, settings=None) -> Certificate:
+    """A ``Certificate`` from a list of ``CaseResult``."""
+    n = len(results)
+    ok = [r for r in results if r.converged]
+    rate = len(ok) / n
+    # worst: a failure with the largest final error, else the slowest success
+    fails = [r for r in results if not r.converged]
+    if fails:
+        worst = max(fails, key=lambda r: (r.final_error if math.isfinite(r.final_error) else math.inf))
+    else:
+        worst = max(results, key=lambda r: r.settling_time)
+    st = sorted(r.settling_time for r in ok)
+    med = st[len(st) // 2] if st else math.inf
+    return Certificate(gains, controller, n, len(ok), rate, required_rate, rate >= required_rate - 1e-12,
+                       worst.seed, worst.final_error, worst.max_error, med, st[-1] if st else math.inf,
+                       sum(1 for r in results if not r.u_t_in_band), tuple(r.seed for r in fails),
+                       dict(settings or {}))
