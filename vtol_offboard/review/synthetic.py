@@ -5,7 +5,8 @@ followed instantly, no drag, no noise unless asked) flown by the real ``Observer
 at 250 Hz, so a log exists to try ``vtol-offboard review`` / ``replay`` on before any SITL flight,
 and so the tests have a flight whose recorded commands the replay must reproduce.
 
-The log holds what a real one holds: HEARTBEAT (PX4 custom modes, armed flag), HIGHRES_IMU,
+The law sees what the daemon would: float32 sensor values, the position held between
+LOCAL_POSITION_NED samples (50 Hz).  The log holds what a real one holds: HEARTBEAT (PX4 custom modes, armed flag), HIGHRES_IMU,
 LOCAL_POSITION_NED, ATTITUDE_QUATERNION, HIL_STATE_QUATERNION (truth), GLOBAL_POSITION_INT,
 STATUSTEXT in; HEARTBEAT and SET_ATTITUDE_TARGET out; /controller/state per step; phase events.
 Its metadata says ``"synthetic": "true"``.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 
 from ..gains import GRAVITY, Gains
 
@@ -39,6 +41,11 @@ def _rotate(q, v):
 def _rotate_inv(q, v):
     w, x, y, z = q
     return _rotate((w, -x, -y, -z), v)
+
+
+def _f32(v) -> tuple:
+    """The values as a receiver decodes them from MAVLink's float32 fields."""
+    return struct.unpack(f"<{len(v)}f", struct.pack(f"<{len(v)}f", *v))
 
 
 def shaped_reference(waypoints, t: float, speed: float = 2.0):
@@ -78,6 +85,7 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
     waypoints = waypoints or DEFAULT_WAYPOINTS
     ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     cc = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    parser = mavlink.MAVLink(None)
     tm = ThrustModel(hover_thrust=0.5)
     meta = {"synthetic": "true", "gains": gains.__dict__, "r1": list(r1),
             "thrust": {"hover_thrust": 0.5, "model": "linear"},
@@ -87,10 +95,10 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
     n1 = math.sqrt(sum(c * c for c in r1))
     r1n = tuple(c / n1 for c in r1)
 
-    def rx(msg, t_ns):  # a message from the autopilot, as received
-        msg.pack(ap)
+    def rx(msg, t_ns):  # a message from the autopilot, as received: decoded from its bytes
+        buf = msg.pack(ap)
         ap.seq = (ap.seq + 1) % 256  # as MAVLink.send would
-        rec.mavlink_in(msg, t_ns)
+        rec.mavlink_in(parser.decode(bytearray(buf)), t_ns)
 
     def tx(msg, t_ns):
         msg.pack(cc)
@@ -120,13 +128,14 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
             rx(ap.heartbeat_encode(2, 12, 128 | 1 | 8 | 16, mode, 4), t_ns)  # QUADROTOR, PX4, armed
             tx(cc.heartbeat_encode(18, 8, 0, 0, 4), t_ns)
         a_body = (0.0, 0.0, -u_t)
-        b2 = tuple(c + noise * rnd.gauss(0, 0.05) for c in a_body)
-        b1 = tuple(c + noise * rnd.gauss(0, 0.002) for c in _rotate_inv(q, r1n))
+        b2 = _f32([c + noise * rnd.gauss(0, 0.05) for c in a_body])
+        b1 = _f32([c + noise * rnd.gauss(0, 0.002) for c in _rotate_inv(q, r1n)])
         time_usec = int(round(t * 1e6)) + 1_000_000
         rx(ap.highres_imu_encode(time_usec, *b2, *gyro, *b1, 1013.25, 0.0, -p[2], 25.0,
                                  0b111111111), t_ns)
         if k % pos_every == 0:
             rx(ap.local_position_ned_encode(time_usec // 1000, *p, *v), t_ns)
+            p_meas, v_meas = _f32(p), _f32(v)  # what the daemon would hold until the next one
             rx(ap.attitude_quaternion_encode(time_usec // 1000, *q, 0.0, 0.0, 0.0, [0, 0, 0, 0]), t_ns)
             rx(ap.hil_state_quaternion_encode(time_usec, list(q), 0.0, 0.0, 0.0,
                                               473_977_000 + int(p[0] * 90), 85_455_000 + int(p[1] * 132),
@@ -140,7 +149,7 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
         p_ref = shaped_reference(waypoints, t)
         dt_step = dt
         try:
-            cmd = ctrl.update(dt_step, tuple(p), tuple(v), b1, b2, p_ref)
+            cmd = ctrl.update(dt_step, p_meas, v_meas, b1, b2, p_ref)
         except InvalidMeasurement as exc:
             rec.event("error", f"sample rejected: {exc}", t_ns)
             continue
@@ -148,7 +157,7 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
         rates = tuple(min(max(w, -4.0), 4.0) for w in cmd.body_rate)
         tx(cc.set_attitude_target_encode(time_usec // 1000, 1, 1, 128, [1.0, 0.0, 0.0, 0.0],
                                          *rates, thrust), t_ns + 60_000)
-        rec.controller_state({"cmd": cmd, "p": tuple(p), "v": tuple(v), "b1": b1, "b2": b2,
+        rec.controller_state({"cmd": cmd, "p": p_meas, "v": v_meas, "b1": b1, "b2": b2,
                               "p_ref": p_ref, "target": waypoints[-1][1], "thrust": thrust,
                               "sat_thrust": sat, "sat_rate": rates != tuple(cmd.body_rate),
                               "imu_time_usec": time_usec, "latency": 60e-6 + 20e-6 * rnd.random(),
