@@ -229,25 +229,33 @@ class Link:
 
 
 class Streams:
-    """Per-link message intervals in ticks; `due(tick)` lists the ids to send now."""
+    """Per-link message intervals in ticks; `due(tick)` lists the ids to send now.
+
+    Intervals are kept as fractional tick counts with a running due time, so a rate that does
+    not divide the IMU rate (100 Hz from 250 Hz) is met on average (ticks 2, 3, 2, 3, ...).
+    """
 
     def __init__(self, rates_hz: Dict[int, float], imu_rate: int):
         self.imu_rate = imu_rate
         self.defaults = dict(rates_hz)
-        self.period: Dict[int, int] = {}
+        self.period: Dict[int, float] = {}
+        self.next_due: Dict[int, float] = {}
+        self.tick = 0
         for mid, hz in rates_hz.items():
             self.set_rate(mid, hz)
 
     def set_rate(self, msg_id: int, hz: float) -> None:
         if hz <= 0:
             self.period.pop(msg_id, None)
+            self.next_due.pop(msg_id, None)
             return
-        self.period[msg_id] = max(1, int(round(self.imu_rate / hz)))
+        self.period[msg_id] = max(1.0, self.imu_rate / float(hz))
+        self.next_due[msg_id] = float(self.tick + 1)
 
     def set_interval_us(self, msg_id: int, interval_us: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL param2: -1 off, 0 default, > 0 interval."""
         if interval_us < 0:
-            self.period.pop(msg_id, None)
+            self.set_rate(msg_id, 0.0)
         elif interval_us == 0:
             self.set_rate(msg_id, self.defaults.get(msg_id, 0.0))
         else:
@@ -258,7 +266,15 @@ class Streams:
         return -1 if p is None else int(round(p * 1e6 / self.imu_rate))
 
     def due(self, tick: int) -> List[int]:
-        return [mid for mid, p in self.period.items() if tick % p == 0]
+        self.tick = tick
+        out = []
+        nd = self.next_due
+        for mid, p in self.period.items():
+            if tick + 1e-9 >= nd[mid]:
+                out.append(mid)
+                n = nd[mid] + p
+                nd[mid] = n if n > tick else tick + p
+        return out
 
 
 class Server:
@@ -289,6 +305,7 @@ class Server:
         self.lockstep_timeouts = 0
         self._last_lockstep_wall = 0.0
         self.running = True
+        self._after_ack: List[Callable[[], None]] = []
         self._texts_sent = 0
         self._boot_wall = time.monotonic()
 
@@ -463,7 +480,10 @@ class Server:
                 params = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
             else:
                 params = [m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z]
+            self._after_ack = []
             self.ack(link, m, m.command, self.command(link, m.command, params))
+            for fn in self._after_ack:  # requested messages follow their COMMAND_ACK
+                fn()
             return False
         if typ == "TIMESYNC":
             if m.tc1 == 0:
@@ -512,17 +532,21 @@ class Server:
             return MAV_RESULT_ACCEPTED
         if cmd == MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p[0])
-            link.send(link.mav.message_interval_encode(mid, streams.interval_us(mid) if streams.interval_us(mid) > 0 else 0), self.sim.t)
+            msg = link.mav.message_interval_encode(mid, streams.interval_us(mid))
+            self._after_ack.append(lambda: link.send(msg, self.sim.t))
             return MAV_RESULT_ACCEPTED
         if cmd == MAV_CMD_REQUEST_MESSAGE:
             mid = int(p[0])
             if mid in STREAMABLE or mid == AUTOPILOT_VERSION:
-                if not self.send(link, mid):
-                    return MAV_RESULT_DENIED if mid == HOME_POSITION else MAV_RESULT_ACCEPTED
+                msg = self.build(link, mid)
+                if msg is None:
+                    return MAV_RESULT_DENIED  # e.g. HOME_POSITION before home is set
+                self._after_ack.append(lambda: link.send(msg, self.sim.t))
                 return MAV_RESULT_ACCEPTED
             return MAV_RESULT_UNSUPPORTED
         if cmd == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self.send(link, AUTOPILOT_VERSION)
+            msg = self.build(link, AUTOPILOT_VERSION)
+            self._after_ack.append(lambda: link.send(msg, self.sim.t))
             return MAV_RESULT_ACCEPTED
         return self.v.command(cmd, p, self.sim.t)
 

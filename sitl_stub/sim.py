@@ -189,7 +189,7 @@ class Simulation:
     def inputs(self) -> VehicleInputs:
         pl = self.plant
         return VehicleInputs(t=self.t, p=self.est_p, v=self.est_v, quat=pl.quat, omega=pl.omega,
-                             landed=pl.landed, position_valid=self.position_valid,
+                             landed=pl.landed, on_ground=pl.on_ground, position_valid=self.position_valid,
                              imu_ok=not self.faults.imu_dropped, gps_ok=not self.faults.gps_lost)
 
     def tick(self) -> None:

@@ -222,6 +222,7 @@ class VehicleInputs:
     quat: Quat = (1.0, 0.0, 0.0, 0.0)  # attitude estimate body->NED
     omega: Vec3 = (0.0, 0.0, 0.0)     # FRD rad/s
     landed: bool = True               # land detector
+    on_ground: bool = True            # ground contact (land detector's first stage)
     position_valid: bool = True       # estimator has a usable horizontal position
     imu_ok: bool = True
     gps_ok: bool = True
@@ -636,7 +637,8 @@ class Px4Vehicle:
         return Actuation(thrust=0.0)
 
     def _land_control(self, inp: VehicleInputs, use_position: bool) -> Actuation:
-        if inp.landed:
+        if inp.landed or inp.on_ground:
+            # Ground contact: PX4 lowers the thrust so the land detector can confirm.
             return Actuation(thrust=0.0)
         vland = self.params.get("MPC_LAND_SPEED", 0.7)
         if use_position and self.hold_target is not None:
