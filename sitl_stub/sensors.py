@@ -19,7 +19,8 @@ the SITL wants samples (typically every HIGHRES_IMU period):
   (the EKF predicts over the GPS delay with the IMU, so the estimate is not delayed), equal to the
   truth plus an error that follows the newest released GPS error through a continuous first-order
   low-pass with ``estimate_time_constant`` (so fix noise is smoothed, the estimate does not step
-  when a fix arrives, and a GPS glitch appears as a smooth ramp), plus a little white noise.
+  when a fix arrives, and a GPS glitch appears as a smooth ramp); optional per-call white noise
+  (``estimate_pos_noise``, ``estimate_vel_noise``, off by default: see SensorParams).
   ``position_valid`` says whether a fix arrived within ``no_aid_timeout`` (PX4 EKF2_NOAID_TOUT).
 
 Noise densities are continuous-time (per sqrt(Hz)); a sample taken dt after the previous one gets
@@ -105,8 +106,13 @@ class SensorParams:
     gps_satellites: int = 12
     # Estimate (LOCAL_POSITION_NED; estimates of EKF2 behaviour)
     estimate_time_constant: float = 1.0           # s: how the estimate follows GPS errors
-    estimate_pos_noise: float = 0.005             # m, white, per call
-    estimate_vel_noise: float = 0.01              # m/s, white, per call
+    # Extra white noise per estimate() call.  Off by default: an EKF's output is smooth (its
+    # velocity is IMU-propagated), its errors are the slowly varying filtered GPS errors above.
+    # A law that feeds v through a high-gain path (the observer-free law does) turns per-call
+    # white noise into body-rate noise: 0.001 m/s at 250 Hz gave ~0.5 rad/s rms; set these to
+    # stress-test that.
+    estimate_pos_noise: float = 0.0               # m, white, per call
+    estimate_vel_noise: float = 0.0               # m/s, white, per call
     no_aid_timeout: float = 5.0                   # s (PX4 EKF2_NOAID_TOUT)
     dead_reckoning_accel: float = 0.1             # m/s^2 velocity-error growth without GPS
 
