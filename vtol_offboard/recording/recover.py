@@ -52,6 +52,16 @@ def check_mcap(path: str) -> None:
         raise ValueError(f"{path} is not an MCAP file (it does not start with the MCAP magic bytes)")
 
 
+def is_complete(path: str) -> bool:
+    """True when the file ends with the MCAP magic, i.e. its writer finished it (summary, footer)."""
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        if f.tell() < 2 * len(MCAP_MAGIC):
+            return False
+        f.seek(-len(MCAP_MAGIC), os.SEEK_END)
+        return f.read() == MCAP_MAGIC
+
+
 def recover(path: str, output: str | None = None) -> RecoveryReport:
     """Write ``output`` (default ``<stem>.recovered.mcap``) from every complete chunk of ``path``."""
     from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema

@@ -43,7 +43,7 @@ class FlightLog:
         from mcap.exceptions import McapError
         from mcap.reader import make_reader
 
-        from ..recording.recover import check_mcap
+        from ..recording.recover import check_mcap, is_complete
 
         path = os.fspath(path)
         try:
@@ -52,6 +52,10 @@ class FlightLog:
             raise LogError(str(exc)) from None
         except (ValueError, IsADirectoryError) as exc:
             raise LogError(str(exc)) from None
+        if not is_complete(path):
+            raise LogError(
+                f"{path} has no summary: the recording was cut short (crash or kill). "
+                f"Repair it with: vtol-offboard review --recover {path}")
         topics: dict[str, TopicInfo] = {}
         times: dict[str, list] = {}
         pubs: dict[str, list] = {}
