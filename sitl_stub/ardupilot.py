@@ -32,7 +32,7 @@ from .vehicle import (
     MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED,
     MAV_MODE_FLAG_STABILIZE_ENABLED, MAV_RESULT_ACCEPTED, MAV_RESULT_FAILED,
     MAV_RESULT_UNSUPPORTED, MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, MAV_STATE_ACTIVE,
-    MAV_STATE_STANDBY, Actuation, Px4Vehicle, Quat, Vec3, VehicleInputs, _clamp, yaw_of,
+    MAV_STATE_STANDBY, Actuation, Px4Vehicle, Quat, Vec3, VehicleInputs, _clamp, as_int, yaw_of,
 )
 
 # ArduCopter flight modes (ArduCopter/mode.h, enum class Number)
@@ -153,7 +153,7 @@ class ArduCopterVehicle(Px4Vehicle):
         p = list(params) + [0.0] * (7 - len(params))
         if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
             arm = p[0] > 0.5
-            force = int(round(p[1])) == FORCE_MAGIC
+            force = as_int(p[1]) == FORCE_MAGIC
             if arm and not self.armed:
                 reason = None if force else self.prearm_failure()
                 if reason:
@@ -167,11 +167,11 @@ class ArduCopterVehicle(Px4Vehicle):
                 self.disarm("commanded")
             return MAV_RESULT_ACCEPTED
         if cmd == MAV_CMD_DO_SET_MODE:
-            return self.set_mode(int(p[1]), t)
+            return self.set_mode(as_int(p[1], -1), t)
         if cmd == MAV_CMD_NAV_TAKEOFF:
             if self.mode != GUIDED or not self.armed or not self.last_inputs.landed:
                 return MAV_RESULT_FAILED
-            alt = p[6] if p[6] > 0 else 2.5
+            alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else 2.5
             inp = self.last_inputs
             self.hold_target = (inp.p[0], inp.p[1], self.home[2] - alt)
             self.hold_yaw = yaw_of(inp.quat)

@@ -37,7 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .sim import Simulation
 from .vehicle import (
-    MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, GRAVITY, euler_of, yaw_of,
+    MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_UNSUPPORTED, GRAVITY, as_int, euler_of, yaw_of,
 )
 
 Addr = Tuple[str, int]
@@ -465,6 +465,8 @@ class Server:
         """Process one message; return True if it was a lockstep trigger (companion SAT)."""
         typ = m.get_type()
         sim, v = self.sim, self.v
+        if self.cfg.verbose and typ not in ("SET_ATTITUDE_TARGET", "HEARTBEAT", "TIMESYNC"):
+            self.log(f"[{sim.t:8.3f}] {link.name} <- {m}")
         if typ == "SET_ATTITUDE_TARGET":
             if self._for_us(m):
                 v.on_attitude_target(sim.t, m.type_mask, tuple(m.q), (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), m.thrust)
@@ -524,19 +526,19 @@ class Server:
     def command(self, link: Link, cmd: int, p: List[float]) -> int:
         streams = self.streams[link]
         if cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
-            mid = int(p[0])
+            mid = as_int(p[0], -1)
             if mid not in STREAMABLE:
                 # ArduCopter acknowledges every id (ARDUPILOT.md); PX4 refuses unknown streams.
                 return MAV_RESULT_ACCEPTED if self.ardupilot else MAV_RESULT_DENIED
             streams.set_interval_us(mid, p[1])
             return MAV_RESULT_ACCEPTED
         if cmd == MAV_CMD_GET_MESSAGE_INTERVAL:
-            mid = int(p[0])
+            mid = as_int(p[0], -1)
             msg = link.mav.message_interval_encode(mid, streams.interval_us(mid))
             self._after_ack.append(lambda: link.send(msg, self.sim.t))
             return MAV_RESULT_ACCEPTED
         if cmd == MAV_CMD_REQUEST_MESSAGE:
-            mid = int(p[0])
+            mid = as_int(p[0], -1)
             if mid in STREAMABLE or mid == AUTOPILOT_VERSION:
                 msg = self.build(link, mid)
                 if msg is None:
@@ -559,7 +561,14 @@ class Server:
         for link in self.links:
             if link.sock in r:
                 for m in link.receive():
-                    if self.handle(link, m) and self.cfg.lockstep:
+                    try:
+                        trigger = self.handle(link, m)
+                    except Exception as e:  # a hostile or malformed message must not stop the vehicle
+                        link.stats.bad += 1
+                        if self.cfg.verbose:
+                            self.log(f"[{self.sim.t:8.3f}] {link.name}: error handling {m.get_type()}: {e!r}")
+                        trigger = False
+                    if trigger and self.cfg.lockstep:
                         # One IMU period per SET_ATTITUDE_TARGET on the companion link.
                         self.lockstep_engaged = True
                         self._last_lockstep_wall = time.monotonic()

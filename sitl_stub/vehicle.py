@@ -198,6 +198,14 @@ def euler_of(q: Quat) -> Vec3:
     return (roll, math.asin(s), yaw_of(q))
 
 
+def as_int(x: float, default: int = 0) -> int:
+    """Command params are floats and may be NaN ("unused" in MAVLink): read one as an int."""
+    try:
+        return int(round(x)) if math.isfinite(x) else default
+    except (TypeError, ValueError):
+        return default
+
+
 def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
@@ -418,7 +426,7 @@ class Px4Vehicle:
         """Handle one COMMAND_LONG/INT; return the MAV_RESULT for the COMMAND_ACK."""
         p = list(params) + [0.0] * (7 - len(params))
         if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
-            return self._arm_disarm(p[0] > 0.5, int(round(p[1])) == FORCE_MAGIC, t)
+            return self._arm_disarm(p[0] > 0.5, as_int(p[1]) == FORCE_MAGIC, t)
         if cmd == MAV_CMD_DO_SET_MODE:
             return self._set_mode_cmd(p, t)
         if cmd == MAV_CMD_NAV_TAKEOFF:
@@ -471,10 +479,10 @@ class Px4Vehicle:
         self.text(MAV_SEVERITY_INFO, f"Disarmed ({why})")
 
     def _set_mode_cmd(self, p: Sequence[float], t: float) -> int:
-        base = int(p[0])
+        base = as_int(p[0])
         if not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return MAV_RESULT_UNSUPPORTED
-        main, sub = int(p[1]), int(p[2])
+        main, sub = as_int(p[1]), as_int(p[2])
         nav = None
         for name, (m, s) in PX4_MODE_OF_NAV.items():
             if name == NAV_DESCEND:
