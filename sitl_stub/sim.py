@@ -150,6 +150,7 @@ class Simulation:
         self.position_valid = True
         self.actuation = Actuation()
         self.battery_mah = 0.0
+        self._geo = None
         self._sample()
 
     # ----- time -------------------------------------------------------------------------------
@@ -237,9 +238,27 @@ class Simulation:
         return 14.0 + 2.8 * self.battery_remaining - 0.04 * self.current_a
 
     def geodetic(self, p) -> Tuple[float, float, float]:
-        """NED about home -> (lat deg, lon deg, alt m AMSL), WGS-84 (pymap3d)."""
-        import pymap3d
+        """NED about home -> (lat deg, lon deg, alt m AMSL) on WGS-84.
 
+        Local curvature radii at home (meridian M, prime vertical N) with the second-order
+        altitude drop of the tangent plane: agrees with pymap3d.ned2geodetic within 1 cm at
+        200 m from home (0.2 m at 1 km; GPS noise is 0.2 m) (tests/test_sitl_sim.py) at a few per cent of its cost, which matters
+        because several streams need it every tick in lockstep.
+        """
+        k = self._geo
+        if k is None:
+            lat0 = math.radians(self.cfg.home[0])
+            a, e2 = 6378137.0, 6.69437999014e-3
+            s2 = math.sin(lat0) ** 2
+            n_rad = a / math.sqrt(1.0 - e2 * s2)
+            m_rad = a * (1.0 - e2) / (1.0 - e2 * s2) ** 1.5
+            h0 = self.cfg.home[2]
+            k = self._geo = (m_rad + h0, (n_rad + h0) * math.cos(lat0), 0.5 / math.sqrt(m_rad * n_rad),
+                             math.cos(lat0))
+        n, e, d = p
         h = self.cfg.home
-        lat, lon, alt = pymap3d.ned2geodetic(p[0], p[1], p[2], h[0], h[1], h[2])
-        return float(lat), float(lon), float(alt)
+        # the point's own height above home scales the arcs (d up = -d)
+        lat = h[0] + math.degrees(n / (k[0] - d))
+        lon = h[1] + math.degrees(e / (k[1] - d * k[3]))
+        alt = h[2] - d + (n * n + e * e) * k[2]
+        return lat, lon, alt
