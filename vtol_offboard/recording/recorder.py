@@ -168,37 +168,33 @@ class FlightRecorder:
 
     def mavlink_in(self, msg, t_ns: int | None = None) -> None:
         """A message received from the link (a pymavlink message; its raw bytes are kept)."""
-        q = self._q
-        if len(q) >= self._cap or self._closing:
+        if len(self._q) < self._cap:
+            self._q.append((_IN, msg, time.time_ns() if t_ns is None else t_ns))
+        else:
             self.dropped += 1
-            return
-        q.append((_IN, msg, time.time_ns() if t_ns is None else t_ns))
 
     def mavlink_out(self, msg, t_ns: int | None = None) -> None:
         """A message sent on the link (pack it before, e.g. ``mav.send(msg)``, to keep its bytes)."""
-        q = self._q
-        if len(q) >= self._cap or self._closing:
+        if len(self._q) < self._cap:
+            self._q.append((_OUT, msg, time.time_ns() if t_ns is None else t_ns))
+        else:
             self.dropped += 1
-            return
-        q.append((_OUT, msg, time.time_ns() if t_ns is None else t_ns))
 
     def controller_state(self, fields: dict, t_ns: int | None = None) -> None:
         """One controller step.  Keys: see ``schemas.CONTROLLER_STATE_FIELDS``; a ControlCommand
         under key ``"cmd"`` is expanded by the writer thread (mu_d, u_t, omega, q_d, v_hat,
         v_tilde, beta, e_p, dt), so the caller passes objects, not lists."""
-        q = self._q
-        if len(q) >= self._cap or self._closing:
+        if len(self._q) < self._cap:
+            self._q.append((_STATE, fields, time.time_ns() if t_ns is None else t_ns))
+        else:
             self.dropped += 1
-            return
-        q.append((_STATE, fields, time.time_ns() if t_ns is None else t_ns))
 
     def event(self, level: str, text: str, t_ns: int | None = None) -> None:
         """A daemon event to ``/log`` (foxglove.Log); level: debug, info, warning, error, fatal."""
-        q = self._q
-        if len(q) >= self._cap or self._closing:
+        if len(self._q) < self._cap:
+            self._q.append((_EVENT, (level, text), time.time_ns() if t_ns is None else t_ns))
+        else:
             self.dropped += 1
-            return
-        q.append((_EVENT, (level, text), time.time_ns() if t_ns is None else t_ns))
 
     def phase(self, name: str, t_ns: int | None = None) -> None:
         """Mark the start of a flight phase (an info event ``"phase: <name>"``)."""
@@ -233,6 +229,7 @@ class FlightRecorder:
         with self._close_lock:
             if self._closed:
                 return
+            self._cap = 0          # every later call drops (and counts)
             self._closing = True
             self._thread.join(timeout)
             if self._thread.is_alive():  # the writer is stuck (disk?): finish what we can

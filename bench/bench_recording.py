@@ -1,0 +1,146 @@
+"""Recording throughput and what the recorder costs the control path.
+
+- Throughput: decoded HIGHRES_IMU messages pushed into ``FlightRecorder.mavlink_in`` as fast as
+  possible, timed until they are all on disk (``sync``).  Each MAVLink message becomes two MCAP
+  records (the JSON channel and the raw packet channel) plus a tlog record.  Goal: 100,000
+  MAVLink messages/s.
+- Caller side: the cost of one enqueue (``mavlink_in`` / ``controller_state``) while the writer
+  thread is busy writing, and a control step (``ObserverFreeController.update``, ~8 us) with and
+  without its three recorder calls (IMU in, command out, controller state), paced at 1 kHz (faster than the 250 Hz IMU)
+  so the writer thread runs between steps as it does in flight.  Goal: the recorder adds at
+  most 10 % to the step, i.e. a couple of us.
+"""
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+
+GOAL_THROUGHPUT = 100_000
+GOAL_OVERHEAD = 0.10
+
+
+def _messages(n: int):
+    from pymavlink.dialects.v20 import common
+
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+    out = []
+    for i in range(n):
+        m = mav.highres_imu_encode(i * 4000, 0.01 * i, 0.1, -9.8, 0.01, 0.02, 0.03, 0.2, 0.01, 0.45,
+                                   1013.0, 0.0, 1.5, 20.0, 0x1FF)
+        buf = m.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        out.append(parser.decode(bytearray(buf)))
+    return out
+
+
+def throughput(n: int, msgs) -> tuple[float, float, float]:
+    from vtol_offboard.recording import FlightRecorder
+
+    with tempfile.TemporaryDirectory() as d:
+        rec = FlightRecorder(d, queue_size=n + 10)
+        k = len(msgs)
+        t0 = time.perf_counter()
+        for i in range(n):
+            rec.mavlink_in(msgs[i % k], 1_700_000_000_000_000_000 + i * 4_000_000)
+        t_enq = time.perf_counter() - t0
+        rec.sync(120)
+        dt = time.perf_counter() - t0
+        records = rec.written
+        rec.close()
+    return n / dt, records / dt, t_enq / n * 1e9
+
+
+def control_overhead(steps: int, msgs) -> dict:
+    from pymavlink.dialects.v20 import common
+
+    from vtol_offboard.controller import ObserverFreeController
+    from vtol_offboard.recording import FlightRecorder
+
+    out_mav = common.MAVLink(None, 1, 191)
+    cmd_msgs = []
+    for i in range(200):
+        m = out_mav.set_attitude_target_encode(i, 1, 1, 128, [1, 0, 0, 0], 0.01, 0.02, 0.0, 0.5)
+        m.pack(out_mav)
+        cmd_msgs.append(m)
+    clock = time.perf_counter_ns
+    res = {}
+    with tempfile.TemporaryDirectory() as d:
+        for label in ("without", "with", "without2", "with2"):
+            ctrl = ObserverFreeController()
+            rec = FlightRecorder(d) if label.startswith("with") and "out" not in label else None
+            lat, enq = [], []
+            p, v, b1, b2, r = (0.1, 0.2, -5.0), (0.0, 0.1, 0.0), (0.2, 0.0, 0.45), (0.0, 0.0, -9.8), (0.0, 0.0, -5.0)
+            next_t = time.perf_counter()
+            for i in range(steps):
+                t_ns = 1_700_000_000_000_000_000 + i * 4_000_000
+                t0 = clock()
+                cmd = ctrl.update(0.004, p, v, b1, b2, r)
+                t1 = clock()
+                if rec is not None:
+                    rec.mavlink_in(msgs[i % len(msgs)], t_ns)
+                    rec.mavlink_out(cmd_msgs[i % 200], t_ns)
+                    rec.controller_state({"cmd": cmd, "p": p, "v": v, "p_ref": r, "thrust": 0.5,
+                                          "sat_thrust": False, "latency": 1e-4}, t_ns)
+                t2 = clock()
+                lat.append((t2 - t0) / 1e3)
+                enq.append((t2 - t1) / 1e3)
+                next_t += 0.001
+                while time.perf_counter() < next_t:
+                    pass  # paced like the IMU; busy-wait so the writer competes for the GIL
+            if rec is not None:
+                rec.close()
+                res.setdefault("dropped", 0)
+                res["dropped"] += rec.dropped
+            key = "with" if rec is not None else "without"
+            res.setdefault(key, []).append((statistics.median(lat), _p99(lat), statistics.median(enq), _p99(enq)))
+    return res
+
+
+def _p99(x) -> float:
+    x = sorted(x)
+    return x[min(len(x) - 1, int(0.99 * len(x)))]
+
+
+def run(quick: bool = False) -> str:
+    n = 30_000 if quick else 200_000
+    steps = 1000 if quick else 5000
+    msgs = _messages(2000)
+    runs = [throughput(n, msgs) for _ in range(1 if quick else 3)]
+    mav_rate = statistics.median(r[0] for r in runs)
+    rec_rate = statistics.median(r[1] for r in runs)
+    enq_ns = statistics.median(r[2] for r in runs)
+    ov = control_overhead(steps, msgs)
+    w = [statistics.median(x[i] for x in ov["with"]) for i in range(4)]
+    wo = [statistics.median(x[i] for x in ov["without"]) for i in range(4)]
+    overhead = (w[0] - wo[0]) / wo[0]
+    v1 = "met" if mav_rate >= GOAL_THROUGHPUT else "MISSED"
+    v2 = "met" if overhead <= GOAL_OVERHEAD else "MISSED"
+    return f"""## Recording
+
+`FlightRecorder` (bounded deque -> writer thread -> MCAP with zstd chunks + tlog), decoded
+HIGHRES_IMU messages; each becomes a JSON record, a raw-packet record and a tlog record.
+{n} messages x {len(runs)} runs; control path: {steps} paced steps with and without recording, 2 runs each.
+Command: `python -m bench recording`.
+
+| figure | value | goal |
+|---|---|---|
+| throughput, MAVLink messages/s (to disk, `sync`) | {mav_rate:,.0f} | {GOAL_THROUGHPUT:,} (**{v1}**) |
+| throughput, MCAP records/s | {rec_rate:,.0f} | – |
+| enqueue, back to back while the writer runs | {enq_ns:.0f} ns/call | a couple of µs |
+| control step without recorder, median / p99 | {wo[0]:.2f} / {wo[1]:.2f} µs | – |
+| control step + 3 recorder calls, median / p99 | {w[0]:.2f} / {w[1]:.2f} µs | ≤ +10 % (**{v2}**: {100 * overhead:+.1f} %) |
+| the 3 recorder calls alone, median / p99 | {w[2]:.2f} / {w[3]:.2f} µs | – |
+| messages dropped by the queue | {ov.get('dropped', 0)} | 0 |
+
+The caller only appends a tuple to a deque; serialisation (JSON, schemas, derived Foxglove
+messages) happens in the writer thread.  The writer thread shares the GIL: its batches yield
+between them, but a control step that lands mid-batch can wait for the interpreter's switch
+interval, which shows in p99, not in the median.
+"""
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(run(quick="--quick" in sys.argv))
