@@ -26,8 +26,8 @@ A controller raising ``ValueError`` (e.g. ``InvalidMeasurement``) on a sample ke
 previous command (counted in ``Trajectory.rejected``).  Baselines get the extra keywords
 ``gyro`` and ``quat_true`` when their ``update`` accepts them.
 
-Scenarios start in the air, high above the ground (z = -100 m NED by default), so that no
-ground contact can end a flight early; ``ground_hit`` reports it if it happens anyway.
+Scenarios start in the air, high above the ground (z = -100 m NED by default); a flight that
+falls that far anyway ends at the ground contact (``ground_hit``: a crash, never converged).
 """
 from __future__ import annotations
 
@@ -130,13 +130,22 @@ class Trajectory:
     def final_error(self) -> float:
         return float(self.error[-1])
 
-    def converged(self, tol: float = 0.1, window: float = 1.0) -> bool:
-        """Within ``tol`` [m] of the reference over the last ``window`` seconds, finite."""
+    def converged(self, tol: float = 0.1, window: float = 2.0, statistic: str = "mean") -> bool:
+        """Within ``tol`` [m] of the reference over the last ``window`` seconds, finite, no
+        divergence or ground contact.  ``statistic="mean"`` (default) judges the mean true
+        error over the window: with the sensors' LOCAL_POSITION_NED-like estimate (GPS-following,
+        1 s smoothing) even a perfect hover wanders about 0.07 m mean, 0.15 m peak, from the
+        reference, so the peak would judge the GPS, not the law; ``"max"`` judges the peak
+        (use it with ``position_source="truth"``)."""
         if self.diverged or self.ground_hit:
             return False
         e = self.error
-        last = self.t >= self.t[-1] - window
-        return bool(np.all(np.isfinite(e)) and np.max(e[last]) < tol)
+        if not np.all(np.isfinite(e)):
+            return False
+        dt = (self.t[-1] - self.t[0]) / (len(self.t) - 1) if len(self.t) > 1 else 0.0
+        last = e[self.t > self.t[-1] - window + 0.5 * dt]  # round(window / dt) samples
+        value = np.mean(last) if statistic == "mean" else np.max(last)
+        return bool(value < tol)
 
     def _since_last_step(self) -> float:
         steps = [t for t, _ in self.scenario.ref_steps if t <= self.t[-1]]
@@ -246,11 +255,9 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
 
     ``sensors``: an object with ``imu(plant)`` and ``estimate(plant)`` replacing the scenario's
     SensorSuite (tests of the harness itself).
-    ``stop_when_settled=(tol, hold)``: end the flight once the true error has stayed below
-    ``tol`` [m] for ``hold`` [s] after the last reference change (campaigns: saves CPU; the
-    ``converged(tol, window<=hold)`` verdict is unchanged by it).
-    The flight stops early (``diverged``) when the error exceeds ``diverge_limit`` [m] or a
-    state becomes non-finite; the arrays then end there.
+    ``stop_when_settled=(tol, hold)``: end the flight once the mean true error over the last
+    ``hold`` [s] (after the last reference change) is below ``tol`` [m]: the criterion of
+    ``Trajectory.converged(tol, hold)``, so campaigns save CPU without changing the verdict.
     """
     sc = scenario
     veh = sc.vehicle
@@ -284,7 +291,8 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
     k = 0
     settle_tol, settle_hold = stop_when_settled if stop_when_settled else (None, None)
     last_step_t = max([t for t, _ in sc.ref_steps], default=0.0)
-    inside_since = None
+    w_settle = max(1, int(round(settle_hold * sc.imu_rate))) if settle_tol is not None else 0
+    err_sum = [0.0]  # cumulative sum of the true error per sample
     for k in range(n):
         t = plant.t
         imu = sensors.imu(plant)
@@ -330,14 +338,13 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
         if not all(math.isfinite(c) for c in pp) or err > diverge_limit:
             diverged = True
             break
+        if plant.on_ground:  # a crash: the flight is over (ground_hit)
+            break
         if settle_tol is not None:
-            if err < settle_tol and t >= last_step_t:
-                if inside_since is None:
-                    inside_since = t
-                elif t - inside_since >= settle_hold:
-                    break
-            else:
-                inside_since = None
+            err_sum.append(err_sum[-1] + math.dist(P[k], p_ref))  # the recorded sample's error
+            j = k + 1 - w_settle
+            if j >= 0 and T[j] >= last_step_t and (err_sum[k + 1] - err_sum[j]) / w_settle < settle_tol:
+                break
     m = k + 1
     return Trajectory(sc, seed, T[:m], P[:m], V[:m], Qs[:m], R[:m], U[:m], W[:m], TH[:m], AE[:m],
                       rejected=rejected, ground_hit=plant.on_ground, diverged=diverged)

@@ -5,9 +5,10 @@ The paper gives no usable bound (its constants depend on the initial condition),
 flying it in the closed-loop harness (``sitl_stub.closed_loop``: the plant with its PX4 rate
 loop, rotor lag, drag and the sensor suite with noise) from seeded random initial conditions:
 uniform random attitude (upside down included), position error uniform in a ball of
-``max_pos_error`` m, velocity in a ball of ``max_speed`` m/s.  A run succeeds when the true
-position error stays below ``tol`` m for ``hold`` s within ``duration`` s, u_t stays in (28)
-and nothing diverged.
+``max_pos_error`` m, velocity in a ball of ``max_speed`` m/s.  A run succeeds when the mean true
+position error over ``hold`` s falls below ``tol`` m within ``duration`` s (the mean, because
+the GPS-following position estimate alone wanders ~0.07 m mean, ~0.15 m peak, in a perfect
+hover; see ``Trajectory.converged``), u_t stays in (28) and nothing diverged or hit the ground.
 
 ``certify(gains, n=..., seed=...) -> Certificate`` with the success rate, the worst case (its
 seed and final error: rerun it with ``case_scenario(seed, ...)``), settling-time statistics.
@@ -96,7 +97,7 @@ def run_case(spec: CaseSpec) -> CaseResult:
     c_lo, c_hi = spec.gains.thrust_bounds(GRAVITY)
     in_band = spec.controller != "observer_free" or (lo >= c_lo - 1e-9 and hi <= c_hi + 1e-9)
     e = tr.error
-    settled = tr.converged(spec.tol, 0.99 * spec.hold)  # False if diverged or on the ground
+    settled = tr.converged(spec.tol, spec.hold)  # False if diverged or on the ground
     return CaseResult(spec.seed, bool(settled and in_band), float(e[-1]), float(e.max()),
                       tr.settling_time(spec.tol) if settled else math.inf, lo, hi, bool(in_band),
                       tr.diverged, tr.ground_hit, tr.max_att_err())

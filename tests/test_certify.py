@@ -1,0 +1,61 @@
+"""The gain certificate and `vtol-offboard gains check` (small n: each run is a full flight)."""
+import math
+from dataclasses import replace
+
+import pytest
+
+from vtol_offboard.certify import CaseSpec, Certificate, certify, run_case, summarise
+from vtol_offboard.cli import main as cli_main
+from vtol_offboard.gains import Gains
+
+PROTOTYPE_BAD = Gains(kp=4.0, kv=5.0, k1=5.0, gamma1=2.0, gamma2=0.5)
+
+
+def test_prototype_gain_set_fails_the_certificate():
+    # FRAMES.md: kp=4, kv=5 diverged with k1=5, gamma1=2, gamma2=0.5 in a prototype; here too
+    cert = certify(PROTOTYPE_BAD, n=4, seed=0, duration=40.0)
+    assert isinstance(cert, Certificate)
+    assert not cert.passed and cert.success_rate < 1.0
+    assert cert.worst_seed in cert.failures and cert.worst_final_error > 0.1
+
+
+def test_summary_and_worst_case():
+    from vtol_offboard.certify import CaseResult
+    rs = [CaseResult(0, True, 0.05, 10, 12.0, 8, 12, True, False, False, math.nan),
+          CaseResult(1, False, 7.0, 9, math.inf, 8, 12, True, False, False, math.nan),
+          CaseResult(2, False, 99.0, 99, math.inf, 8, 12, True, False, True, math.nan)]
+    c = summarise(Gains(), "observer_free", rs)
+    assert c.successes == 1 and c.success_rate == pytest.approx(1 / 3) and not c.passed
+    assert c.worst_seed == 2 and c.worst_final_error == 99.0 and c.failures == (1, 2)
+    assert "FAIL" in c.summary() and "seed 2" in c.summary()
+
+
+def test_cli_gains_check_exit_codes(capsys):
+    assert cli_main(["gains", "check", "--kp", "5", "--kv", "5"]) == 2  # (27) violated
+    rc = cli_main(["gains", "check", "--kp", "4", "--kv", "5", "--k1", "5", "--gamma1", "2",
+                   "--gamma2", "0.5", "-n", "2", "--seed", "0", "--duration", "40", "-j", "1"])
+    out = capsys.readouterr().out
+    assert "[1/2]" in out and "FAIL" in out
+    assert rc == 1
+    rc = cli_main(["gains", "check", "--gamma2", "0.05", "-n", "1", "--seed", "1", "-j", "1"])
+    assert rc == 0 and "PASS" in capsys.readouterr().out
+
+
+def test_campaign_on_a_dask_local_cluster():
+    distributed = pytest.importorskip("distributed")
+    from bench.bench_control import run_campaign
+
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        cert = run_campaign(n=2, seed=0, dask_address=cluster.scheduler_address, max_pos_error=3.0,
+                            max_speed=1.0, duration=40.0)
+    local = run_campaign(n=2, seed=0, processes=1, max_pos_error=3.0, max_speed=1.0, duration=40.0)
+    assert cert.n == 2 and cert.successes == local.successes
+    assert cert.worst_seed == local.worst_seed
+
+
+def test_prototype_gains_pass_with_k1_10():
+    # same kp, kv, gamma1, gamma2 with k1 = 10: 4/4 here (k1 = 20 gave 3/4 on these seeds:
+    # on this plant "k1 >= 10" is not monotone, reported to the lead)
+    cert = certify(replace(PROTOTYPE_BAD, k1=10.0), n=4, seed=0, duration=40.0)
+    assert cert.passed, cert.summary()
