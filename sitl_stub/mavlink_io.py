@@ -452,6 +452,18 @@ class Server:
             if self.cfg.verbose:
                 self.log(f"[{sim.t:8.3f}] {st.text}")
 
+    def lockstep_advance(self) -> None:
+        """One IMU period per companion SET_ATTITUDE_TARGET: tick up to and including the next
+        scheduled HIGHRES_IMU of the companion link (one tick when that stream is off), so a
+        client answering each HIGHRES_IMU with one setpoint is never starved, whatever the
+        HIGHRES_IMU rate relative to --imu-rate. An IMU dropout does not change the count.
+        """
+        st = self.streams[self.companion]
+        due = st.next_due.get(HIGHRES_IMU)
+        n = 1 if due is None else max(1, int(math.ceil(due - 1e-9)) - self.sim.ticks)
+        for _ in range(n):
+            self.tick()
+
     # ----- incoming ----------------------------------------------------------------------------
     def _for_us(self, m) -> bool:
         ts = getattr(m, "target_system", 0)
@@ -569,11 +581,10 @@ class Server:
                             self.log(f"[{self.sim.t:8.3f}] {link.name}: error handling {m.get_type()}: {e!r}")
                         trigger = False
                     if trigger and self.cfg.lockstep:
-                        # One IMU period per SET_ATTITUDE_TARGET on the companion link.
                         self.lockstep_engaged = True
                         self._last_lockstep_wall = time.monotonic()
                         self.lockstep_steps += 1
-                        self.tick()
+                        self.lockstep_advance()
 
     # ----- the loop ------------------------------------------------------------------------------
     def run(self) -> None:

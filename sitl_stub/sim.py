@@ -151,6 +151,9 @@ class Simulation:
         self.actuation = Actuation()
         self.battery_mah = 0.0
         self._geo = None
+        self._faults_idle = False
+        self._param_faults_on = self._param_faults()
+        self.params.on_change(lambda name, value: setattr(self, "_param_faults_on", self._param_faults()))
         self._sample()
 
     # ----- time -------------------------------------------------------------------------------
@@ -169,7 +172,14 @@ class Simulation:
 
     # ----- one tick -----------------------------------------------------------------------------
     def _apply_faults(self) -> None:
-        a = self.schedule.active(self.t) if (self.schedule.faults or self._param_faults()) else ActiveFaults()
+        if not self.schedule.faults and not self._param_faults_on:
+            if self._faults_idle:
+                return  # nothing scheduled, nothing set: skip the per-tick work (lockstep speed)
+            self._faults_idle = True
+            a = ActiveFaults()
+        else:
+            self._faults_idle = False
+            a = self.schedule.active(self.t)
         self.faults = a
         s = self.sensors
         s.accel_bias_fault = a.acc_bias
