@@ -17,9 +17,12 @@ imu_drop       (none): no HIGHRES_IMU, IMU unhealthy        -                   
 acc_bias       bias step [m/s^2]: x, or x,y,z (body FRD)   -                      0.5 x
 packet_loss    loss [%] (both directions)                  companion | gcs | both 100 both
 latency        added outgoing delay [ms]                   companion | gcs | both 100 both
-wind_gust      gust [m/s]: north, or north,east,down       -                      5 north
-rotor_loss     loss of thrust [%]                          rotor number 1..4      30 rotor 1
+wind_gust      air velocity [m/s]: north, or n,e,d (NED)   -                      5 north
+rotor_loss     loss of thrust [%]                          rotor 1..4 (PX4 order) 30 rotor 1
 =============  ==========================================  =====================  =========
+
+A gust with a DURATION has the (1 - cos) shape (peak at mid-gust); without one it is a step.
+PX4 quad-X motor order: 1 front-right, 2 back-left, 3 front-left, 4 back-right.
 
 Examples: ``gps_loss@10:2`` (GPS lost at t = 10 s for 2 s), ``gps_glitch@5:3=20,0,0``,
 ``packet_loss.gcs@2:5=50``, ``rotor_loss.2@8=25`` (rotor 2 at 75 % from t = 8 s on).
@@ -228,4 +231,4 @@ class FaultSchedule:
         return not self.faults
 
 
-HELP = __doc__.split("Syntax of one fault", 1)[1].split("The same effects", 1)[0]
+HELP = "START and DURATION" + __doc__.split("START and DURATION", 1)[1].split("The same effects", 1)[0]
