@@ -18,8 +18,9 @@ Timing (all simulated, no wall clock):
 Command limits (``Scenario.rate_limit``): PX4 and ArduPilot pass offboard/guided body-rate
 setpoints to the rate controller without clipping them (PX4's MC_*RATE_MAX applies to its own
 attitude controller, ArduPilot's ATC_RATE_*_MAX defaults to 0 = off), so the default is no
-limit; the plant's rate loop still saturates in torque and its mixer in rotor thrust.  Set
-``rate_limit`` [rad/s, per axis] to model a stack configured with one (e.g. 220 deg/s).
+limit in the flight stack; but the daemon clips each commanded axis at
+``limits.max_body_rate`` = 6 rad/s by default, and the harness models the product, so
+``rate_limit`` defaults to 6 rad/s too (None: no clip at all).
 The thrust is clipped to 0..1 by the thrust map (reported as saturation).
 
 A controller raising ``ValueError`` (e.g. ``InvalidMeasurement``) on a sample keeps the
@@ -84,7 +85,7 @@ class Scenario:
     r1: tuple = (0.2, 0.0, 0.45)
     r1_controller: tuple | None = None
     position_source: str = "estimate"
-    rate_limit: float | None = None
+    rate_limit: float | None = 6.0
     v_hat_init: str = "measured"
     vehicle: VehicleParams = IRIS
 

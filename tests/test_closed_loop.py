@@ -66,11 +66,6 @@ def _campaign(gains, seeds, **kw):
     return [run_case(CaseSpec("observer_free", gains, s, duration=90.0, **kw)) for s in seeds]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "default Gains() (kp=2, kv=3, k1=20, gamma1=5, gamma2=2) do not converge on this plant: "
-    "0/30 seeded random ICs converged (every one fell the 100 m to the ground in a roll/pitch "
-    "limit cycle of +-20-35 rad/s commands); gamma2=0.05 gave 30/30 and 196/200. Reported to "
-    "the lead; this test turns green (and the marker must go) when the defaults are fixed."))
 def test_default_gains_converge_from_50_random_initial_conditions():
     results = _campaign(Gains(), range(50))
     bad = [(r.seed, round(r.final_error, 3)) for r in results if not r.converged]

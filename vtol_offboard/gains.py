@@ -23,16 +23,19 @@ class Gains:
     k1 [1/s] is the bandwidth of the adaptive state v_hat (36); gamma1 weights the
     magnetometer and gamma2 the accelerometer correction in beta (35).
 
-    The defaults passed the simulated certificate from every attitude with a 70 deg
-    inclined field (b1 and b2 nearly parallel at hover), where k1 mattered most
-    (``../shared/FRAMES.md``: k1=20, gamma1=5, gamma2=2 converged in 80 of 80).
+    Defaults chosen by simulated certificate on the repository's iris plant (PX4 rate loop,
+    30 ms rotor lag, GPS-following position estimate, 70 deg field inclination, body rates
+    clipped at the daemon's 6 rad/s): see README "Choosing the gains".  gamma2 is two orders
+    below what an idealised inner loop tolerates (FRAMES.md reports gamma2 = 2 there): in beta
+    (35) it is multiplied by k1 |b2|^2 ~ 20 * 96, and gamma2 = 2 asks for an attitude loop
+    far faster than a real rate loop follows (the vehicle then flips in a limit cycle).
     """
 
     kp: float = 2.0
     kv: float = 3.0
     k1: float = 20.0
-    gamma1: float = 5.0
-    gamma2: float = 2.0
+    gamma1: float = 3.0
+    gamma2: float = 0.3
 
     def validate(self, g: float = GRAVITY) -> "Gains":
         """Raise ``ValueError`` naming the violated condition; return self when valid."""
