@@ -28,18 +28,27 @@ def free_udp_port() -> int:
     return port
 
 
+def SPOKE(vehicle, msg) -> bool:
+    return msg.get_type() in ("SET_ATTITUDE_TARGET", "HEARTBEAT")
+
+
+def FLYING(vehicle, msg) -> bool:
+    """The daemon has armed the fake vehicle, switched it to OFFBOARD and is commanding."""
+    return vehicle.offboard and msg.get_type() == "SET_ATTITUDE_TARGET"
+
+
 def responder_commands(port: int, tmp: Path) -> dict:
     py = sys.executable
     cmds = {
         "floor (pymavlink, no law)": ([py, "-m", "bench.responders", "floor", "--connect", f"udpin:127.0.0.1:{port}"],
-                                      decode_time_boot_ms),
+                                      decode_time_boot_ms, SPOKE),
         "MAVSDK": ([py, "-m", "bench.responders", "mavsdk", "--connect", f"udpin://127.0.0.1:{port}"],
-                   decode_yaw_rate_ms),
+                   decode_yaw_rate_ms, SPOKE),
     }
     daemon = _daemon_command(port, tmp)
     if daemon:
-        cmds["vtol-offboard, recording on"] = (daemon(True), decode_time_boot_ms)
-        cmds["vtol-offboard, recording off"] = (daemon(False), decode_time_boot_ms)
+        cmds["vtol-offboard, recording on"] = (daemon(True), decode_time_boot_ms, FLYING)
+        cmds["vtol-offboard, recording off"] = (daemon(False), decode_time_boot_ms, FLYING)
     return cmds
 
 
@@ -58,12 +67,12 @@ def _daemon_command(port: int, tmp: Path):
     return argv
 
 
-def measure_one(argv, decode, rate_hz: float, duration_s: float, port: int):
+def measure_one(argv, decode, ready, rate_hz: float, duration_s: float, port: int):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     vehicle = FakeVehicle(("127.0.0.1", port))
     try:
-        ok = vehicle.warm_up(30.0, until=lambda m: m.get_type() in ("SET_ATTITUDE_TARGET", "HEARTBEAT"))
+        ok = vehicle.warm_up(60.0, until=ready)
         if not ok:
             raise RuntimeError(f"responder {argv[2:4]} never spoke: {proc.stderr.read1(2000) if proc.poll() is not None else ''}")
         vehicle.warm_up(2.0)  # let it settle (MAVSDK plugin start-up, stream requests)
@@ -85,13 +94,13 @@ def run(quick: bool = False) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         for rate in (250.0, 1000.0):
             port = free_udp_port()
-            for name, (argv, decode) in responder_commands(port, Path(tmp)).items():
+            for name, (argv, decode, ready) in responder_commands(port, Path(tmp)).items():
                 port = free_udp_port()
                 argv = [a if "127.0.0.1:" not in a and "0.0.0.0:" not in a else a.rsplit(":", 1)[0] + f":{port}"
                         for a in argv]
                 print(f"[bench] latency {name} @ {rate:.0f} Hz for {duration:.0f} s", file=sys.stderr, flush=True)
                 try:
-                    r = measure_one(argv, decode, rate, duration, port)
+                    r = measure_one(argv, decode, ready, rate, duration, port)
                 except Exception as exc:  # reported in the table, not hidden
                     rows.append(f"| {name} | {rate:.0f} | failed: {exc} | | | | |")
                     continue

@@ -1,8 +1,9 @@
 """The vehicle side of the sense-to-act benchmark: a fake autopilot on a UDP socket.
 
-It sends HEARTBEAT (1 Hz, a PX4 quadrotor, armed in OFFBOARD so a flying responder keeps
-answering) and HIGHRES_IMU at a fixed rate with time_usec = sample time, acknowledges every
-COMMAND_LONG, and waits with select() (never a sleep) until the next sample is due, so an answer
+It sends HEARTBEAT (1 Hz, a PX4 quadrotor that arms and enters the PX4 mode it is asked for,
+so the daemon's flight sequence runs as on a vehicle), HIGHRES_IMU at a fixed rate with
+time_usec = sample time, LOCAL_POSITION_NED, GLOBAL_POSITION_INT and HOME_POSITION, acknowledges
+every COMMAND_LONG, and waits with select() (never a sleep) until the next sample is due, so an answer
 is timestamped the moment it arrives.  Each SET_ATTITUDE_TARGET is paired with the sample it
 answers by a decoder (time_boot_ms, or an encoding in the rates for clients that own that field).
 """
@@ -82,6 +83,20 @@ class FakeVehicle:
         self.parser.robust_parsing = True
         self.mag = mag_gauss
         self._boot = time.perf_counter()
+        self.armed = False
+        self.custom_mode = 3 << 16  # POSCTL until asked for another mode
+        self.t_us = 1_000_000_000   # the vehicle's sensor clock, continuous across phases
+
+    @property
+    def offboard(self) -> bool:
+        return self.armed and (self.custom_mode >> 16) & 0xFF == 6
+
+    def _command(self, msg) -> None:
+        if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.armed = msg.param1 > 0.5
+        elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
+            self.custom_mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
+        self.send(self.mav.command_ack_encode(msg.command, mavlink.MAV_RESULT_ACCEPTED))
 
     def close(self):
         self.sock.close()
@@ -93,9 +108,18 @@ class FakeVehicle:
             pass  # responder not up yet: the datagram is lost, as on a real link
 
     def heartbeat(self):
+        base = BASE_MODE_ARMED_OFFBOARD if self.armed else mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                            BASE_MODE_ARMED_OFFBOARD, PX4_OFFBOARD_CUSTOM_MODE,
-                                            mavlink.MAV_STATE_ACTIVE))
+                                            base, self.custom_mode,
+                                            mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY))
+        lat, lon = 473977418, 85455938
+        self.send(self.mav.home_position_encode(lat, lon, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+        self.send(self.mav.global_position_int_encode(self._ms(), lat, lon, 493000, 5000, 0, 0, 0, 0))
+        self.send(self.mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR if self.armed
+                                                     else mavlink.MAV_LANDED_STATE_ON_GROUND))
+
+    def _ms(self) -> int:
+        return int((time.perf_counter() - self._boot) * 1000)
 
     def imu(self, time_usec: int):
         m = self.mag
@@ -120,32 +144,36 @@ class FakeVehicle:
                 continue
             for msg in msgs:
                 if msg.get_type() == "COMMAND_LONG":
-                    self.send(self.mav.command_ack_encode(msg.command, mavlink.MAV_RESULT_ACCEPTED))
+                    self._command(msg)
                 yield msg
 
     def warm_up(self, seconds: float, until=None) -> bool:
-        """Heartbeats (and a slow IMU) until ``until(msg)`` is true for a received message."""
+        """Heartbeats, a 250 Hz IMU and position until ``until(self, msg)`` holds (or time is up).
+
+        Answers to these samples are never paired: only ``measure`` records send times.
+        """
         end = time.perf_counter() + seconds
         next_hb = 0.0
-        k = 0
         while time.perf_counter() < end:
             now = time.perf_counter()
             if now >= next_hb:
                 self.heartbeat()
-                next_hb = now + 0.5
-                k += 1
-                self.imu(k * 1000)  # time far below the measured range: never paired
-            select.select([self.sock], [], [], 0.05)
+                next_hb = now + 0.25
+            self.t_us += 4000
+            self.imu(self.t_us)
+            self.local_position(self.t_us // 1000)
+            select.select([self.sock], [], [], 0.004)
             for msg in self.receive():
-                if until is None or until(msg):
+                if until is not None and until(self, msg):
                     return True
         return until is None
 
     def measure(self, rate_hz: float, duration_s: float, decode, *, position_hz: float = 50.0,
-                grace_s: float = 0.5, t0_ms: int = 10_000_000) -> LatencyResult:
+                grace_s: float = 0.5) -> LatencyResult:
         """Send ``rate_hz`` IMU samples for ``duration_s``; pair answers by ``decode(msg) -> ms``."""
         period = 1.0 / rate_hz
         period_us = int(round(period * 1e6))
+        t0_us = self.t_us + period_us
         sent_at: dict[int, float] = {}
         result = LatencyResult(rate_hz, duration_s, 0)
         clock = time.perf_counter
@@ -158,13 +186,14 @@ class FakeVehicle:
         while True:
             now = clock()
             if k < n_total and now >= start + k * period:
-                t_us = t0_ms * 1000 + k * period_us
+                t_us = t0_us + k * period_us
+                self.t_us = t_us
                 sent_at[(t_us // 1000) % PAIRING_MODULUS_MS] = clock()
                 self.imu(t_us)
                 result.sent += 1
                 k += 1
             if now >= next_pos and k < n_total:
-                self.local_position(t0_ms + int((now - start) * 1000))
+                self.local_position(self.t_us // 1000)
                 next_pos += 1.0 / position_hz
             if now >= next_hb:
                 self.heartbeat()
