@@ -231,7 +231,9 @@ def test_write_then_read_same_values_valid_schemas_and_both_times(tmp_path, link
             assert got[k] == v, k
     assert [bytes(m.data) for m in by_topic["/mavlink/raw/in"]] == [bytes(m.get_msgbuf()) for m in msgs]
     state = _strict_loads(by_topic["/controller/state"][0].data)
-    assert state["u_t"] == cmd.thrust and tuple(state["omega"]) == cmd.body_rate and state["bad"] is None
+    # floats in /controller/state carry 9 significant digits (float32-exact, compact)
+    assert state["u_t"] == pytest.approx(cmd.thrust, rel=1e-8) and state["bad"] is None
+    assert state["omega"] == pytest.approx(cmd.body_rate, rel=1e-8, abs=1e-12)
     assert state["p_ref"] == pytest.approx([1, 0, -5]) and state["eta_e"] == pytest.approx(cmd.q_d[0])
     logs = [_strict_loads(m.data) for m in by_topic["/log"]]
     assert {(lg["level"], lg["message"], lg["name"]) for lg in logs} == {

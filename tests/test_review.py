@@ -237,8 +237,9 @@ def test_replay_with_the_recorded_gains_reproduces_the_commands(synthetic_log):
     assert recorded_gains(log) == Gains()
     same = replay(log)
     assert same.matched == same.steps > 1900
-    assert np.max(np.abs(same.u_t_replayed - same.u_t_recorded)) < 1e-9
-    assert np.max(np.abs(same.omega_replayed - same.omega_recorded)) < 1e-9
+    # equal up to the 9 significant digits /controller/state keeps (p_ref, dt, u_t, omega)
+    assert np.max(np.abs(same.u_t_replayed - same.u_t_recorded)) < 1e-6
+    assert np.max(np.abs(same.omega_replayed - same.omega_recorded)) < 1e-6
     other = replay(log, Gains(kp=2.0, kv=3.0, k1=10.0, gamma1=2.0, gamma2=0.5))
     assert np.max(np.abs(other.omega_replayed - other.omega_recorded)) > 1e-3
 

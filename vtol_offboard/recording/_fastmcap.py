@@ -55,29 +55,84 @@ def _make_fast(writer):
         if buf.tell() > chunk_size:
             finalize()
 
+    def add_record(channel_id: int, t: int, data) -> None:
+        """``add_message(channel_id, t, data, t, n)``, n = the channel's count after it (1, 2, ...)."""
+        n = counts[channel_id] + 1
+        counts[channel_id] = n
+        if stats.message_count:
+            if t < stats.message_start_time:
+                stats.message_start_time = t
+        else:
+            stats.message_start_time = t
+        if t > stats.message_end_time:
+            stats.message_end_time = t
+        stats.message_count += 1
+        if cb.num_messages:
+            if t < cb.message_start_time:
+                cb.message_start_time = t
+        else:
+            cb.message_start_time = t
+        if t > cb.message_end_time:
+            cb.message_end_time = t
+        cb.num_messages += 1
+        buf = cb.record_writer._buffer
+        index = indices.get(channel_id)
+        if index is None:
+            index = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((t, buf.tell()))
+        buf.write(pack(_OPCODE_MESSAGE, 22 + len(data), channel_id, n & 0xFFFFFFFF, t, t))
+        buf.write(data)
+        if buf.tell() > chunk_size:
+            finalize()
+
+    add_message.add_record = add_record
     return add_message
+
+
+def _public_add_record(writer):
+    seq: dict = {}
+    add = writer.add_message
+
+    def add_record(channel_id: int, t: int, data) -> None:
+        n = seq[channel_id] = seq.get(channel_id, 0) + 1
+        add(channel_id, t, data, t, n & 0xFFFFFFFF)
+
+    return add_record
 
 
 def _self_test() -> bool:
     from mcap.writer import CompressionType, Writer
 
-    outs = []
-    for fast in (False, True):
+    def write(fast: bool, records: bool) -> bytes:
         f = io.BytesIO()
         w = Writer(f, chunk_size=200, compression=CompressionType.NONE)
         w.start()
         sid = w.register_schema("s", "jsonschema", b"{}")
         a = w.register_channel("/a", "json", sid)
         b = w.register_channel("/b", "json", sid)
-        add = _make_fast(w) if fast else w.add_message
-        for i, (cid, t) in enumerate([(a, 50), (b, 10), (a, 70), (b, 5), (a, 90)] * 5):
-            add(cid, t + i, b'{"i":%d}' % i, t + i + 1, i)
+        if records:
+            rec = _make_fast(w).add_record if fast else _public_add_record(w)
+            for i, (cid, t) in enumerate([(b, 60), (a, 10), (a, 70), (b, 5), (b, 90)] * 5):
+                rec(cid, t + i, b'{"j":%d}' % i)
+        else:
+            add = _make_fast(w) if fast else w.add_message
+            for i, (cid, t) in enumerate([(a, 50), (b, 10), (a, 70), (b, 5), (a, 90)] * 5):
+                add(cid, t + i, b'{"i":%d}' % i, t + i + 1, i)
         w.finish()
-        outs.append(f.getvalue())
-    return outs[0] == outs[1]
+        return f.getvalue()
+
+    return all(write(False, r) == write(True, r) for r in (False, True))
 
 
 _OK: bool | None = None
+
+
+def fast_add_record(writer):
+    """``add_record(channel_id, t, data)``: a message with log_time = publish_time = t and the
+    channel's own sequence number 1, 2, ...; the fast path when it proved itself, else the
+    public ``add_message``."""
+    add = fast_add_message(writer)
+    return getattr(add, "add_record", None) or _public_add_record(writer)
 
 
 def fast_add_message(writer):

@@ -54,11 +54,17 @@ import time
 import weakref
 
 from . import foxglove as fx
-from ._fastmcap import fast_add_message
-from .schemas import controller_state_schema, encode_json, encode_mavlink, mavlink_schema
+from ._fastmcap import fast_add_record
+from .schemas import controller_state_schema, encode_json, encode_state, mavlink_encoder, mavlink_schema
 from .tlog import TlogWriter
 
-_IN, _OUT, _STATE, _EVENT, _META, _SYNC = range(6)
+_IN, _OUT, _STATE, _EVENT, _META, _SYNC, _STEP = range(7)
+_DIRECTIONS = ("in", "out")
+# received messages from which the writer derives more (Foxglove pose, fix, vehicle identity)
+_DERIVED_IN = frozenset({"ATTITUDE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION",
+                         "GLOBAL_POSITION_INT", "GPS_RAW_INT", "HEARTBEAT", "AUTOPILOT_VERSION"})
+_CMD_FIELDS = (("mu_d", "mu_d"), ("u_t", "thrust"), ("omega", "body_rate"), ("q_d", "q_d"),
+               ("v_hat", "v_hat"), ("v_tilde", "v_tilde"), ("beta", "beta"), ("e_p", "e_p"), ("dt", "dt"))
 _NON_VEHICLE_TYPES = {6, 18, 26, 27}  # GCS, ONBOARD_CONTROLLER, GIMBAL, ADSB
 _MAV_AUTOPILOT_INVALID = 8
 
@@ -147,17 +153,19 @@ class FlightRecorder:
         meta["nonfinite_floats"] = "null"
         self._w.add_metadata("vtol-offboard", meta)
         self._file.flush()
-        self._add_message = fast_add_message(self._w)
+        self._add_record = fast_add_record(self._w)
+        self._tlog_write = self._tlog.stamped_writer() if self._tlog is not None else None
 
         self._schemas: dict[str, int] = {}
         self._channels: dict = {}
-        self._seq: dict[int, int] = collections.defaultdict(int)
+        self._mav_cache: tuple[dict, dict] = ({}, {})   # per direction: class -> channels, encoder
+        self._json_counts: collections.Counter = collections.Counter()  # cid -> messages
         self._att = (1.0, 0.0, 0.0, 0.0)
         self._truth_att: tuple | None = None
         self._last_ref_pose_ns = 0
         self._last_world_tf_ns = -10 ** 18
         self._vehicle: dict | None = None
-        self._stream_counts: collections.Counter = collections.Counter()
+        self._state_cid: int | None = None
 
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
@@ -186,6 +194,24 @@ class FlightRecorder:
         v_tilde, beta, e_p, dt), so the caller passes objects, not lists."""
         if len(self._q) < self._cap:
             self._q.append((_STATE, fields, time.time_ns() if t_ns is None else t_ns))
+        else:
+            self.dropped += 1
+
+    def control_step(self, imu_msg, out_msg, cmd, extra_fields: dict | None, t_ns: int | None = None,
+                     t_out_ns: int | None = None) -> None:
+        """One control step in one call: the HIGHRES_IMU that drove it, the SET_ATTITUDE_TARGET
+        that answered it and the controller's state, enqueued as one item (about a third of
+        ``mavlink_in`` + ``mavlink_out`` + ``controller_state``).  The writer expands it into
+        the same records those three calls write: ``/mavlink/in/HIGHRES_IMU``,
+        ``/mavlink/out/SET_ATTITUDE_TARGET``, both raw channels, the tlog and
+        ``/controller/state`` (``cmd`` a ControlCommand or None, expanded as in
+        ``controller_state``; ``extra_fields`` the other keys).  ``imu_msg`` / ``out_msg`` may be
+        None (already recorded, or nothing sent); don't pass a message here and also to
+        ``mavlink_in`` / ``mavlink_out``, or it is recorded twice.  ``t_ns``: the step (and the
+        IMU's reception) time; ``t_out_ns``: when the command was sent (default ``t_ns``)."""
+        q = self._q
+        if len(q) < self._cap:
+            q.append((_STEP, (imu_msg, out_msg, cmd, extra_fields, t_out_ns), t_ns or time.time_ns()))
         else:
             self.dropped += 1
 
@@ -249,11 +275,11 @@ class FlightRecorder:
         popleft = q.popleft
         last_flush = time.monotonic()
         handlers = (self._on_in, self._on_out, self._on_state, self._on_event, self._on_meta,
-                    self._on_sync)
+                    self._on_sync, self._on_step)
         while True:
             n = 0
             try:
-                while n < 2000:
+                while n < 256:  # short batches: the control thread waits for the GIL at most one
                     kind, obj, t_ns = popleft()
                     try:
                         handlers[kind](obj, t_ns)
@@ -270,9 +296,8 @@ class FlightRecorder:
             if n == 0:
                 if self._closing and not q:
                     break
-                if self.flushed < self.written:
-                    self._flush()
-                    last_flush = time.monotonic()
+                # idle: the flush above (every flush_interval) bounds what a crash loses; a
+                # flush per burst would close a tiny chunk per control step
                 time.sleep(0.002)
             else:
                 time.sleep(0)  # let the control thread have the GIL between batches
@@ -290,9 +315,11 @@ class FlightRecorder:
 
     def _finish(self) -> None:
         try:
+            topics = {cid: topic for topic, cid in self._channels.items()}
+            counts = {topics[cid]: n for cid, n in self._json_counts.items()}
             stats = {"written": str(self.written), "dropped": str(self.dropped),
                      "errors": str(self.errors), "last_error": self.last_error or "",
-                     "stream_counts": json.dumps(dict(self._stream_counts))}
+                     "stream_counts": json.dumps(counts)}
             self._w.add_metadata("recorder", stats)
             self._w.finish()
             self.flushed = self.written
@@ -325,8 +352,7 @@ class FlightRecorder:
         return cid
 
     def _add(self, cid: int, data: bytes, t_ns: int) -> None:
-        seq = self._seq[cid] = self._seq[cid] + 1
-        self._add_message(cid, t_ns, data, t_ns, seq & 0xFFFFFFFF)
+        self._add_record(cid, t_ns, data)
         self.written += 1
 
     def _json_channel(self, topic: str, schema_name: str, schema_fn) -> int:
@@ -336,46 +362,64 @@ class FlightRecorder:
                                 lambda: ("jsonschema", json.dumps(schema_fn()).encode()))
         return cid
 
-    def _mavlink(self, msg, t_ns: int, direction: str) -> None:
+    def _mav_entry(self, msg, d: int) -> tuple:
+        """(raw channel, JSON channel or 0, encoder, name) for one class in one direction."""
+        direction = _DIRECTIONS[d]
+        cls = type(msg)
         name = msg.get_type()
-        buf = msg.get_msgbuf()
-        if buf:
-            raw_topic = "/mavlink/raw/" + direction
-            cid = self._channels.get(raw_topic)
-            if cid is None:
-                module = type(msg).__module__.rsplit(".", 1)[-1]
-                cid = self._channel(raw_topic, f"mavlink.{module}",
+        raw_topic = "/mavlink/raw/" + direction
+        raw_cid = self._channels.get(raw_topic)
+        if raw_cid is None:
+            module = cls.__module__.rsplit(".", 1)[-1]
+            raw_cid = self._channel(raw_topic, f"mavlink.{module}",
                                     lambda: ("mavlink", module.encode()), encoding="mavlink",
                                     metadata={"format": "one MAVLink v1/v2 packet per message, as "
                                                         "on the wire", "dialect": module})
-            self._add(cid, bytes(buf), t_ns)
-            if self._tlog is not None:
-                self._tlog.write(t_ns // 1000, buf)
-        if name == "BAD_DATA" or name.startswith("UNKNOWN_"):
-            return
-        topic = f"/mavlink/{direction}/{name}"
-        cid = self._channels.get(topic)
-        if cid is None:
-            cls = type(msg)
-            cid = self._channel(topic, f"mavlink.{name}",
-                                lambda: ("jsonschema", json.dumps(mavlink_schema(cls)).encode()),
-                                metadata={"msgid": str(cls.id), "direction": direction,
-                                          "dialect": cls.__module__.rsplit(".", 1)[-1],
-                                          "nonfinite_floats": "null"})
-        self._add(cid, encode_mavlink(msg), t_ns)
-        self._stream_counts[topic] += 1
-        if name == "STATUSTEXT":
-            src = "autopilot" if direction == "in" else "vtol-offboard"
+        cid, enc = 0, None
+        if not (name == "BAD_DATA" or name.startswith("UNKNOWN_")):
+            topic = f"/mavlink/{direction}/{name}"
+            cid = self._channels.get(topic)
+            if cid is None:
+                cid = self._channel(topic, f"mavlink.{name}",
+                                    lambda: ("jsonschema", json.dumps(mavlink_schema(cls)).encode()),
+                                    metadata={"msgid": str(cls.id), "direction": direction,
+                                              "dialect": cls.__module__.rsplit(".", 1)[-1],
+                                              "nonfinite_floats": "null"})
+            enc = mavlink_encoder(cls)
+        special = name if (name == "STATUSTEXT" or (d == 0 and name in _DERIVED_IN)) else None
+        entry = self._mav_cache[d][cls] = (raw_cid, cid, enc, special)
+        return entry
+
+    def _mavlink(self, msg, t_ns: int, d: int):
+        """Raw + tlog + JSON records of one message; returns its name when more derives from it."""
+        entry = self._mav_cache[d].get(msg.__class__)
+        if entry is None:
+            entry = self._mav_entry(msg, d)
+        raw_cid, cid, enc, special = entry
+        buf = msg.get_msgbuf()
+        if buf:
+            self._add_record(raw_cid, t_ns, buf)
+            if self._tlog_write is not None:
+                self._tlog_write(t_ns // 1000, buf)
+            self.written += 1
+        if cid:
+            self._add_record(cid, t_ns, enc(msg))
+            self._json_counts[cid] += 1
+            self.written += 1
+        if special == "STATUSTEXT":
+            src = "autopilot" if d == 0 else "vtol-offboard"
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
             self._log(t_ns, fx.severity_level(msg.severity), text.rstrip("\x00"), src)
+        return special
 
     def _log(self, t_ns: int, level, text: str, name: str) -> None:
         cid = self._json_channel("/log", "foxglove.Log", fx.log_schema)
         self._add(cid, encode_json(fx.log_message(t_ns, level, text, name=name)), t_ns)
 
     def _on_in(self, msg, t_ns: int) -> None:
-        self._mavlink(msg, t_ns, "in")
-        name = msg.get_type()
+        name = self._mavlink(msg, t_ns, 0)
+        if name is None:
+            return
         if name == "ATTITUDE_QUATERNION":
             self._att = (msg.q1, msg.q2, msg.q3, msg.q4)
         elif name == "ATTITUDE":
@@ -424,25 +468,36 @@ class FlightRecorder:
         self._add(cid, encode_json(fx.frame_transform(t_ns, "ned", "base_link", p, att)), t_ns)
 
     def _on_out(self, msg, t_ns: int) -> None:
-        self._mavlink(msg, t_ns, "out")
+        self._mavlink(msg, t_ns, 1)
+
+    def _on_step(self, obj, t_ns: int) -> None:
+        imu, out, cmd, extra, t_out = obj
+        if imu is not None:
+            self._on_in(imu, t_ns)
+        if out is not None:
+            self._mavlink(out, t_ns if t_out is None else t_out, 1)
+        self._state(dict(extra) if extra else {}, cmd, t_ns)
 
     def _on_state(self, fields: dict, t_ns: int) -> None:
         d = dict(fields)
-        cmd = d.pop("cmd", None)
+        self._state(d, d.pop("cmd", None), t_ns)
+
+    def _state(self, d: dict, cmd, t_ns: int) -> None:
         if cmd is not None:
-            for key, attr in (("mu_d", "mu_d"), ("u_t", "thrust"), ("omega", "body_rate"),
-                              ("q_d", "q_d"), ("v_hat", "v_hat"), ("v_tilde", "v_tilde"),
-                              ("beta", "beta"), ("e_p", "e_p"), ("dt", "dt")):
-                d.setdefault(key, getattr(cmd, attr))
+            for key, attr in _CMD_FIELDS:
+                if key not in d:
+                    d[key] = getattr(cmd, attr)
         if "p_ref" not in d and "p" in d and "e_p" in d:
             d["p_ref"] = [a - b for a, b in zip(d["p"], d["e_p"])]
         if "eta_e" not in d and self._truth_att is not None and "q_d" in d:
             w, x, y, z = self._truth_att
             wd, xd, yd, zd = d["q_d"]
             d["eta_e"] = w * wd + x * xd + y * yd + z * zd
-        cid = self._json_channel("/controller/state", "vtol_offboard.ControllerState",
-                                 controller_state_schema)
-        self._add(cid, encode_json(d), t_ns)
+        cid = self._state_cid
+        if cid is None:
+            cid = self._state_cid = self._json_channel("/controller/state", "vtol_offboard.ControllerState",
+                                                       controller_state_schema)
+        self._add(cid, encode_state(d), t_ns)
         if "p_ref" in d and t_ns - self._last_ref_pose_ns >= 50_000_000:
             self._last_ref_pose_ns = t_ns
             cid = self._json_channel("/vehicle/reference", "foxglove.PoseInFrame",

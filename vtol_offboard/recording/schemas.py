@@ -126,7 +126,7 @@ class _Encoder:
     of an unexpected type), so the output always equals the generic encoding's meaning.
     """
 
-    __slots__ = ("keys", "get", "single", "template", "plan", "floats")
+    __slots__ = ("keys", "get", "single", "template", "plan", "floats", "simple", )
 
     def __init__(self, cls):
         import operator
@@ -159,8 +159,23 @@ class _Encoder:
         self.template = "".join(parts)
         self.plan = tuple(plan)
         self.floats = tuple(floats)
+        # only numeric scalars (most high-rate messages: HIGHRES_IMU, LOCAL_POSITION_NED, ...):
+        # the attrgetter tuple is the template's argument as it is, and one sum checks it
+        self.simple = not self.single and all(kind == 0 for kind in plan)
 
-    def __call__(self, msg) -> bytes:
+    def encode(self, msg) -> bytes:
+        if self.simple:
+            got = self.get(msg)
+            try:
+                total = sum(got)
+                if total - total == 0.0:  # no nan, no inf (ints add exactly; a finite overflow goes slow)
+                    return (self.template % got).encode()
+            except (TypeError, ValueError, OverflowError):
+                pass
+            return self.general(msg)
+        return self.general(msg)
+
+    def general(self, msg) -> bytes:
         got = self.get(msg)
         if self.single:
             got = (got,)
@@ -196,14 +211,24 @@ def _generic(msg) -> bytes:
     return encode_json(msg.to_dict())
 
 
+def mavlink_encoder(cls):
+    """The function ``msg -> JSON bytes`` for one pymavlink class (cached)."""
+    enc = _ENCODERS.get(cls)
+    if enc is None:
+        try:
+            e = _Encoder(cls)
+            enc = e.encode if e.simple else e.general
+        except Exception:  # noqa: BLE001 - an unusual class: the generic path
+            enc = _generic
+        _ENCODERS[cls] = enc
+    return enc
+
+
 def encode_mavlink(msg) -> bytes:
     """JSON of a pymavlink message: the values of ``encode_json(msg.to_dict())``, faster."""
     enc = _ENCODERS.get(type(msg))
     if enc is None:
-        try:
-            enc = _ENCODERS[type(msg)] = _Encoder(type(msg))
-        except Exception:  # noqa: BLE001 - an unusual class: the generic path
-            enc = _ENCODERS[type(msg)] = _generic
+        enc = mavlink_encoder(type(msg))
     return enc(msg)
 
 
@@ -292,3 +317,43 @@ def encode_json(obj) -> bytes:
         if "NaN" in text or "Infinity" in text:
             text = _dumps(_sanitise(obj))
     return text.encode("utf-8")
+
+
+# --- compact encoding of /controller/state ------------------------------------------------------
+
+_KEY_PREFIX: dict = {}
+_F9 = "%.9g"
+
+
+def _float_token(x) -> str:
+    return _F9 % x if x - x == 0.0 else "null"
+
+
+def encode_state(fields: dict) -> bytes:
+    """JSON of one ``/controller/state`` step, floats with 9 significant digits.
+
+    9 digits round-trip every float32 exactly (the MAVLink inputs p, v, b1, b2 and the command
+    sent are float32 on the wire) and keep the law's float64 internals to 1e-9 relative, far
+    below anything a review or a replay can see; ``repr`` would write 17 digits (about twice
+    the bytes).  Non-finite floats are null; values of other types (bool, int, str, None, numpy,
+    nested dicts) go through ``encode_json``.
+    """
+    parts = []
+    append = parts.append
+    for k, v in fields.items():
+        pre = _KEY_PREFIX.get(k)
+        if pre is None:
+            pre = _KEY_PREFIX[k] = _dumps(str(k)) + ":"
+        t = type(v)
+        if t is float:
+            append(pre + (_F9 % v if v - v == 0.0 else "null"))
+        elif t is tuple or t is list:
+            try:  # numbers (an int or a numpy float formats as well); anything else: TypeError
+                append(pre + "[" + ",".join([_F9 % x if x - x == 0.0 else "null" for x in v]) + "]")
+            except TypeError:
+                append(pre + encode_json(v).decode())
+        elif t is bool or v is None or t is int or t is str:
+            append(pre + _dumps(v))
+        else:
+            append(pre + encode_json(v).decode())
+    return ("{" + ",".join(parts) + "}").encode()

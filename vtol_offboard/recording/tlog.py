@@ -28,6 +28,16 @@ class TlogWriter:
         self._f.write(_STAMP.pack(max(int(t_us), 0)) + bytes(packet))
         self.count += 1
 
+    def stamped_writer(self):
+        """A faster ``write(t_us, packet)`` for one hot loop (no checks; t_us >= 0)."""
+        write = self._f.write
+        pack = _STAMP.pack
+
+        def write_stamped(t_us: int, packet) -> None:
+            write(pack(t_us) + packet)
+
+        return write_stamped
+
     def flush(self) -> None:
         if self._f is not None:
             self._f.flush()
