@@ -14,9 +14,11 @@ gps_loss       (none)                                      -                    
 gps_glitch     jump [m]: north, or north,east,down         -                      10 north
 mag_dist       added field [gauss]: x, or x,y,z (body FRD) -                      0.3 x
 imu_drop       (none): no HIGHRES_IMU, IMU unhealthy        -                      -
+imu_nan        (none): NaN in HIGHRES_IMU xacc             -                      -
 acc_bias       bias step [m/s^2]: x, or x,y,z (body FRD)   -                      0.5 x
 packet_loss    loss [%] (both directions)                  companion | gcs | both 100 both
 latency        added outgoing delay [ms]                   companion | gcs | both 100 both
+jitter         extra delay uniform in 0..VALUE [ms]        companion | gcs | both 20 both
 wind_gust      air velocity [m/s]: north, or n,e,d (NED)   -                      5 north
 rotor_loss     loss of thrust [%]                          rotor 1..4 (PX4 order) 30 rotor 1
 =============  ==========================================  =====================  =========
@@ -45,9 +47,11 @@ _KINDS: Dict[str, Tuple[Tuple[float, ...], bool, Optional[Tuple[str, ...]], Opti
     "gps_glitch": ((10.0, 0.0, 0.0), True, None, None),
     "mag_dist": ((0.3, 0.0, 0.0), True, None, None),
     "imu_drop": ((), False, None, None),
+    "imu_nan": ((), False, None, None),
     "acc_bias": ((0.5, 0.0, 0.0), True, None, None),
     "packet_loss": ((100.0,), False, ("companion", "gcs", "both"), "both"),
     "latency": ((100.0,), False, ("companion", "gcs", "both"), "both"),
+    "jitter": ((20.0,), False, ("companion", "gcs", "both"), "both"),
     "wind_gust": ((5.0, 0.0, 0.0), True, None, None),
     "rotor_loss": ((30.0,), False, ("1", "2", "3", "4"), "1"),
 }
@@ -126,9 +130,11 @@ class ActiveFaults:
     gps_offset: Vec3 = (0.0, 0.0, 0.0)
     mag_offset: Vec3 = (0.0, 0.0, 0.0)
     imu_dropped: bool = False
+    imu_nan: bool = False
     acc_bias: Vec3 = (0.0, 0.0, 0.0)
     loss_pct: Dict[str, float] = field(default_factory=lambda: {"companion": 0.0, "gcs": 0.0})
     latency_s: Dict[str, float] = field(default_factory=lambda: {"companion": 0.0, "gcs": 0.0})
+    jitter_s: Dict[str, float] = field(default_factory=lambda: {"companion": 0.0, "gcs": 0.0})
     gust: Vec3 = (0.0, 0.0, 0.0)
     rotor_loss_pct: Dict[int, float] = field(default_factory=dict)  # rotor index 0.. -> %
 
@@ -143,12 +149,16 @@ class ActiveFaults:
             out.append("mag_dist")
         if self.imu_dropped:
             out.append("imu_drop")
+        if self.imu_nan:
+            out.append("imu_nan")
         if any(self.acc_bias):
             out.append("acc_bias")
         if any(self.loss_pct.values()):
             out.append("packet_loss")
         if any(self.latency_s.values()):
             out.append("latency")
+        if any(self.jitter_s.values()):
+            out.append("jitter")
         if any(self.gust):
             out.append("wind_gust")
         if any(self.rotor_loss_pct.values()):
@@ -189,6 +199,8 @@ class FaultSchedule:
                 a.mag_offset = _add(a.mag_offset, f.vec3())
             elif k == "imu_drop":
                 a.imu_dropped = True
+            elif k == "imu_nan":
+                a.imu_nan = True
             elif k == "acc_bias":
                 a.acc_bias = _add(a.acc_bias, f.vec3())
             elif k == "packet_loss":
@@ -197,6 +209,9 @@ class FaultSchedule:
             elif k == "latency":
                 for ln in _links(f.target):
                     a.latency_s[ln] += f.value[0] / 1000.0
+            elif k == "jitter":
+                for ln in _links(f.target):
+                    a.jitter_s[ln] += f.value[0] / 1000.0
             elif k == "wind_gust":
                 a.gust = _add(a.gust, f.vec3())
             elif k == "rotor_loss":

@@ -22,6 +22,7 @@ with latency counted in simulation time (so lockstep runs stay reproducible).
 """
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import random
@@ -167,19 +168,33 @@ class Link:
         self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser.robust_parsing = True
         self.rng = random.Random(f"link-{name}-{seed}")
-        self.delayed: Deque[Tuple[float, bytes]] = deque()
+        self.delayed: Deque[Tuple[float, int, bytes]] = deque()
+        self._seq_out = 0
         self.loss_pct = 0.0
         self.latency_s = 0.0
+        self.jitter_s = 0.0
         self.stats = LinkStats()
         self.heard = False
 
     def send(self, msg, t: float) -> None:
-        buf = msg.pack(self.mav)
+        self.send_raw(msg.pack(self.mav), t)
+
+    def send_raw(self, buf: bytes, t: float) -> None:
+        """Send packed bytes (a forwarded message keeps its source ids) with loss, latency and
+        jitter (a random extra delay; datagrams may overtake each other, as on a real network)."""
         if self.loss_pct > 0.0 and self.rng.random() * 100.0 < self.loss_pct:
             self.stats.dropped_out += 1
             return
-        if self.latency_s > 0.0 or self.delayed:
-            self.delayed.append((t + self.latency_s, buf))
+        delay = self.latency_s
+        if self.jitter_s > 0.0:
+            delay += self.rng.random() * self.jitter_s
+        if delay > 0.0 or self.delayed:
+            self._seq_out += 1
+            item = (t + delay, self._seq_out, buf)
+            if not self.delayed or item >= self.delayed[-1]:
+                self.delayed.append(item)
+            else:
+                bisect.insort(self.delayed, item)
             return
         self._sendto(buf)
 
@@ -194,7 +209,7 @@ class Link:
         """Release delayed datagrams whose simulated latency has passed."""
         d = self.delayed
         while d and d[0][0] <= t + 1e-12:
-            self._sendto(d.popleft()[1])
+            self._sendto(d.popleft()[2])
 
     def receive(self) -> List:
         """All messages waiting on the socket (non-blocking)."""
@@ -442,6 +457,7 @@ class Server:
         for link in self.links:
             link.loss_pct = f.loss_pct.get(link.name, 0.0)
             link.latency_s = f.latency_s.get(link.name, 0.0)
+            link.jitter_s = f.jitter_s.get(link.name, 0.0)
             for mid in self.streams[link].due(tick):
                 self.send(link, mid)
             link.flush(sim.t)
@@ -473,10 +489,33 @@ class Server:
     def ack(self, link: Link, m, cmd: int, result: int) -> None:
         link.send(link.mav.command_ack_encode(cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()), self.sim.t)
 
+    def forward(self, link: Link, m) -> None:
+        """Forward like PX4's ``mavlink start -f`` (both SITL links have it): a message that is
+        broadcast (no target), or addressed to another component of this system or to another
+        system, goes out unchanged on the other links.  Limited to what a companion and a GCS
+        exchange through the autopilot: STATUSTEXT (the companion telling the operator) and
+        messages targeted at a component other than the autopilot (a GCS setpoint for the
+        companion, component 191)."""
+        typ = m.get_type()
+        if typ == "STATUSTEXT":
+            pass
+        elif hasattr(m, "target_component"):
+            ts, tc = m.target_system, m.target_component
+            if (ts == self.cfg.sysid and tc in (0, self.cfg.compid)) or ts == 0:
+                return
+        else:
+            return
+        buf = m.get_msgbuf()
+        for other in self.links:
+            if other is not link:
+                other.send_raw(bytes(buf), self.sim.t)
+
     def handle(self, link: Link, m) -> bool:
         """Process one message; return True if it was a lockstep trigger (companion SAT)."""
         typ = m.get_type()
         sim, v = self.sim, self.v
+        if typ == "STATUSTEXT" or getattr(m, "target_component", None) not in (None, 0, self.cfg.compid):
+            self.forward(link, m)
         if self.cfg.verbose and typ not in ("SET_ATTITUDE_TARGET", "HEARTBEAT", "TIMESYNC"):
             self.log(f"[{sim.t:8.3f}] {link.name} <- {m}")
         if typ == "SET_ATTITUDE_TARGET":

@@ -15,7 +15,7 @@ Order inside one tick (so that a setpoint received before a tick acts on that ti
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import List, Optional, Tuple
 
 from .faults import ActiveFaults, FaultSchedule, parse_fault
@@ -218,6 +218,8 @@ class Simulation:
     def _sample(self) -> None:
         s = self.sensors
         self.imu = s.imu(self.plant)
+        if self.imu is not None and self.faults.imu_nan:
+            self.imu = replace(self.imu, acc=(math.nan,) + tuple(self.imu.acc[1:]))
         if self.imu is not None:
             self.imu_fields_pending |= self.imu.fields_updated
         fix = s.gps(self.plant)
