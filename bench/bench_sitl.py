@@ -40,7 +40,8 @@ def _run_once(seconds_wall: float, imu_rate: int = 250, extra=()) -> dict:
         addr = ("127.0.0.1", comp_port)
         rx = mavlink.MAVLink(None)
         tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-        sat = lambda: mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, 0.5).pack(tx)
+        sat_msg = mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, 0.5)
+        sat = lambda: sat_msg.pack(tx)  # one hover setpoint, packed by pymavlink for each answer
         sock.settimeout(2.0)
         if imu_rate != 250:  # HIGHRES_IMU defaults to 250 Hz; ask for every IMU sample
             sock.sendto(mavlink.MAVLink_command_long_message(1, 1, 511, 0, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,

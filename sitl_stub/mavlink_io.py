@@ -36,6 +36,7 @@ from typing import Callable, Deque, Dict, List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from .fastpack import Prepacked, packer, parse_datagram
 from .sim import Simulation
 from .vehicle import (
     MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_UNSUPPORTED, GRAVITY, as_int, euler_of, yaw_of,
@@ -116,6 +117,10 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+
+_PACK_IMU = packer(mavlink.MAVLink_highres_imu_message)
+_PACK_LPOS = packer(mavlink.MAVLink_local_position_ned_message)
 
 
 @dataclass
@@ -227,7 +232,7 @@ class Link:
             self.remote = addr  # answer whoever sends to this port, as PX4 does
             self.heard = True
             try:
-                msgs = self.parser.parse_buffer(data)
+                msgs = parse_datagram(self.parser, data) or self.parser.parse_buffer(data)
             except Exception:
                 self.stats.bad += 1
                 continue
@@ -369,16 +374,19 @@ class Server:
             if self.ardupilot and v.params.get("SIM_MAG_QUIRK", 0):
                 # ArduPilot's quirk: milligauss scaled by 1000 again (ARDUPILOT.md: ~2.2e5).
                 mag = (mag[0] * 1e6, mag[1] * 1e6, mag[2] * 1e6)
-            return mav.highres_imu_encode(s.time_usec, s.acc[0], s.acc[1], s.acc[2], s.gyro[0], s.gyro[1], s.gyro[2],
-                                          mag[0], mag[1], mag[2], s.abs_pressure, s.diff_pressure, s.pressure_alt,
-                                          s.temperature, fields, 0)
+            args = (s.time_usec, s.acc[0], s.acc[1], s.acc[2], s.gyro[0], s.gyro[1], s.gyro[2],
+                    mag[0], mag[1], mag[2], s.abs_pressure, s.diff_pressure, s.pressure_alt, s.temperature, fields, 0)
+            buf = _PACK_IMU(mav, *args) if _PACK_IMU is not None else None  # same bytes, ~4x cheaper
+            return Prepacked(buf) if buf is not None else mav.highres_imu_encode(*args)
         if mid == LOCAL_POSITION_NED:
             if not sim.position_valid:
                 return None
             if self.ardupilot and not v.ekf_origin(sim.t):
                 return None
             p, vel = sim.est_p, sim.est_v
-            return mav.local_position_ned_encode(sim.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
+            args = (sim.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
+            buf = _PACK_LPOS(mav, *args) if _PACK_LPOS is not None else None
+            return Prepacked(buf) if buf is not None else mav.local_position_ned_encode(*args)
         if mid == GLOBAL_POSITION_INT:
             if not sim.position_valid or (self.ardupilot and not v.ekf_origin(sim.t)):
                 return None

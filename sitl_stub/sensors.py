@@ -38,8 +38,11 @@ Faults (plain attributes, effect from the next sample on):
 * ``gps_glitch = (dn, de, dd)`` m, NED, added to every fix sampled while set (a jump of N m:
   ``glitch_gps(north=N)``); the estimate follows it smoothly.
 
-Randomness: one ``random.Random`` per sensor, seeded from ``seed``, so the IMU noise does not
-depend on how often the GPS is polled.  No global state, no wall clock.
+Randomness: one stream of standard normals per sensor (``_Normals``: a numpy PCG64 generator
+seeded from the sensor's name and ``seed``, drawn in blocks of a few thousand and handed out as
+plain floats: ~20x cheaper per value than ``random.gauss``, which was the largest cost of a
+lockstep tick), so the IMU noise does not depend on how often the GPS is polled.  Same seed, same
+samples.  No global state, no wall clock.
 """
 from __future__ import annotations
 
@@ -47,6 +50,8 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 # HIGHRES_IMU fields_updated bits
 ACC_BITS = 0b111
@@ -171,26 +176,67 @@ def _isa_pressure_hpa(alt_m: float) -> float:
     return 1013.25 * (1.0 - 2.25577e-5 * alt_m) ** 5.25588
 
 
+_BLOCK = 3 * 1024  # normals drawn at once (a multiple of 3 and 6: the usual takes)
+
+
+class _Normals:
+    """A seeded stream of standard normal floats, drawn from numpy in blocks."""
+
+    __slots__ = ("_gen", "_buf", "_i")
+
+    def __init__(self, name: str):
+        self._gen = np.random.Generator(np.random.PCG64(random.Random(name).getrandbits(128)))
+        self._buf: list = []
+        self._i = 0
+
+    def take(self, k: int) -> list:
+        """The next k values (a list)."""
+        i = self._i
+        j = i + k
+        buf = self._buf
+        if j > len(buf):
+            buf = self._buf = self._gen.standard_normal(max(_BLOCK, k)).tolist()
+            i, j = 0, k
+        self._i = j
+        return buf[i:j]
+
+    def one(self) -> float:
+        return self.take(1)[0]
+
+
 class _GaussMarkov:
     """Gazebo's bias model (first-order Gauss-Markov), vectors of 3."""
 
-    __slots__ = ("b", "sigma_rw", "tau")
+    __slots__ = ("b", "sigma_rw", "tau", "_dt", "_phi", "_s")
 
     def __init__(self, sigma_rw: float, tau: float, b0):
         self.b = list(b0)
         self.sigma_rw = sigma_rw
         self.tau = tau
+        self._dt = None
+        self._phi = self._s = 0.0
 
-    def step(self, dt: float, rng: random.Random):
+    def step(self, dt: float, n) -> None:
+        """Advance by dt with three standard normals n (consumed or not: the caller's choice)."""
         if self.sigma_rw <= 0.0 or dt <= 0.0:
             return
-        phi = math.exp(-dt / self.tau)
-        s = self.sigma_rw * math.sqrt(0.5 * self.tau * (1.0 - phi * phi))
+        if dt != self._dt:  # the IMU period is constant: compute the coefficients once
+            phi = math.exp(-dt / self.tau)
+            self._s = self.sigma_rw * math.sqrt(0.5 * self.tau * (1.0 - phi * phi))
+            self._phi, self._dt = phi, dt
+        phi, s = self._phi, self._s
         b = self.b
-        g = rng.gauss
-        b[0] = phi * b[0] + s * g(0.0, 1.0)
-        b[1] = phi * b[1] + s * g(0.0, 1.0)
-        b[2] = phi * b[2] + s * g(0.0, 1.0)
+        b[0] = phi * b[0] + s * n[0]
+        b[1] = phi * b[1] + s * n[1]
+        b[2] = phi * b[2] + s * n[2]
+
+
+def _fast_frozen(cls, **values):
+    """An instance of a frozen dataclass without its __init__ (which sets each field through
+    object.__setattr__: ~3 us for ImuSample); the same object, fields given by name, all of them."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    return obj
 
 
 class SensorSuite:
@@ -216,11 +262,11 @@ class SensorSuite:
         """Forget all sensor history (called automatically when the plant's time goes back)."""
         P = self.params
         s = self.seed
-        self._rng_imu = random.Random(f"imu-{s}")
-        self._rng_mag = random.Random(f"mag-{s}")
-        self._rng_baro = random.Random(f"baro-{s}")
-        self._rng_gps = random.Random(f"gps-{s}")
-        self._rng_est = random.Random(f"est-{s}")
+        self._rng_imu = _Normals(f"imu-{s}")
+        self._rng_mag = _Normals(f"mag-{s}")
+        self._rng_baro = _Normals(f"baro-{s}")
+        self._rng_gps = _Normals(f"gps-{s}")
+        self._rng_est = _Normals(f"est-{s}")
         rb = random.Random(f"bias-{s}")
         self._gyro_bias = _GaussMarkov(P.gyro_random_walk, P.gyro_bias_correlation_time,
                                        [rb.gauss(0.0, P.gyro_turn_on_bias_sigma) for _ in range(3)])
@@ -267,24 +313,26 @@ class SensorSuite:
         if dt <= 0.0:
             dt = 1.0 / P.imu_rate_hz
         self._last_imu_t = t
-        rng = self._rng_imu
-        self._gyro_bias.step(dt, rng)
-        self._acc_bias.step(dt, rng)
+        # 12 normals per sample, always (the same stream whatever the dropouts): gyro bias,
+        # accelerometer bias, accelerometer noise, gyro noise
+        n = self._rng_imu.take(12)
+        self._gyro_bias.step(dt, n)
+        self._acc_bias.step(dt, n[3:6])
         if self.imu_dropout:
             return None
-        g = rng.gauss
-        sa = P.acc_noise_density / math.sqrt(dt)
-        sg = P.gyro_noise_density / math.sqrt(dt)
+        rdt = 1.0 / math.sqrt(dt)
+        sa = P.acc_noise_density * rdt
+        sg = P.gyro_noise_density * rdt
         fx, fy, fz = plant.specific_force
         ba, bf = self._acc_bias.b, self.accel_bias_fault
-        acc = (fx + ba[0] + bf[0] + sa * g(0.0, 1.0),
-               fy + ba[1] + bf[1] + sa * g(0.0, 1.0),
-               fz + ba[2] + bf[2] + sa * g(0.0, 1.0))
+        acc = (fx + ba[0] + bf[0] + sa * n[6],
+               fy + ba[1] + bf[1] + sa * n[7],
+               fz + ba[2] + bf[2] + sa * n[8])
         wx, wy, wz = plant.omega
         bg = self._gyro_bias.b
-        gyro = (wx + bg[0] + sg * g(0.0, 1.0),
-                wy + bg[1] + sg * g(0.0, 1.0),
-                wz + bg[2] + sg * g(0.0, 1.0))
+        gyro = (wx + bg[0] + sg * n[9],
+                wy + bg[1] + sg * n[10],
+                wz + bg[2] + sg * n[11])
         fields = ACC_BITS | GYRO_BITS
         if t >= self._next_mag_t - 1e-9:
             self._mag = self._sample_mag(plant, t)
@@ -294,9 +342,9 @@ class SensorSuite:
             self._baro = self._sample_baro(plant)
             self._next_baro_t = self._next_grid(t, P.baro_rate_hz)
             fields |= BARO_BITS
-        return ImuSample(time_usec=int(round(t * 1e6)), acc=acc, gyro=gyro, mag=self._mag,
-                         fields_updated=fields, abs_pressure=self._baro[0], diff_pressure=0.0,
-                         pressure_alt=self._baro[1], temperature=self._baro[2])
+        return _fast_frozen(ImuSample, time_usec=int(round(t * 1e6)), acc=acc, gyro=gyro, mag=self._mag,
+                            fields_updated=fields, abs_pressure=self._baro[0], diff_pressure=0.0,
+                            pressure_alt=self._baro[1], temperature=self._baro[2])
 
     @staticmethod
     def _next_grid(t: float, rate: float) -> float:
@@ -310,8 +358,8 @@ class SensorSuite:
         if dt <= 0.0:
             dt = 1.0 / P.mag_rate_hz
         self._last_mag_t = t
-        rng = self._rng_mag
-        self._mag_bias.step(dt, rng)
+        n = self._rng_mag.take(6)
+        self._mag_bias.step(dt, n)
         w, x, y, z = plant.quat
         rn, re, rd = self.r1
         # b1 = R_mav^T r1 (the paper's R r1)
@@ -320,14 +368,13 @@ class SensorSuite:
         bz = 2 * (x * z + w * y) * rn + 2 * (y * z - w * x) * re + (1 - 2 * (x * x + y * y)) * rd
         sm = P.mag_noise_density / math.sqrt(dt)
         bb, dist = self._mag_bias.b, self.mag_disturbance
-        g = rng.gauss
-        return (bx + bb[0] + dist[0] + sm * g(0.0, 1.0),
-                by + bb[1] + dist[1] + sm * g(0.0, 1.0),
-                bz + bb[2] + dist[2] + sm * g(0.0, 1.0))
+        return (bx + bb[0] + dist[0] + sm * n[3],
+                by + bb[1] + dist[1] + sm * n[4],
+                bz + bb[2] + dist[2] + sm * n[5])
 
     def _sample_baro(self, plant) -> tuple:
         P = self.params
-        alt = P.home_alt_m - plant.p[2] + P.baro_alt_noise * self._rng_baro.gauss(0.0, 1.0)
+        alt = P.home_alt_m - plant.p[2] + P.baro_alt_noise * self._rng_baro.one()
         temp_c = 15.0 - 0.0065 * alt              # ISA lapse rate
         return (_isa_pressure_hpa(alt), alt, temp_c)
 
@@ -343,8 +390,7 @@ class SensorSuite:
             self._queue.clear()
             self._fresh_fix = None
             if self._drift_dir is None:
-                r = self._rng_est
-                d = [r.gauss(0.0, 1.0) for _ in range(3)]
+                d = self._rng_est.take(3)
                 n = math.sqrt(sum(c * c for c in d)) or 1.0
                 self._drift_dir = [c / n for c in d]
             if dt > 0.0:
@@ -376,13 +422,13 @@ class SensorSuite:
 
     def _sample_gps(self, plant, t: float):
         P = self.params
-        g = self._rng_gps.gauss
+        n = self._rng_gps.take(6)
         gl = self.gps_glitch
-        err_p = (P.gps_pos_noise_xy * g(0.0, 1.0) + gl[0],
-                 P.gps_pos_noise_xy * g(0.0, 1.0) + gl[1],
-                 P.gps_pos_noise_z * g(0.0, 1.0) + gl[2])
-        err_v = (P.gps_vel_noise * g(0.0, 1.0), P.gps_vel_noise * g(0.0, 1.0),
-                 P.gps_vel_noise * g(0.0, 1.0))
+        err_p = (P.gps_pos_noise_xy * n[0] + gl[0],
+                 P.gps_pos_noise_xy * n[1] + gl[1],
+                 P.gps_pos_noise_z * n[2] + gl[2])
+        err_v = (P.gps_vel_noise * n[3], P.gps_vel_noise * n[4],
+                 P.gps_vel_noise * n[5])
         p, v = plant.p, plant.v
         fix = GpsFix(time_usec=int(round(t * 1e6)),
                      released_usec=int(round((t + P.gps_delay_s) * 1e6)),
@@ -401,11 +447,12 @@ class SensorSuite:
         """(p, v) NED as LOCAL_POSITION_NED; check ``position_valid`` for validity."""
         self._advance(plant)
         P = self.params
-        g = self._rng_est.gauss
         sp, sv = P.estimate_pos_noise, P.estimate_vel_noise
         p, v = plant.p, plant.v
         ep, ev = self._e_p, self._e_v
-        return ((p[0] + ep[0] + sp * g(0.0, 1.0), p[1] + ep[1] + sp * g(0.0, 1.0),
-                 p[2] + ep[2] + sp * g(0.0, 1.0)),
-                (v[0] + ev[0] + sv * g(0.0, 1.0), v[1] + ev[1] + sv * g(0.0, 1.0),
-                 v[2] + ev[2] + sv * g(0.0, 1.0)))
+        if sp == 0.0 and sv == 0.0:  # the default (an EKF output is smooth): no draw, no noise
+            return ((p[0] + ep[0], p[1] + ep[1], p[2] + ep[2]),
+                    (v[0] + ev[0], v[1] + ev[1], v[2] + ev[2]))
+        n = self._rng_est.take(6)
+        return ((p[0] + ep[0] + sp * n[0], p[1] + ep[1] + sp * n[1], p[2] + ep[2] + sp * n[2]),
+                (v[0] + ev[0] + sv * n[3], v[1] + ev[1] + sv * n[4], v[2] + ev[2] + sv * n[5]))
