@@ -125,13 +125,24 @@ def log_entries(log: FlightLog) -> list[dict]:
              "source": m.get("name", "")} for t, m in zip(log.t("/log"), log.messages["/log"])]
 
 
+_PHASE_MARK_RE = re.compile(r"^phase: (\S.*)$")
+
+
 def phases(entries: list[dict], end_s: float) -> list[dict]:
+    """Flight phases from the daemon's ``/log`` entries, each phase once.
+
+    The daemon says each phase three ways: the recorder's marker ``phase: <name>``
+    (``FlightRecorder.phase``), its console event and the STATUSTEXT it sends (both
+    ``phase <name>``).  The markers are used when the log has any; otherwise the looser
+    wording; a repeat of the phase in progress is not a new phase."""
+    own = [e for e in entries if e["source"] != "autopilot"]
+    marks = [(e["t_s"], m.group(1).strip()) for e in own if (m := _PHASE_MARK_RE.match(e["text"]))]
+    if not marks:
+        marks = [(e["t_s"], m.group(1).strip()) for e in own if (m := _PHASE_RE.match(e["text"]))]
     found = []
-    for e in entries:
-        if e["source"] != "autopilot":
-            m = _PHASE_RE.match(e["text"])
-            if m:
-                found.append((e["t_s"], m.group(1).strip()))
+    for t, name in marks:
+        if not found or found[-1][1] != name:
+            found.append((t, name))
     return [{"t_start_s": t, "duration_s": (found[i + 1][0] if i + 1 < len(found) else end_s) - t,
              "phase": name} for i, (t, name) in enumerate(found)]
 
