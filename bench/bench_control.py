@@ -1,13 +1,22 @@
 """Control quality: the observer-free law against the baselines, and a Monte Carlo campaign.
 
-    python -m bench control            # full run (scenario table + 1000-run campaign)
+    python -m bench control            # full run (scenario table + 1000-run campaign), 2 processes
     python -m bench.bench_control --quick
     python -m bench.bench_control --campaign-only -n 1000 --dask tcp://scheduler:8786
 
 ``run(quick=False) -> str`` returns the Markdown section (no file is written here).  Every flight
-is a ``sitl_stub.closed_loop.simulate`` run on the plant with noisy sensors; scenarios are seeded.
+is a ``sitl_stub.closed_loop.simulate`` run on the plant (IRIS preset: PX4 rate loop, 30 ms rotor
+lag, drag) with the noisy sensor suite and the GPS-following position estimate, the daemon's
+6 rad/s body-rate clip, the law at 250 Hz and the plant at 1 kHz; scenarios are seeded.
 The campaign runs in parallel processes (2 by default) or, with ``--dask ADDRESS``, on a
 dask.distributed cluster (same cases, same results: each case is a pure function of its seed).
+
+Metrics (``sitl_stub.closed_loop.Trajectory``): RMS and max position error [m] over the flight;
+settling time [s] to 0.25 m (the GPS-following estimate alone wanders ~0.07 m mean, 0.15 m peak
+in a perfect hover, more with noise x3 or a 5 Hz GPS, so 0.1 m would time the GPS); steady error
+= mean true error over the last 5 s [m]; overshoot [m] along the approach direction; peak tilt
+[deg]; effort, the integrals of u_t^2 [m^2/s^3] and |omega|^2 [rad^2/s]; the largest
+attitude-estimate error of the baselines [deg]; altitude loss [m] below both start and reference.
 """
 from __future__ import annotations
 
@@ -17,32 +26,39 @@ import sys
 import time
 from dataclasses import replace
 
-from vtol_offboard.certify import CaseSpec, make_controller, run_case, summarise
+from vtol_offboard.certify import AGGRESSIVE_GAINS, CaseSpec, make_controller, run_case, summarise
 from vtol_offboard.gains import Gains
 from vtol_offboard.magfield import field_from_inclination
 
 CONTROLLERS = ("observer_free", "oracle", "mahony", "px4")
+DIAGNOSTIC = ("px4_truth",)  # the PX4 cascade on the true attitude: tells filter from cascade
 LABELS = {"observer_free": "observer-free (paper)", "oracle": "attitude oracle [8]",
-          "mahony": "Mahony + law of [8]", "px4": "PX4 cascade + Mahony"}
-# Gains flown by default in the tables; see the note printed with them.
-BENCH_GAINS = Gains(kp=2.0, kv=3.0, k1=20.0, gamma1=5.0, gamma2=0.05)
-AGGRESSIVE = Gains(kp=6.0, kv=3.5, k1=20.0, gamma1=5.0, gamma2=0.05)
+          "mahony": "Mahony + law of [8]", "px4": "PX4 cascade + Mahony",
+          "px4_truth": "PX4 cascade on true attitude (diagnostic)"}
+BENCH_GAINS = Gains()          # the defaults: what the product flies
+AGGRESSIVE = AGGRESSIVE_GAINS  # kp=6, kv=3.5 with k1, gamma1, gamma2 from `gains search`
 GOAL_RATE = 0.995
 
 
+def _roll(deg):
+    return (math.cos(math.radians(deg) / 2), math.sin(math.radians(deg) / 2), 0.0, 0.0)
+
+
 def scenarios(quick: bool = False):
-    """(name, Scenario, Gains) of the comparison table."""
+    """(name, Scenario, Gains) of the comparison table (issue 6's list)."""
     from sitl_stub.closed_loop import Scenario
     from sitl_stub.wind import Gust, WindModel
 
     z = -100.0
-    dur = 20.0 if quick else 40.0
+    dur = 30.0 if quick else 40.0
     step = Scenario(name="10 m step", p0=(0.0, 0.0, z), p_ref=(10.0, 0.0, z), duration=dur)
-    roll = lambda deg: (math.cos(math.radians(deg) / 2), math.sin(math.radians(deg) / 2), 0.0, 0.0)  # noqa: E731
+    hold = replace(step, p_ref=(0.0, 0.0, z), duration=dur + 20.0)  # inverted starts need longer
     out = [
         ("10 m step", step, BENCH_GAINS),
-        ("upside-down start", replace(step, name="upside down", p_ref=(0.0, 0.0, z), quat0=roll(180.0)), BENCH_GAINS),
-        ("178 deg roll", replace(step, name="178 roll", p_ref=(0.0, 0.0, z), quat0=roll(178.0)), BENCH_GAINS),
+        # exactly inverted at the reference: eta_e(t0) = 0, the initial condition Theorem 1
+        # excludes (noise breaks the symmetry); listed because issue 6 asks for it
+        ("upside-down start (eta_e(t0)=0)", replace(hold, name="upside down", quat0=_roll(180.0)), BENCH_GAINS),
+        ("178 deg roll", replace(hold, name="178 roll", quat0=_roll(178.0)), BENCH_GAINS),
         ("aggressive gains, 10 m step", step, AGGRESSIVE),
         ("sensor noise x3", replace(step, noise_scale=3.0), BENCH_GAINS),
         ("5 m/s gusts", replace(step, wind=WindModel(gusts=[Gust(2.0, 3.0, (5.0, 0.0, 0.0)),
@@ -57,12 +73,17 @@ def scenarios(quick: bool = False):
 
 def _fly(args):
     name, sc, gains, ctrl_name, seed = args
+    import numpy as np
+
     from sitl_stub.closed_loop import simulate
 
     tr = simulate(make_controller(ctrl_name, gains, sc.r1, sc.vehicle.hover_thrust), sc, seed)
     s = tr.summary(0.1)
     s["settling_time"] = tr.settling_time(0.25)
     s["converged"] = tr.converged(0.1, window=5.0)
+    last = tr.error[tr.t > tr.t[-1] - 5.0]
+    s["steady_error"] = float(np.mean(last)) if len(last) and not (tr.ground_hit or tr.diverged) else math.inf
+    s["crashed"] = bool(tr.ground_hit or tr.diverged)
     return name, ctrl_name, s
 
 
@@ -82,20 +103,45 @@ def _pool_map(fn, items, processes=2):
     if processes <= 1:
         return [fn(i) for i in items]
     with mp.get_context("fork").Pool(processes) as pool:
-        return pool.map(fn, items)
+        return pool.map(fn, items, chunksize=1)
 
 
-def scenario_table(quick: bool = False, processes: int = 2) -> str:
-    cases = [(name, sc, g, c, 1) for name, sc, g in scenarios(quick) for c in CONTROLLERS]
-    results = _pool_map(_fly, cases, processes)
-    lines = ["| scenario | controller | converged (0.1 m) | RMS err m | max err m | settling (0.25 m) s | "
-             "overshoot m | peak tilt deg | int u_t^2 | int abs(omega)^2 | max att-est err deg |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+def scenario_results(quick: bool = False, processes: int = 2, controllers=CONTROLLERS + DIAGNOSTIC):
+    cases = [(name, sc, g, c, 1) for name, sc, g in scenarios(quick) for c in controllers]
+    return _pool_map(_fly, cases, processes)
+
+
+def scenario_table(quick: bool = False, processes: int = 2, results=None) -> str:
+    results = results if results is not None else scenario_results(quick, processes)
+    lines = ["| scenario | controller | converged (5 s mean < 0.1 m) | steady err m | RMS err m | max err m | "
+             "settling (0.25 m) s | overshoot m | peak tilt deg | int u_t^2 | int abs(omega)^2 | "
+             "max att-est err deg | altitude loss m |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, ctrl, s in results:
-        lines.append(f"| {name} | {LABELS[ctrl]} | {_fmt(s['converged'])} | {_fmt(s['rms_error'])} | "
+        conv = "CRASH" if s["crashed"] else _fmt(s["converged"])
+        lines.append(f"| {name} | {LABELS[ctrl]} | {conv} | {_fmt(s['steady_error'], 3)} | {_fmt(s['rms_error'])} | "
                      f"{_fmt(s['max_error'])} | {_fmt(s['settling_time'], 1)} | {_fmt(s['overshoot'])} | "
                      f"{_fmt(s['peak_tilt'], 0)} | {_fmt(s['effort_u2'], 0)} | {_fmt(s['effort_w2'], 1)} | "
-                     f"{_fmt(s['max_att_err'], 1)} |")
+                     f"{_fmt(s['max_att_err'], 1)} | {_fmt(s['altitude_loss'], 1)} |")
+    return "\n".join(lines)
+
+
+def head_to_head(results) -> str:
+    """Per controller: scenarios converged, median settling, worst altitude loss."""
+    import statistics
+
+    by = {}
+    for name, ctrl, s in results:
+        by.setdefault(ctrl, []).append(s)
+    lines = ["| controller | converged | crashed | median settling (0.25 m) s | median peak tilt deg | "
+             "largest att-est err deg | largest altitude loss m |", "|---|---|---|---|---|---|---|"]
+    for ctrl, ss in by.items():
+        st = [s["settling_time"] for s in ss]
+        ae = [s["max_att_err"] for s in ss if not math.isnan(s["max_att_err"])]
+        lines.append(f"| {LABELS[ctrl]} | {sum(s['converged'] for s in ss)}/{len(ss)} | "
+                     f"{sum(s['crashed'] for s in ss)} | {_fmt(statistics.median(st), 1)} | "
+                     f"{_fmt(statistics.median(s['peak_tilt'] for s in ss), 0)} | "
+                     f"{_fmt(max(ae), 1) if ae else '-'} | {_fmt(max(s['altitude_loss'] for s in ss), 1)} |")
     return "\n".join(lines)
 
 
@@ -121,45 +167,89 @@ def run_campaign(n: int = 1000, seed: int = 0, *, gains: Gains = BENCH_GAINS, co
                                    duration=duration))
 
 
-def campaign_section(cert, default_cert=None) -> str:
-    c = cert
-    g = c.gains
-    lines = [f"Monte Carlo: {c.n} seeded random initial conditions (uniform attitude, |e_p| <= "
-             f"{c.settings.get('max_pos_error')} m, |v| <= {c.settings.get('max_speed')} m/s, "
-             f"{c.settings.get('duration')} s max), gains kp={g.kp:g} kv={g.kv:g} k1={g.k1:g} "
-             f"gamma1={g.gamma1:g} gamma2={g.gamma2:g}:", "",
-             "| success rate | goal | worst case (seed) | worst final error m | median settling s |",
-             "|---|---|---|---|---|",
-             f"| {100 * c.success_rate:.1f} % | >= {100 * GOAL_RATE:.1f} % | {c.worst_seed} | "
-             f"{_fmt(c.worst_final_error)} | {_fmt(c.median_settling_time, 1)} |", ""]
-    if c.success_rate < GOAL_RATE:
-        lines.append(f"Goal missed: {c.n - c.successes} runs did not converge (seeds "
-                     f"{', '.join(map(str, c.failures[:20]))}{' ...' if len(c.failures) > 20 else ''}); "
-                     "most are near-inverted starts that fall out of the 100 m start altitude.")
-    if default_cert is not None:
-        d = default_cert
-        lines.append(f"The default Gains() (gamma2={d.gains.gamma2:g}) on the same cases: "
-                     f"{100 * d.success_rate:.1f} % of {d.n} converged (worst seed {d.worst_seed}).")
+def campaign_table(certs) -> str:
+    lines = ["| controller | gains | runs | converged | goal | worst case (seed: final error m) | "
+             "largest altitude loss m (seed) | median altitude loss m | settling median / max s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for c in certs:
+        g = c.gains
+        gs = (f"kp={g.kp:g} kv={g.kv:g} k1={g.k1:g} g1={g.gamma1:g} g2={g.gamma2:g}"
+              if c.controller in ("observer_free",) else
+              (f"kp={g.kp:g} kv={g.kv:g}" if c.controller in ("oracle", "mahony") else "PX4 defaults"))
+        worst = f"{c.worst_seed}: {_fmt(c.worst_final_error)}" if c.failures else f"none failed (slowest {c.worst_seed})"
+        goal = f">= {100 * GOAL_RATE:.1f} %" if c.controller == "observer_free" else "-"
+        lines.append(f"| {LABELS[c.controller]} | {gs} | {c.n} | {c.successes} ({100 * c.success_rate:.1f} %) | "
+                     f"{goal} | {worst} | {_fmt(c.max_altitude_loss, 1)} ({c.altitude_loss_seed}) | "
+                     f"{_fmt(c.median_altitude_loss, 1)} | {_fmt(c.median_settling_time, 1)} / "
+                     f"{_fmt(c.max_settling_time, 1)} |")
     return "\n".join(lines)
 
 
-def run(quick: bool = False, dask_address: str | None = None) -> str:
+def campaign_section(cert, others=()) -> str:
+    c = cert
+    lines = [f"Monte Carlo: seeded random initial conditions (uniform attitude, upside down included; "
+             f"|e_p| <= {c.settings.get('max_pos_error')} m, |v| <= {c.settings.get('max_speed')} m/s; "
+             f"{c.settings.get('duration')} s at most; converged = mean true error over 2 s < 0.1 m, "
+             f"u_t inside (28), no ground contact from the 100 m start):", "",
+             campaign_table([c, *others]), ""]
+    if c.success_rate < GOAL_RATE:
+        why = _failure_note(c)
+        lines.append(f"**Goal missed**: {100 * c.success_rate:.1f} % < {100 * GOAL_RATE:.1f} %: "
+                     f"{c.n - c.successes} of {c.n} runs did not converge (seeds "
+                     f"{', '.join(map(str, c.failures[:20]))}{' ...' if len(c.failures) > 20 else ''}). {why}")
+    else:
+        lines.append(f"Goal met: {100 * c.success_rate:.1f} % >= {100 * GOAL_RATE:.1f} %.")
+    return "\n".join(lines)
+
+
+def _failure_note(cert) -> str:
+    """Describe the failures of a campaign by re-flying them (cheap: a few runs)."""
+    from vtol_offboard.certify import CaseSpec, case_scenario
+
+    import numpy as np
+
+    notes = []
+    for seed in cert.failures[:5]:
+        spec = CaseSpec(cert.controller, cert.gains, seed, cert.settings.get("max_pos_error", 20.0),
+                        cert.settings.get("max_speed", 5.0), cert.settings.get("duration", 120.0))
+        sc = case_scenario(spec)
+        w, x, y, z = sc.quat0
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y)))))
+        r = run_case(spec)
+        kind = "hit the ground" if r.ground_hit else ("diverged" if r.diverged else
+                                                        f"still {r.final_error:.2f} m off at the end")
+        notes.append(f"seed {seed}: initial tilt {tilt:.0f} deg, v_z0 {sc.v0[2]:+.1f} m/s, "
+                     f"|e_p0| {float(np.linalg.norm(np.subtract(sc.p0, sc.p_ref))):.1f} m, {kind}, "
+                     f"altitude loss {r.altitude_loss:.1f} m")
+    return "Re-flown: " + "; ".join(notes) + "."
+
+
+def run(quick: bool = False, dask_address: str | None = None, processes: int = 2) -> str:
     t0 = time.time()
     n = 40 if quick else 1000
+    n_base = 10 if quick else 200
+    g, a = BENCH_GAINS, AGGRESSIVE
+    res = scenario_results(quick, processes)
     parts = ["## Control quality", "",
              "Command: `python -m bench control` (quick: `python -m bench.bench_control --quick`). "
-             "Plant `sitl_stub.plant` (IRIS preset, PX4 rate loop, rotor lag, drag), sensors "
-             "`sitl_stub.sensors` (Gazebo noise, GPS-following position estimate), law at 250 Hz, "
-             "plant at 1 kHz; settling to 0.25 m; converged = mean error over the last 5 s < 0.1 m.",
+             "Plant `sitl_stub.plant` (IRIS preset, PX4 rate loop, 30 ms rotor lag, drag), sensors "
+             "`sitl_stub.sensors` (Gazebo noise, GPS-following position estimate), body rates clipped "
+             "at the daemon's 6 rad/s, law at 250 Hz, plant at 1 kHz, seed 1. Settling to 0.25 m; "
+             "converged = mean true error over the last 5 s < 0.1 m (noise x3 and the 5 Hz GPS move the "
+             "estimate itself by more than that: compare the steady error column across controllers).",
              "",
-             f"Gains in the tables: kp={BENCH_GAINS.kp:g} kv={BENCH_GAINS.kv:g} k1={BENCH_GAINS.k1:g} "
-             f"gamma1={BENCH_GAINS.gamma1:g} gamma2={BENCH_GAINS.gamma2:g} (the default gamma2=2 does "
-             "not converge on this plant; see the campaign line below). The baselines use kp, kv of "
-             "the same set (PX4 uses its own defaults).", "",
-             scenario_table(quick), ""]
-    cert = run_campaign(n=n, dask_address=dask_address, duration=60.0 if quick else 120.0)
-    dflt = run_campaign(n=min(n, 40), gains=Gains(), duration=60.0)
-    parts += [campaign_section(cert, dflt), "", f"({time.time() - t0:.0f} s)"]
+             f"Gains: the defaults kp={g.kp:g} kv={g.kv:g} k1={g.k1:g} gamma1={g.gamma1:g} gamma2={g.gamma2:g} "
+             f"(docs/gains.md); aggressive row kp={a.kp:g} kv={a.kv:g} k1={a.k1:g} gamma1={a.gamma1:g} "
+             f"gamma2={a.gamma2:g}. The oracle and Mahony baselines use the same kp, kv (mu_d (26)) with "
+             "an attitude gain k_q = 6.5 1/s (PX4's MC_ROLL_P); the PX4 cascade uses PX4's default gains "
+             "(mc_pos_control, mc_att_control) and ignores these.", "",
+             head_to_head(res), "", scenario_table(results=res), ""]
+    cert = run_campaign(n=n, dask_address=dask_address, duration=60.0 if quick else 120.0, processes=processes)
+    others = [run_campaign(n=n_base, controller=c, gains=g, duration=60.0 if quick else 120.0,
+                           dask_address=dask_address, processes=processes) for c in ("oracle", "mahony", "px4")]
+    parts += [campaign_section(cert, others), "",
+              f"The baselines fly the first {n_base} seeds only (the same initial conditions as the "
+              f"observer-free law's first {n_base}).", "", f"({time.time() - t0:.0f} s)"]
     return "\n".join(parts)
 
 
@@ -169,13 +259,14 @@ def main(argv=None) -> int:
     ap.add_argument("--campaign-only", action="store_true")
     ap.add_argument("-n", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("-j", "--processes", type=int, default=2)
     ap.add_argument("--dask", metavar="ADDRESS", default=None, help="dask.distributed scheduler address")
     a = ap.parse_args(argv)
     if a.campaign_only:
-        cert = run_campaign(n=a.n, seed=a.seed, dask_address=a.dask)
+        cert = run_campaign(n=a.n, seed=a.seed, dask_address=a.dask, processes=a.processes)
         print(campaign_section(cert))
         return 0 if cert.success_rate >= GOAL_RATE else 1
-    print(run(quick=a.quick, dask_address=a.dask))
+    print(run(quick=a.quick, dask_address=a.dask, processes=a.processes))
     return 0
 
 

@@ -204,6 +204,14 @@ class Trajectory:
         a = self.att_err
         return float(np.nanmax(a)) if np.any(np.isfinite(a)) else math.nan
 
+    def altitude_loss(self) -> float:
+        """How far [m] the vehicle sank below both its start and its reference altitude:
+        max(0, max_t z(t) - max(z0, z_ref)) with z down (NED).  The bounded mu_d (26) caps
+        the thrust at g + kp + kv (28), so a start upside down and moving down costs height:
+        an intrinsic cost of the law, reported here rather than hidden."""
+        floor = max(float(self.scenario.p0[2]), float(np.max(self.p_ref[:, 2])))
+        return float(max(0.0, float(np.max(self.p[:, 2])) - floor))
+
     def u_t_range(self) -> tuple[float, float]:
         return float(np.min(self.u_t)), float(np.max(self.u_t))
 
@@ -215,6 +223,7 @@ class Trajectory:
             "max_error": self.max_error(), "overshoot": self.overshoot(),
             "peak_tilt": self.peak_tilt(), "effort_u2": ie_u, "effort_w2": ie_w,
             "max_att_err": self.max_att_err(), "rejected": self.rejected,
+            "altitude_loss": self.altitude_loss(),
         }
 
 

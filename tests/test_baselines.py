@@ -185,6 +185,30 @@ def test_px4_cascade_limits_and_hover():
     assert attitude_error_deg(cmd.q_d, (1, 0, 0, 0)) == pytest.approx(45.0, abs=0.1)
 
 
+def test_px4_yaw_gain_is_compensated_for_the_yaw_weight():
+    # PX4 AttitudeControl::setProportionalGain divides MC_YAW_P by MC_YAW_WEIGHT, so a pure yaw
+    # error d gives a yaw rate of about MC_YAW_P * d (2 sin(0.4 d / 2) * 2.8 / 0.4)
+    ctrl = PX4CascadeController(Gains(), R1)
+    d = math.radians(5.0)
+    rate = ctrl._attitude_control((1.0, 0.0, 0.0, 0.0), (math.cos(d / 2), 0.0, 0.0, math.sin(d / 2)))
+    assert rate[0] == pytest.approx(0.0, abs=1e-12) and rate[1] == pytest.approx(0.0, abs=1e-12)
+    assert rate[2] == pytest.approx(2.0 * math.sin(0.2 * d) * 2.8 / 0.4, rel=1e-9)
+    assert rate[2] == pytest.approx(2.8 * d, rel=1e-2)
+
+
+def test_px4_cascade_on_the_true_attitude():
+    with pytest.raises(ValueError, match="attitude"):
+        PX4CascadeController(Gains(), R1, attitude="ekf")
+    ctrl = PX4CascadeController(Gains(), R1, attitude="truth")
+    with pytest.raises(ValueError, match="quat_true"):
+        ctrl.update(0.004, (0, 0, 0), (0, 0, 0), R1, (0, 0, -G), (0, 0, 0))
+    # no gyro needed; flies the ideal vehicle home from nearly inverted
+    r = math.radians(178.0)
+    p, v, err = fly_ideal(PX4CascadeController(Gains(), R1, attitude="truth"),
+                          (math.cos(r / 2), math.sin(r / 2), 0.0, 0.0), (3.0, -2.0, 1.0), (0.5, 0.0, 0.0), T=25.0)
+    assert math.dist(p, (0, 0, 0)) < 0.05 and err < 1e-4  # q_used is the truth
+
+
 def test_px4_cascade_and_mahony_converge_from_level_in_the_ideal_vehicle():
     for cls in (PX4CascadeController, MahonyController):
         p, v, err = fly_ideal(cls(Gains(), R1), (1.0, 0.0, 0.0, 0.0), (3.0, -2.0, 1.0), (0.5, 0.0, 0.0), T=25.0)

@@ -411,7 +411,11 @@ class PX4CascadeController:
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *,
                  px4: PX4Gains | None = None, hover_thrust: float = 0.5,
-                 filter_gains: MahonyGains | None = None, g: float = GRAVITY):
+                 filter_gains: MahonyGains | None = None, g: float = GRAVITY,
+                 attitude: str = "mahony"):
+        if attitude not in ("mahony", "truth"):
+            raise ValueError(f"attitude must be 'mahony' or 'truth', got {attitude!r}")
+        self.attitude = attitude
         self.px4 = px4 or PX4Gains()
         self.hover = float(hover_thrust)
         if not 0.0 < self.hover < 1.0:
@@ -453,12 +457,17 @@ class PX4CascadeController:
         return (tx, ty, tz)
 
     def update(self, dt, p, v, b1, b2, p_ref, *, gyro=None, quat_true=None) -> BaselineCommand:
-        if gyro is None:
-            raise ValueError("the PX4 cascade baseline needs the gyro (FRD rad/s) for its estimator")
         k = self.px4
         p, v, p_ref = _vec3("p", p), _vec3("v", v), _vec3("p_ref", p_ref)
         dt = float(dt)
-        q = self.filter.update(dt, gyro, b2, b1, quat_true)
+        if self.attitude == "truth":
+            if quat_true is None:
+                raise ValueError("the PX4 cascade on the true attitude needs quat_true ([w, x, y, z])")
+            q = qnormalize(tuple(float(c) for c in quat_true))
+        else:
+            if gyro is None:
+                raise ValueError("the PX4 cascade baseline needs the gyro (FRD rad/s) for its estimator")
+            q = self.filter.update(dt, gyro, b2, b1, quat_true)
         if self.yaw_sp is None:
             self.yaw_sp = math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
         # velocity derivative, first-order low-pass at MPC_VELD_LP
@@ -474,7 +483,10 @@ class PX4CascadeController:
         if hn > k.MPC_XY_VEL_MAX:
             vsp[0], vsp[1] = vsp[0] / hn * k.MPC_XY_VEL_MAX, vsp[1] / hn * k.MPC_XY_VEL_MAX
         vsp[2] = max(-k.MPC_Z_VEL_MAX_UP, min(k.MPC_Z_VEL_MAX_DN, vsp[2]))
-        # _velocityControl: PID on velocity (NED acceleration setpoint, gravity excluded)
+        # _velocityControl: PID on velocity (NED acceleration setpoint, gravity excluded);
+        # PX4 first constrains the vertical integral to +-g
+        vi = self.vel_int
+        self.vel_int = (vi[0], vi[1], max(-self.g, min(self.g, vi[2])))
         ve = [vsp[i] - v[i] for i in range(3)]
         kp_v = (k.MPC_XY_VEL_P_ACC, k.MPC_XY_VEL_P_ACC, k.MPC_Z_VEL_P_ACC)
         ki_v = (k.MPC_XY_VEL_I_ACC, k.MPC_XY_VEL_I_ACC, k.MPC_Z_VEL_I_ACC)
@@ -525,7 +537,9 @@ class PX4CascadeController:
         qe = qmul(qconj(q), qd)
         if qe[0] < 0.0:
             qe = (-qe[0], -qe[1], -qe[2], -qe[3])
-        gains = (k.MC_ROLL_P, k.MC_PITCH_P, k.MC_YAW_P)
+        # AttitudeControl::setProportionalGain divides the yaw gain by the yaw weight (it
+        # compensates the weight's rescaling of the yaw error): 2.8 / 0.4 = 7 on yaw.
+        gains = (k.MC_ROLL_P, k.MC_PITCH_P, k.MC_YAW_P / yw if yw > 1e-4 else k.MC_YAW_P)
         lims = tuple(math.radians(x) for x in (k.MC_ROLLRATE_MAX, k.MC_PITCHRATE_MAX, k.MC_YAWRATE_MAX))
         return tuple(max(-lims[i], min(lims[i], 2.0 * qe[i + 1] * gains[i])) for i in range(3))
 

@@ -11,7 +11,9 @@ the GPS-following position estimate alone wanders ~0.07 m mean, ~0.15 m peak, in
 hover; see ``Trajectory.converged``), u_t stays in (28) and nothing diverged or hit the ground.
 
 ``certify(gains, n=..., seed=...) -> Certificate`` with the success rate, the worst case (its
-seed and final error: rerun it with ``case_scenario(seed, ...)``), settling-time statistics.
+seed and final error: rerun it with ``case_scenario(seed, ...)``), settling-time statistics and
+the altitude loss.  ``search(gain_grid(...), n=...)`` certifies a grid of gain sets on the same
+seeds and ranks them (``rank_key``); ``search_table`` renders the ranking (docs/gains.md).
 Runs are independent, so they go to parallel processes (``processes``), or to any executor with
 ``map`` (``executor=``, e.g. a dask ``Client``'s futures via ``bench/bench_control.py``).
 
@@ -25,7 +27,12 @@ from dataclasses import asdict, dataclass, field
 
 from .gains import GRAVITY, Gains
 
-CONTROLLERS = ("observer_free", "oracle", "mahony", "px4")
+CONTROLLERS = ("observer_free", "oracle", "mahony", "px4", "px4_truth")
+
+# The aggressive set of issue 2 (kp=6, kv=3.5, kp + kv = 9.5 < g): k1, gamma1, gamma2 chosen by
+# `vtol-offboard gains search --kp 6 --kv 3.5 --k1 10,20 --gamma1 2,3,5 --gamma2 0.1,0.3,0.5 -n 30`
+# (all 18 sets converged 30/30; this one lost the least height, 24.9 m worst; docs/gains.md).
+AGGRESSIVE_GAINS = Gains(kp=6.0, kv=3.5, k1=20.0, gamma1=3.0, gamma2=0.1)
 
 
 @dataclass(frozen=True)
@@ -43,10 +50,14 @@ class CaseSpec:
     noise_scale: float = 1.0
     r1: tuple = (0.2, 0.0, 0.45)
     position_source: str = "estimate"
+    rate_limit: float | None = 6.0   # rad/s per axis, the daemon's limits.max_body_rate
 
 
 @dataclass(frozen=True)
 class CaseResult:
+    """The verdict on one run; settling_time [s] is when the mean true error over the last
+    ``hold`` s first fell below ``tol`` (inf when it never did)."""
+
     seed: int
     converged: bool
     final_error: float       # m, at the end of the run
@@ -58,6 +69,7 @@ class CaseResult:
     diverged: bool
     ground_hit: bool
     max_att_err: float       # deg, NaN for the observer-free law
+    altitude_loss: float = 0.0  # m below both start and reference altitude (Trajectory.altitude_loss)
 
 
 def make_controller(name: str, gains: Gains, r1, hover_thrust: float = 0.5):
@@ -73,6 +85,8 @@ def make_controller(name: str, gains: Gains, r1, hover_thrust: float = 0.5):
         return baselines.MahonyController(gains, r1)
     if name == "px4":
         return baselines.PX4CascadeController(gains, r1, hover_thrust=hover_thrust)
+    if name == "px4_truth":
+        return baselines.PX4CascadeController(gains, r1, hover_thrust=hover_thrust, attitude="truth")
     raise ValueError(f"unknown controller {name!r}; one of {CONTROLLERS}")
 
 
@@ -81,7 +95,7 @@ def case_scenario(spec: CaseSpec):
     from sitl_stub.closed_loop import Scenario, random_scenario
 
     base = Scenario(duration=spec.duration, noise_scale=spec.noise_scale, r1=tuple(spec.r1),
-                    position_source=spec.position_source)
+                    position_source=spec.position_source, rate_limit=spec.rate_limit)
     return random_scenario(spec.seed, max_pos_error=spec.max_pos_error, max_speed=spec.max_speed,
                            base=base, name="certify")
 
@@ -98,9 +112,12 @@ def run_case(spec: CaseSpec) -> CaseResult:
     in_band = spec.controller != "observer_free" or (lo >= c_lo - 1e-9 and hi <= c_hi + 1e-9)
     e = tr.error
     settled = tr.converged(spec.tol, spec.hold)  # False if diverged or on the ground
+    # settling time of a campaign: when the mean error over the last `hold` s first fell below
+    # tol (the flight stops there, stop_when_settled), measured from the start
+    settle = float(tr.t[-1] - tr.t[0]) + 1.0 / sc.imu_rate if settled else math.inf
     return CaseResult(spec.seed, bool(settled and in_band), float(e[-1]), float(e.max()),
-                      tr.settling_time(spec.tol) if settled else math.inf, lo, hi, bool(in_band),
-                      tr.diverged, tr.ground_hit, tr.max_att_err())
+                      settle, lo, hi, bool(in_band),
+                      tr.diverged, tr.ground_hit, tr.max_att_err(), tr.altitude_loss())
 
 
 @dataclass(frozen=True)
@@ -122,7 +139,9 @@ class Certificate:
     u_t_band_violations: int
     failures: tuple = field(default=())     # seeds that failed
     settings: dict = field(default_factory=dict)
-
+    max_altitude_loss: float = 0.0          # m, largest over the runs (Trajectory.altitude_loss)
+    altitude_loss_seed: int = -1            # the seed that lost the most height
+    median_altitude_loss: float = 0.0       # m
     def summary(self) -> str:
         g = self.gains
         verdict = "PASS" if self.passed else "FAIL"
@@ -131,7 +150,8 @@ class Certificate:
                 f"({100 * self.success_rate:.1f} %, required {100 * self.required_rate:.1f} %); "
                 f"settling median {self.median_settling_time:.1f} s, max {self.max_settling_time:.1f} s; "
                 f"worst case seed {self.worst_seed}: final error {self.worst_final_error:.3g} m "
-                f"(max {self.worst_max_error:.3g} m); u_t outside (28): {self.u_t_band_violations}")
+                f"(max {self.worst_max_error:.3g} m); largest altitude loss {self.max_altitude_loss:.1f} m "
+                f"(seed {self.altitude_loss_seed}); u_t outside (28): {self.u_t_band_violations}")
 
 
 def _map(fn, items, processes, executor, progress):
@@ -174,7 +194,7 @@ def certify(gains: Gains, n: int = 50, seed: int = 0, *, controller: str = "obse
             max_pos_error: float = 10.0, max_speed: float = 3.0, duration: float = 60.0,
             tol: float = 0.1, hold: float = 2.0, noise_scale: float = 1.0,
             r1=(0.2, 0.0, 0.45), required_rate: float = 1.0, processes: int | None = None,
-            executor=None, progress=None) -> Certificate:
+            executor=None, progress=None, rate_limit: float | None = 6.0) -> Certificate:
     """Fly ``n`` seeded random initial conditions (seeds seed .. seed+n-1) and judge.
 
     ``required_rate``: the success rate a pass needs (1.0: every run).  ``progress(done, n,
@@ -185,12 +205,12 @@ def certify(gains: Gains, n: int = 50, seed: int = 0, *, controller: str = "obse
     if n < 1:
         raise ValueError("n must be at least 1")
     specs = [CaseSpec(controller, gains, seed + i, max_pos_error, max_speed, duration, tol, hold,
-                      noise_scale, tuple(r1)) for i in range(n)]
+                      noise_scale, tuple(r1), "estimate", rate_limit) for i in range(n)]
     results = _map(run_case, specs, processes, executor, progress)
     return summarise(gains, controller, results, required_rate,
                      settings=dict(seed=seed, max_pos_error=max_pos_error, max_speed=max_speed,
                                    duration=duration, tol=tol, hold=hold, noise_scale=noise_scale,
-                                   r1=tuple(r1)))
+                                   r1=tuple(r1), rate_limit=rate_limit))
 
 
 def summarise(gains, controller, results, required_rate=1.0, settings=None) -> Certificate:
@@ -206,7 +226,82 @@ def summarise(gains, controller, results, required_rate=1.0, settings=None) -> C
         worst = max(results, key=lambda r: r.settling_time)
     st = sorted(r.settling_time for r in ok)
     med = st[len(st) // 2] if st else math.inf
+    alt = max(results, key=lambda r: r.altitude_loss)
+    losses = sorted(r.altitude_loss for r in results)
     return Certificate(gains, controller, n, len(ok), rate, required_rate, rate >= required_rate - 1e-12,
                        worst.seed, worst.final_error, worst.max_error, med, st[-1] if st else math.inf,
                        sum(1 for r in results if not r.u_t_in_band), tuple(r.seed for r in fails),
-                       dict(settings or {}))
+                       dict(settings or {}), alt.altitude_loss, alt.seed, losses[len(losses) // 2])
+
+
+# ------------------------------------------------------------------------------ gain search
+def gain_grid(kp, kv, k1s, gamma1s, gamma2s) -> list[Gains]:
+    """The Cartesian grid of gain sets (each list of values may hold one value); sets that
+    violate (27) or positivity are dropped."""
+    out = []
+    for a in _listify(kp):
+        for b in _listify(kv):
+            for c in _listify(k1s):
+                for d in _listify(gamma1s):
+                    for e in _listify(gamma2s):
+                        g = Gains(float(a), float(b), float(c), float(d), float(e))
+                        try:
+                            out.append(g.validate(GRAVITY))
+                        except ValueError:
+                            pass
+    return out
+
+
+def _listify(x):
+    return list(x) if isinstance(x, (list, tuple)) else [x]
+
+
+def rank_key(cert: Certificate):
+    """The order ``search`` ranks gain sets in: highest success rate, then the smallest
+    largest altitude loss (the cost of a bad start), then the shortest median settling time."""
+    return (-cert.success_rate, cert.max_altitude_loss, cert.median_settling_time)
+
+
+def search(grid, n: int = 50, seed: int = 0, *, controller: str = "observer_free",
+           max_pos_error: float = 10.0, max_speed: float = 3.0, duration: float = 60.0,
+           tol: float = 0.1, hold: float = 2.0, noise_scale: float = 1.0, r1=(0.2, 0.0, 0.45),
+           rate_limit: float | None = 6.0, required_rate: float = 1.0,
+           processes: int | None = None, executor=None, progress=None) -> list[Certificate]:
+    """Certify every gain set of ``grid`` on the SAME n seeded initial conditions (seeds
+    seed .. seed+n-1) and return the certificates ranked by ``rank_key`` (best first).
+
+    All (gain set, seed) runs go to one pool (``processes``, default up to 2) or ``executor``,
+    so the cores stay busy; each run is a pure function of its ``CaseSpec``.
+    ``progress(done, total, CaseResult)`` after each run.
+    """
+    grid = [g.validate(GRAVITY) for g in grid]
+    if not grid:
+        raise ValueError("the gain grid is empty (every set violated (27) or positivity?)")
+    if n < 1:
+        raise ValueError("n must be at least 1")
+    specs = [CaseSpec(controller, g, seed + i, max_pos_error, max_speed, duration, tol, hold,
+                      noise_scale, tuple(r1), "estimate", rate_limit)
+             for g in grid for i in range(n)]
+    results = _map(run_case, specs, processes, executor, progress)
+    settings = dict(seed=seed, n=n, max_pos_error=max_pos_error, max_speed=max_speed,
+                    duration=duration, tol=tol, hold=hold, noise_scale=noise_scale, r1=tuple(r1),
+                    rate_limit=rate_limit)
+    certs = [summarise(g, controller, results[j * n:(j + 1) * n], required_rate, settings)
+             for j, g in enumerate(grid)]
+    return sorted(certs, key=rank_key)
+
+
+def search_table(certs) -> str:
+    """A Markdown table of ranked certificates (as ``search`` returns them)."""
+    lines = ["| rank | kp | kv | k1 | gamma1 | gamma2 | converged | worst case (seed: final error m) | "
+             "largest altitude loss m (seed) | median altitude loss m | settling median / max s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for i, c in enumerate(certs, 1):
+        g = c.gains
+        worst = (f"{c.worst_seed}: {c.worst_final_error:.3g}" if c.failures
+                 else f"none failed (slowest seed {c.worst_seed})")
+        lines.append(f"| {i} | {g.kp:g} | {g.kv:g} | {g.k1:g} | {g.gamma1:g} | {g.gamma2:g} | "
+                     f"{c.successes}/{c.n} ({100 * c.success_rate:.1f} %) | {worst} | "
+                     f"{c.max_altitude_loss:.1f} ({c.altitude_loss_seed}) | {c.median_altitude_loss:.1f} | "
+                     f"{c.median_settling_time:.1f} / {c.max_settling_time:.1f} |")
+    return "\n".join(lines)
