@@ -45,6 +45,9 @@ class StreamConfig:
     imu_hz: float = 250.0
     position_hz: float = 50.0
     rate_tolerance: float = 0.8   # warn when a stream arrives slower than this fraction
+    heartbeat_hz: float = 10.0    # autopilot HEARTBEAT rate asked for (mode changes seen sooner;
+                                  # PX4 keeps 1 Hz, ArduPilot and sitl_stub honour it)
+    truth_hz: float = 0.0         # HIL_STATE_QUATERNION (simulator ground truth) to record; 0: off
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,7 @@ class FailsafeConfig:
     action: str = "hold"          # "hold" (AUTO.LOITER / LOITER) or "land"
     reenter_offboard: bool = False
     max_setpoint_errors: int = 5  # consecutive rejected samples (InvalidMeasurement) tolerated
+    position_jump_m: float = 1.0  # position moving unlike its velocity by this much: failsafe (0: off)
 
 
 @dataclass(frozen=True)
@@ -233,6 +237,8 @@ def _check_value(section, k, key, v):
     if s == "streams":
         if k == "rate_tolerance":
             return float(_num(key, v, lo=0.0, lo_open=True, hi=1.0))
+        if k in ("heartbeat_hz", "truth_hz"):
+            return float(_num(key, v, lo=0.0, hi=1000.0))
         return float(_num(key, v, lo=1.0, hi=1000.0))
     if s == "position":
         return _choice(key, v, ("local", "global"))
@@ -264,6 +270,8 @@ def _check_value(section, k, key, v):
             return _bool(key, v)
         if k == "max_setpoint_errors":
             return _num(key, v, lo=0, integer=True)
+        if k == "position_jump_m":
+            return float(_num(key, v, lo=0.0, hi=100.0))
         return float(_num(key, v, lo=0.0, lo_open=True, hi=10.0))
     if s == "sequence":
         if k == "command_retries":

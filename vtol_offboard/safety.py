@@ -14,6 +14,9 @@ Failsafes (issue 4):
 - pilot takeover: the autopilot left OFFBOARD/GUIDED while we were commanding
 - link lost: no autopilot heartbeat for ``heartbeat_timeout_s`` (wall clock)
 - too many consecutive rejected samples (InvalidMeasurement)
+- position jump: the position stream moves unlike its own velocity (a GPS glitch let through by
+  the estimator): ``PositionConsistency``, limit ``position_jump_m`` (default 1 m)
+- autopilot reboot: its sensor clock went back by more than a second while we flew
 """
 from __future__ import annotations
 
@@ -31,6 +34,8 @@ class Reason(str, Enum):
     TAKEOVER = "takeover"
     LINK_LOST = "link_lost"
     BAD_SAMPLES = "bad_samples"
+    POSITION_JUMP = "position_jump"
+    REBOOT = "autopilot_reboot"
 
 
 class Action(str, Enum):
@@ -67,6 +72,8 @@ class SafetyInputs:
     last_heartbeat_wall: float | None = None
     non_finite: str = ""             # name of a non-finite quantity seen, "" if none
     bad_samples: int = 0             # consecutive rejected samples
+    position_jump: float = 0.0       # |innovation| of the position stream, m (PositionConsistency)
+    rebooted: bool = False           # the autopilot's clock restarted while commanding
 
 
 def _finite(p) -> bool:
@@ -78,20 +85,22 @@ class SafetyMonitor:
     fires is latched by the caller (``latched``), never re-decided into "OK"."""
 
     def __init__(self, *, imu_timeout_s=0.05, position_timeout_s=0.3, heartbeat_timeout_s=3.0,
-                 action="hold", geofence=None, max_bad_samples=5):
+                 action="hold", geofence=None, max_bad_samples=5, position_jump_m=1.0):
         self.imu_timeout_s = float(imu_timeout_s)
         self.position_timeout_s = float(position_timeout_s)
         self.heartbeat_timeout_s = float(heartbeat_timeout_s)
         self.action = Action.LAND if action == "land" else Action.HOLD
         self.geofence = geofence
         self.max_bad_samples = int(max_bad_samples)
+        self.position_jump_m = float(position_jump_m)
 
     @classmethod
     def from_config(cls, cfg, geofence=None) -> "SafetyMonitor":
         f = cfg.failsafe
         return cls(imu_timeout_s=f.imu_timeout_s, position_timeout_s=f.position_timeout_s,
                    heartbeat_timeout_s=cfg.link.heartbeat_timeout_s, action=f.action,
-                   geofence=geofence, max_bad_samples=f.max_setpoint_errors)
+                   geofence=geofence, max_bad_samples=f.max_setpoint_errors,
+                   position_jump_m=f.position_jump_m)
 
     def check(self, s: SafetyInputs) -> Decision:
         # Link first: without a link nothing else can be acted upon.
@@ -100,6 +109,8 @@ class SafetyMonitor:
                             f"no autopilot heartbeat for {s.wall_now - s.last_heartbeat_wall:.1f} s")
         if not s.commanding:
             return OK
+        if s.rebooted:
+            return Decision(Reason.REBOOT, Action.STOP, "autopilot rebooted (its clock restarted)")
         if not s.in_control_mode:
             return Decision(Reason.TAKEOVER, Action.STOP, "autopilot left the offboard mode (pilot takeover?)")
         if s.non_finite:
@@ -117,6 +128,9 @@ class SafetyMonitor:
                 n, e, d = s.position
                 return Decision(Reason.GEOFENCE, self.action,
                                 f"geofence breach at N {n:.1f} E {e:.1f} D {d:.1f} m")
+        if self.position_jump_m > 0 and s.position_jump > self.position_jump_m:
+            return Decision(Reason.POSITION_JUMP, self.action,
+                            f"position jumped {s.position_jump:.1f} m against its velocity")
         if s.bad_samples > self.max_bad_samples:
             return Decision(Reason.BAD_SAMPLES, self.action,
                             f"{s.bad_samples} consecutive samples rejected by the controller")
@@ -131,3 +145,41 @@ def finite_command(rates, thrust) -> bool:
     except (TypeError, ValueError):
         return False
     return len(r) == 3 and all(math.isfinite(x) for x in r) and math.isfinite(t) and 0.0 <= t <= 1.0
+
+
+class PositionConsistency:
+    """Does the position stream move the way its own velocity says?
+
+    Per sample: innovation = p_k - (p_{k-1} + (v_k + v_{k-1}) / 2 * dt), summed with a leak of
+    time constant ``tau_s``; ``update`` returns the norm of that sum (m).  An estimator output
+    is self-consistent (its velocity is what moves its position), also while it dead-reckons;
+    a GPS glitch passed through to the position but not the velocity, or a reset, is not.
+    Pure; ``t`` in seconds of the vehicle clock.  A gap longer than ``max_dt`` restarts it.
+    """
+
+    def __init__(self, tau_s: float = 0.5, max_dt: float = 0.5):
+        self.tau_s = float(tau_s)
+        self.max_dt = float(max_dt)
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev = None
+        self._sum = [0.0, 0.0, 0.0]
+        self.value = 0.0
+
+    def update(self, t: float, p, v) -> float:
+        prev = self._prev
+        self._prev = (t, tuple(p), tuple(v))
+        if prev is None:
+            return self.value
+        dt = t - prev[0]
+        if not (0.0 < dt <= self.max_dt):
+            self._sum = [0.0, 0.0, 0.0]
+            self.value = 0.0
+            return self.value
+        leak = math.exp(-dt / self.tau_s)
+        for i in range(3):
+            innov = p[i] - (prev[1][i] + 0.5 * (v[i] + prev[2][i]) * dt)
+            self._sum[i] = self._sum[i] * leak + innov
+        self.value = math.sqrt(sum(x * x for x in self._sum))
+        return self.value

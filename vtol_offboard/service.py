@@ -30,7 +30,7 @@ from .config import Config, load_signing_key
 from .controller import InvalidMeasurement, ObserverFreeController
 from .link import Link, RateMeter
 from .reference import Geofence
-from .safety import Reason, SafetyInputs, SafetyMonitor
+from .safety import PositionConsistency, Reason, SafetyInputs, SafetyMonitor
 from .thrust import ThrustModel
 
 SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
@@ -125,6 +125,10 @@ class Daemon:
         self._offsets = {}       # source -> offset to the common vehicle clock
         self._failsafe_t = None
         self.failsafe_reaction = None   # (reason, vehicle-time delay from the last good sample)
+        self.failsafe_t = None          # vehicle time when the first failsafe fired
+        self.pos_check = PositionConsistency()
+        self.rebooted = False
+        self._superseded = False        # this IMU sample has a newer one in the same read
         self.last_cmd = None
         self.last_thrust = 0.0
         self.saturations = 0
@@ -165,11 +169,19 @@ class Daemon:
         self.link = Link(self.url, system_id=cfg.link.system_id, component_id=cfg.link.component_id,
                          signing_key=key, allow_unsigned=cfg.signing.allow_unsigned,
                          gcs_system_ids=cfg.link.gcs_system_ids)
-        self.rec = self._recorder_arg or make_recorder(self.log_dir, {
+        self._meta = {
             "config": repr(cfg), "url": self.url, "waypoints": [w.__dict__ for w in self.waypoints],
-            "land": self.land, "dry_run": self.dry_run})
+            "land": self.land, "dry_run": self.dry_run, "gains": dict(cfg.gains.__dict__)}
+        if self.r1 is not None:
+            self._meta["r1"] = list(self.r1)
+            self._meta["r1_source"] = "config"
+        self.rec = self._recorder_arg or make_recorder(self.log_dir, self._meta)
         self.link.on_sent = lambda m: self.rec.mavlink_out(m, time.time_ns())
-        self._say(6, f"listening on {self.url} as system {cfg.link.system_id} component "
+        where = self.url
+        if self.link.udp_server:
+            host, port = self.link.conn.port.getsockname()[:2]
+            where = f"{self.url} (bound {host}:{port})"
+        self._say(6, f"listening on {where} as system {cfg.link.system_id} component "
                      f"{cfg.link.component_id}; waiting for the autopilot heartbeat")
         if getattr(self.rec, "path", None):
             self._say(6, f"recording to {self.rec.path}")
@@ -237,13 +249,20 @@ class Daemon:
 
     async def _console_task(self):
         last_status = time.monotonic()
+        last_line = None
         while True:
             await asyncio.sleep(0.05)
             self.console.flush()
             if time.monotonic() - last_status >= self.status_period_s:
                 last_status = time.monotonic()
-                if self.seq is not None and self.seq.phase not in (Phase.WAIT_HEARTBEAT,):
-                    self.console.put(self.status_line())
+                if self.seq is not None and self.seq.phase not in (Phase.WAIT_HEARTBEAT,) \
+                        and not self.seq.finished:
+                    line = self.status_line()
+                    # nothing moves (link lost, vehicle silent): say it once, not every period
+                    key = line.split(" imu=")[0]
+                    if key != last_line:
+                        last_line = key
+                        self.console.put(line)
 
     def status_line(self) -> str:
         s = self.seq
@@ -288,10 +307,21 @@ class Daemon:
             self.exit_code = self.seq.exit_code
             self._stop.set()
 
+    def _stream_list(self):
+        """(message id, Hz) to request: the dialect's streams, the autopilot HEARTBEAT rate and,
+        for evaluation against a simulator, HIL_STATE_QUATERNION (ground truth)."""
+        st = self.cfg.streams
+        reqs = list(self.dialect.stream_requests(st.imu_hz, st.position_hz))
+        if st.heartbeat_hz > 0 and st.heartbeat_hz != 1.0:
+            reqs.append((0, st.heartbeat_hz))
+        if st.truth_hz > 0:
+            reqs.append((115, st.truth_hz))
+        return reqs
+
     def _request_streams(self):
         if self.dialect is None or not self.link.bound:
             return
-        reqs = self.dialect.stream_requests(self.cfg.streams.imu_hz, self.cfg.streams.position_hz)
+        reqs = self._stream_list()
         missing = [(mid, hz) for mid, hz in reqs if self._stream_acks.get(mid) != 0]
         if not missing:
             return
@@ -332,11 +362,13 @@ class Daemon:
             now=now, commanding=s.commanding, last_imu=self.last_imu_t, last_position=self.last_pos_t,
             position=self.p, in_control_mode=s.in_control_mode, wall_now=time.monotonic(),
             last_heartbeat_wall=self.last_hb_wall if s.phase is not Phase.LINK_LOST else None,
-            non_finite=self.non_finite, bad_samples=self.bad_samples))
+            non_finite=self.non_finite, bad_samples=self.bad_samples,
+            position_jump=self.pos_check.value, rebooted=self.rebooted))
         if not d.ok:
             last_good = {Reason.IMU_STALE: self.last_imu_t, Reason.POSITION_STALE: self.last_pos_t}.get(d.reason)
             if self.failsafe_reaction is None:
                 self.failsafe_reaction = (d.reason.value, None if last_good is None else now - last_good)
+                self.failsafe_t = now
             self.seq.failsafe(now, d)
             if d.action is safety_mod.Action.RECONNECT:
                 self.link.reopen()
@@ -362,6 +394,27 @@ class Daemon:
         if self.r1 is None:
             self.r1 = self._resolve_r1()
         self.ctrl = ObserverFreeController(self.cfg.gains, self.r1, v_hat0=self.v or (0, 0, 0))
+        self._record_r1()
+
+    def _record_r1(self):
+        """Put the r1 actually used into the log's "vtol-offboard" metadata (replay reads
+        "gains" and "r1" there).  MCAP metadata is write-once per record and readers keep the
+        last record of a name, so the record is written again, complete, with r1 added."""
+        if self._meta.get("r1") == list(self.r1):
+            return
+        self._meta["r1"] = [float(x) for x in self.r1]
+        self._meta.setdefault("r1_source", "World Magnetic Model at home")
+        full = dict(self._meta)
+        started = getattr(self.rec, "started", None)
+        if started is not None:
+            full["start_time_utc"] = started.isoformat()
+            full["nonfinite_floats"] = "null"
+            try:
+                from .recording.recorder import _versions
+                full["versions"] = _versions()
+            except Exception:  # noqa: BLE001 - the versions are a nicety
+                pass
+        self.rec.metadata("vtol-offboard", full)
 
     def _resolve_r1(self):
         from .magfield import r1_ned
@@ -377,7 +430,16 @@ class Daemon:
             self._say(3, f"link read error: {exc!r}")
             return
         t_ns = time.time_ns()
-        for msg, addr in msgs:
+        # Several IMU samples in one read (the machine was busy, or a burst): each one steps the
+        # controller (dt from its own time_usec), but only the newest sample's setpoint is sent.
+        # An older one is superseded before it could act; in lockstep, answering every queued
+        # sample would keep the backlog (one tick per setpoint) and fly with its delay for ever.
+        last_imu = -1
+        for i, (msg, _addr) in enumerate(msgs):
+            if msg.get_type() == "HIGHRES_IMU":
+                last_imu = i
+        for i, (msg, addr) in enumerate(msgs):
+            self._superseded = i < last_imu
             try:
                 self._dispatch(msg, addr, t_ns)
             except Exception as exc:  # noqa: BLE001 - one bad message must not kill the daemon
@@ -414,6 +476,8 @@ class Daemon:
                 return
             self.last_hb_wall = time.monotonic()
             self.seq.on_heartbeat(self.now(), msg.base_mode, msg.custom_mode)
+            if self.seq.commanding and not self.seq.in_control_mode:
+                self._check_safety()   # pilot takeover: stop before the next IMU sample of this batch
             if self.seq.phase is Phase.WAIT_ESTIMATE and self.seq.armed and not self.dry_run \
                     and not getattr(self, "_armed_warned", False):
                 self._armed_warned = True
@@ -437,7 +501,7 @@ class Daemon:
     def _pending_interval_ack(self, msg):
         # SET_MESSAGE_INTERVAL acks do not say which message: the requests go out together,
         # so an accepted ack marks the oldest unacknowledged request.
-        reqs = self.dialect.stream_requests(self.cfg.streams.imu_hz, self.cfg.streams.position_hz)
+        reqs = self._stream_list()
         for mid, _ in reqs:
             if self._stream_acks.get(mid) != 0:
                 self._stream_acks[mid] = msg.result
@@ -514,6 +578,7 @@ class Daemon:
         t = self._vehicle_time("pos", t_s)
         self.pos_rate.add(t_s)
         self.p, self.v = p, v
+        self.pos_check.update(t_s, p, v)
         self.last_pos_t = self.now()
         if self.seq is not None:
             self.seq.on_position(t, p, v)
@@ -538,6 +603,11 @@ class Daemon:
             if prev - tus > 1_000_000:  # a reboot: restart the sample clock
                 self.last_imu_us = tus
                 self._offsets.pop("imu", None)
+                self._offsets.pop("pos", None)
+                self.pos_check.reset()
+                if self.seq.commanding:
+                    self.rebooted = True
+                    self._check_safety()
             return
         self.last_imu_us = tus
         self._vehicle_time("imu", tus * 1e-6)
@@ -560,7 +630,8 @@ class Daemon:
             return
         tb_ms = tus // 1000
         if mode == "idle" or self.ctrl is None or self.p is None or self.b1 is None:
-            self.link.attitude_target(tb_ms, (0.0, 0.0, 0.0), 0.0)
+            if not self._superseded:
+                self.link.attitude_target(tb_ms, (0.0, 0.0, 0.0), 0.0)
             self.last_thrust = 0.0
             return
         p_ref = self.seq.step_reference(dt)
@@ -584,7 +655,10 @@ class Daemon:
         if not safety_mod.finite_command(rates, thrust):
             self.non_finite = "command"
             return
-        self.link.attitude_target(tb_ms, rates, thrust)
+        if self._superseded:
+            self.counters["superseded_setpoints"] += 1
+        else:
+            self.link.attitude_target(tb_ms, rates, thrust)
         self.last_thrust = thrust
         self.last_cmd = cmd
         self.steps += 1
@@ -610,6 +684,7 @@ class Daemon:
             "thrust_saturations": self.saturations,
             "rate_clips": self.rate_clips,
             "failsafe": self.failsafe_reaction,
+            "failsafe_t": self.failsafe_t,
             "link": dict(self.link.stats) if self.link else {},
             "counters": dict(self.counters),
             "recorder_dropped": getattr(self.rec, "dropped", 0),

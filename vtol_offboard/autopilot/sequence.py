@@ -104,6 +104,7 @@ class Sequencer:
         self._stream_tries = 0
         self._last_wait_note = -math.inf
         self._touch_since = None
+        self._detector_since = None
         self._failsafe: Decision | None = None
         self._fallback_cmd: Command | None = None
         self._reset = False
@@ -352,6 +353,8 @@ class Sequencer:
         elif ph is Phase.DISARM:
             if not self.armed:
                 self._finish(Phase.DONE, 0, "landed and disarmed")
+            elif self.landed_state not in (0, MAV_LANDED_STATE_ON_GROUND) and t - self.phase_since < 3.0:
+                pass  # zero thrust now: let the autopilot's land detector agree before asking
             else:
                 force = self._tries >= seq.command_retries
                 if not self._command(out, self.d.cmd_arm(False, force=force), t,
@@ -421,14 +424,31 @@ class Sequencer:
             h = self.home
             near_ground = self.p[2] > h[2] - 0.15
             still = self.v is not None and math.sqrt(sum(x * x for x in self.v)) < 0.15
-            if self.landed_state == MAV_LANDED_STATE_ON_GROUND or (near_ground and still):
+            # the autopilot's land detector (EXTENDED_SYS_STATE) decides when it reports one (it
+            # refuses to disarm before: "Disarming denied: not landed"); our own "near the
+            # ground and still" only without a detector, or after a long wait
+            detector = self.landed_state != 0
+            on_ground = self.landed_state == MAV_LANDED_STATE_ON_GROUND
+            quiet = near_ground and still
+            if on_ground or quiet:
                 if self._touch_since is None:
                     self._touch_since = t
-                if t - self._touch_since >= self.cfg.sequence.touchdown_s:
+                if not on_ground:
+                    self._detector_since = None
+                elif self._detector_since is None:
+                    self._detector_since = t
+                ts = self.cfg.sequence.touchdown_s
+                if detector:
+                    ok = (self._detector_since is not None and t - self._detector_since >= ts) \
+                        or t - self._touch_since >= max(5.0, 10 * ts)
+                else:
+                    ok = t - self._touch_since >= ts
+                if ok:
                     self._note(6, f"touchdown at D {self.p[2]:.2f}")
                     self._enter(Phase.DISARM, t)
             else:
                 self._touch_since = None
+                self._detector_since = None
 
     def _start_land(self, t):
         g = self.shaper.goal

@@ -25,7 +25,12 @@ def add_arguments(p):
     p.add_argument("--dry-run", action="store_true", help="connect, stream and log; never arm")
     p.add_argument("--lockstep", action="store_true",
                    help="the autopilot is a lockstep simulator: watchdogs use its clock only")
-    p.add_argument("--no-log", action="store_true", help=argparse_suppress())
+    p.add_argument("--no-record", action="store_true",
+                   help="record nothing (no MCAP/tlog; e.g. to compare the latency with recording on)")
+    p.add_argument("--no-log", action="store_true", help=argparse_suppress())  # old name of --no-record
+    p.add_argument("--summary-json", metavar="FILE",
+                   help="also write the end-of-flight summary (phase, reason, errors, failsafe and its "
+                        "vehicle time, counters, log path) as JSON to FILE")
 
 
 def argparse_suppress():
@@ -78,9 +83,14 @@ def main(args) -> int:
     except (ConfigError, ValueError, OSError) as exc:
         print(f"vtol-offboard run: {exc}", file=sys.stderr)
         return 64
+    no_record = args.no_record or args.no_log
     code, summary = run_daemon(cfg, args.connect, waypoints, land=args.land, dry_run=args.dry_run,
-                               log_dir=None if args.no_log else args.log_dir)
+                               log_dir=None if no_record else args.log_dir)
     print_summary(summary)
+    if args.summary_json:
+        import json
+        with open(args.summary_json, "w") as f:
+            json.dump(summary, f, indent=1, default=repr)
     if code != 0:
         print(f"vtol-offboard run: FAILED (exit {code}): {summary.get('reason') or summary.get('phase')}",
               file=sys.stderr)
