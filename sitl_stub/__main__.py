@@ -97,12 +97,37 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ardupilot: s until arming checks pass (default 3; real SITL ~41)")
     ap.add_argument("--no-mag-quirk", action="store_true", help="ardupilot: send HIGHRES_IMU magnetometer in gauss")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
+    ap.add_argument("--signing-key", metavar="FILE", default=None,
+                    help="MAVLink 2 signing key file (32 raw bytes or 64 hex characters): sign every message "
+                         "and drop unsigned or wrongly signed ones, on both links")
     ap.add_argument("-v", "--verbose", action="store_true", help="log STATUSTEXTs on stderr")
     return ap
 
 
+def load_key(path: str) -> bytes:
+    """A MAVLink 2 signing key file: 32 raw bytes or 64 hex characters."""
+    with open(path, "rb") as f:
+        data = f.read()
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise ValueError(f"{path}: a signing key is 32 raw bytes or 64 hex characters")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    key = None
+    if args.signing_key:
+        try:
+            key = load_key(args.signing_key)
+        except (OSError, ValueError) as exc:
+            print(f"--signing-key: {exc}", file=sys.stderr)
+            return 2
     from .mavlink_io import Server, ServerConfig
     from .sim import DEFAULT_HOME, SimConfig, Simulation
 
@@ -124,7 +149,7 @@ def main(argv=None) -> int:
                        gcs_port=args.gcs_port if args.gcs_port is not None else 18570 + n,
                        gcs_remote=args.gcs_remote or ("127.0.0.1", 14550),
                        speed=args.speed, lockstep=args.lockstep, lockstep_timeout=args.lockstep_timeout,
-                       duration=args.duration, sysid=args.sysid, verbose=args.verbose)
+                       duration=args.duration, sysid=args.sysid, verbose=args.verbose, signing_key=key)
     srv = Server(sim, cfg)
 
     def stop(signum, frame):
@@ -134,7 +159,8 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, stop)
     print(f"sitl_stub ready autopilot={args.autopilot} companion={cfg.bind}:{srv.companion.port}"
           f"->{cfg.companion_remote[0]}:{cfg.companion_remote[1]} gcs={cfg.bind}:{srv.gcs.port}"
-          f"->{cfg.gcs_remote[0]}:{cfg.gcs_remote[1]} lockstep={int(cfg.lockstep)} speed={cfg.speed:g}",
+          f"->{cfg.gcs_remote[0]}:{cfg.gcs_remote[1]} lockstep={int(cfg.lockstep)} speed={cfg.speed:g}"
+          + (" signing=1" if key else ""),
           flush=True)
     try:
         srv.run()

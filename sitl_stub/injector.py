@@ -87,24 +87,30 @@ def _pack(msg, mav) -> bytes:
 
 
 def datagrams(seed: int, *, autopilot: tuple[int, int] = (1, 1), own: tuple[int, int] = (1, 191),
-              kinds: tuple[str, ...] = KINDS) -> Iterator[tuple[str, bytes]]:
-    """Endless seeded stream of (kind, datagram) a hostile or confused link might carry."""
+              kinds: tuple[str, ...] = KINDS, as_autopilot: bool = False) -> Iterator[tuple[str, bytes]]:
+    """Endless seeded stream of (kind, datagram) a hostile or confused link might carry.
+
+    ``as_autopilot``: the random, NaN/Inf and mutated messages all carry the autopilot's system
+    and component ids (garbage *from the autopilot itself*, e.g. a fuzz of the daemon's parser
+    and control path through the address it is bound to); the other kinds keep their sources.
+    """
     rng = random.Random(seed)
     stranger = _packer(rng, 42, 1)
     gcs = _packer(rng, 255, 190)
     spoof = _packer(rng, autopilot[0], autopilot[1])
+    sources = (spoof,) if as_autopilot else (stranger, gcs, spoof)
     imu_t = 10_000_000_000
     while True:
         kind = rng.choice(kinds)
         if kind == "random_message":
-            yield kind, _pack(random_message(rng), rng.choice((stranger, gcs, spoof)))
+            yield kind, _pack(random_message(rng), rng.choice(sources))
         elif kind == "nan_inf_fields":
             cls = rng.choice((mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_local_position_ned_message,
                               mavlink.MAVLink_global_position_int_message, mavlink.MAVLink_command_long_message,
                               mavlink.MAVLink_set_position_target_local_ned_message, rng.choice(_MESSAGE_CLASSES)))
-            yield kind, _pack(random_message(rng, cls, specials=True), rng.choice((stranger, gcs, spoof)))
+            yield kind, _pack(random_message(rng, cls, specials=True), rng.choice(sources))
         elif kind in ("bad_crc", "truncated", "wrong_length", "sequence_jump"):
-            raw = bytearray(_pack(random_message(rng), rng.choice((stranger, gcs, spoof))))
+            raw = bytearray(_pack(random_message(rng), rng.choice(sources)))
             if len(raw) < 12:
                 continue
             if kind == "bad_crc":
@@ -151,16 +157,30 @@ def datagrams(seed: int, *, autopilot: tuple[int, int] = (1, 1), own: tuple[int,
             yield kind, bytes(rng.randrange(256) for _ in range(rng.randint(1, 300)))
 
 
-def signed_setpoints(key: bytes, wrong_key: bytes, own: tuple[int, int] = (1, 191), seed: int = 0):
-    """(kind, datagram) triples of one setpoint: correctly signed, wrongly signed, unsigned."""
+def signed_setpoints(key: bytes, wrong_key: bytes, own: tuple[int, int] = (1, 191), seed: int = 0,
+                     target=(3.0, 4.0, -6.0), timestamp: int | None = None):
+    """(kind, datagram) triples of one setpoint: correctly signed, wrongly signed, unsigned.
+
+    ``timestamp``: the signature timestamp (10 us units since 2015-01-01, default: now).  A
+    receiver rejects a timestamp that does not move forward per (link, system, component), and
+    a new stream's first one more than a minute old, so a series needs rising, recent values."""
+    if timestamp is None:
+        timestamp = signing_timestamp()
     rng = random.Random(seed)
     msg = mavlink.MAVLink_set_position_target_local_ned_message(
-        0, own[0], own[1], mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 3.0, 4.0, -6.0, 0, 0, 0, 0, 0, 0, 0, 0)
-    return [
-        ("signed", msg.pack(_packer(rng, 255, 190, key))),
-        ("wrongly_signed", msg.pack(_packer(rng, 255, 190, wrong_key))),
-        ("unsigned", msg.pack(_packer(rng, 255, 190))),
-    ]
+        0, own[0], own[1], mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, *target, 0, 0, 0, 0, 0, 0, 0, 0)
+    out = []
+    for kind, k in (("signed", key), ("wrongly_signed", wrong_key), ("unsigned", None)):
+        mav = _packer(rng, 255, 190, k)
+        if k is not None:
+            mav.signing.timestamp = int(timestamp)
+        out.append((kind, msg.pack(mav)))
+    return out
+
+
+def signing_timestamp(t: float | None = None) -> int:
+    """MAVLink 2 signing timestamp (10 us units since 2015-01-01 UTC) of wall time t (default now)."""
+    return int(((time.time() if t is None else t) - 1420070400) * 100_000)
 
 
 def _address(text: str) -> tuple[str, int]:

@@ -139,6 +139,7 @@ class ServerConfig:
     sysid: int = 1
     compid: int = 1
     verbose: bool = False
+    signing_key: Optional[bytes] = None   # MAVLink 2 signing: sign everything, accept only signed
 
 
 class _Sink:
@@ -160,7 +161,8 @@ class LinkStats:
 class Link:
     """One UDP MAVLink link: a bound socket, an encoder, a parser, loss and latency."""
 
-    def __init__(self, name: str, bind: str, port: int, remote: Addr, sysid: int, compid: int, seed: int):
+    def __init__(self, name: str, bind: str, port: int, remote: Addr, sysid: int, compid: int, seed: int,
+                 signing_key: Optional[bytes] = None):
         self.name = name
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -172,6 +174,15 @@ class Link:
         self.mav = mavlink.MAVLink(_Sink(), srcSystem=sysid, srcComponent=compid)
         self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser.robust_parsing = True
+        if signing_key:
+            # As PX4 with MAV_SIGN_CFG set: outgoing messages signed, unsigned or wrongly signed
+            # incoming ones dropped (counted in stats.bad).  Timestamps: 10 us since 2015-01-01.
+            stamp = int((time.time() - 1420070400) * 100_000)
+            for m in (self.mav, self.parser):
+                m.signing.secret_key = bytes(signing_key)
+                m.signing.link_id = 0
+                m.signing.timestamp = stamp
+            self.mav.signing.sign_outgoing = True
         self.rng = random.Random(f"link-{name}-{seed}")
         self.delayed: Deque[Tuple[float, int, bytes]] = deque()
         self._seq_out = 0
@@ -307,8 +318,10 @@ class Server:
         self.ardupilot = sim.cfg.autopilot == "ardupilot"
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         seed = sim.cfg.seed
-        self.companion = Link("companion", cfg.bind, cfg.companion_port, cfg.companion_remote, cfg.sysid, cfg.compid, seed)
-        self.gcs = Link("gcs", cfg.bind, cfg.gcs_port, cfg.gcs_remote, cfg.sysid, cfg.compid, seed)
+        key = cfg.signing_key
+        self.companion = Link("companion", cfg.bind, cfg.companion_port, cfg.companion_remote, cfg.sysid, cfg.compid,
+                              seed, signing_key=key)
+        self.gcs = Link("gcs", cfg.bind, cfg.gcs_port, cfg.gcs_remote, cfg.sysid, cfg.compid, seed, signing_key=key)
         self.links = (self.companion, self.gcs)
         rate = sim.cfg.imu_rate
         if self.ardupilot:

@@ -13,14 +13,23 @@
   setpoints) are dropped by ``accept()``.
 - ``send(msg)`` refuses a message with a non-finite float field (counted, never packed).
 - Signing: ``signing_key`` (32 bytes) signs everything we send and, unless ``allow_unsigned``,
-  unsigned or wrongly signed messages are rejected by pymavlink's parser (counted).
+  unsigned (``stats["unsigned"]``) or wrongly signed / replayed (``stats["bad_signature"]``)
+  messages are dropped by the parser, before anything reads them.  pymavlink's own check
+  records a stream's timestamp *before* it verifies the signature, so one forged packet with a
+  far-future timestamp would make every genuine message of that (link, system, component)
+  "old" from then on (a denial of service by a single unauthenticated datagram);
+  ``_check_signature`` below verifies first and records only authentic timestamps.  With
+  ``allow_unsigned`` pymavlink accepts a wrongly signed message like an unsigned one.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import socket
+import struct
 import time
+import types
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
@@ -49,6 +58,36 @@ def _finite_fields(msg) -> str:
     return ""
 
 
+def _signature_reason(bad) -> bool:
+    return "signature" in str(getattr(bad, "reason", "")).lower()
+
+
+_SIGN_TS = struct.Struct("<IH")
+
+
+def _check_signature(mav, msgbuf, src_system, src_component) -> bool:
+    """pymavlink's MAVLink.check_signature with the order fixed: the signature is verified
+    before the stream's timestamp is recorded (a forged packet must change nothing)."""
+    sig = mav.signing
+    tlow, thigh = _SIGN_TS.unpack(bytes(msgbuf[-12:-6]))
+    timestamp = tlow + (thigh << 32)
+    stream_key = (msgbuf[-13], src_system, src_component)
+    h = hashlib.new("sha256")
+    h.update(sig.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    last = sig.stream_timestamps.get(stream_key)
+    if last is not None:
+        if timestamp <= last:
+            return False          # replayed or out of order
+    elif timestamp + 6000 * 1000 < sig.timestamp:
+        return False              # a new stream more than a minute old: a replay
+    sig.stream_timestamps[stream_key] = timestamp
+    sig.timestamp = max(sig.timestamp, timestamp)
+    return True
+
+
 class Link:
     def __init__(self, url: str, *, system_id: int = 1, component_id: int = 191,
                  signing_key: bytes | None = None, allow_unsigned: bool = False,
@@ -62,7 +101,8 @@ class Link:
         self.target_system = None   # the autopilot's ids once bound
         self.target_component = None
         self.stats = {"in": 0, "out": 0, "stranger_datagrams": 0, "other_system": 0,
-                      "bad_data": 0, "bad_signature": 0, "blocked_nonfinite": 0, "send_errors": 0}
+                      "bad_data": 0, "bad_signature": 0, "unsigned": 0, "blocked_nonfinite": 0,
+                      "send_errors": 0}
         self.on_sent = None         # callback(msg) after each send (the recorder)
         self._open()
 
@@ -82,6 +122,7 @@ class Link:
             def _allow(mav, msgid):
                 return bool(allow_unsigned)
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=_allow)
+            self.mav.check_signature = types.MethodType(_check_signature, self.mav)
 
     def fileno(self) -> int:
         return self.conn.fd if getattr(self.conn, "fd", None) is not None else self.conn.port.fileno()
@@ -157,6 +198,11 @@ class Link:
                     self.stats["bad_data"] += 1
                     continue
                 for m in msgs:
+                    if m.get_type() == "BAD_DATA" and _signature_reason(m):
+                        # unsigned (no signature flag) or wrongly signed: dropped, counted apart
+                        signed = len(data) > 2 and data[0] == 0xFD and data[2] & 0x01
+                        self.stats["bad_signature" if signed else "unsigned"] += 1
+                        continue
                     out.append((m, addr))
         else:
             for _ in range(1000):
@@ -172,8 +218,7 @@ class Link:
         for m, addr in out:
             t = m.get_type()
             if t == "BAD_DATA":
-                reason = getattr(m, "reason", "")
-                self.stats["bad_signature" if "sign" in str(reason).lower() else "bad_data"] += 1
+                self.stats["bad_signature" if _signature_reason(m) else "bad_data"] += 1
                 continue
             self.stats["in"] += 1
             good.append((m, addr))
