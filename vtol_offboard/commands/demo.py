@@ -35,13 +35,33 @@ def start_sitl(port: int, *, autopilot="px4", seed=0, extra=()):
 DEMO_MISSION = [(0.0, 0.0, -5.0, 1.0), (10.0, 5.0, -8.0, 5.0), (0.0, 0.0, -5.0, 2.0)]
 
 
+async def _fly_watching(d, sitl) -> int:
+    """Run the daemon; if the SITL process dies, say so once and stop (not wait for ever)."""
+    import asyncio
+
+    async def watch():
+        while sitl.poll() is None:
+            await asyncio.sleep(0.2)
+        d.console.put(f"sitl_stub exited (code {sitl.returncode}): stopping the demo")
+        d.exit_code = 3
+        d._stop.set()
+
+    task = asyncio.create_task(watch())
+    try:
+        return await d.run()
+    finally:
+        task.cancel()
+
+
 def main(args) -> int:
     import sys
     import time
 
     from .. import config as config_mod
     from ..reference import Waypoint
-    from ..service import run_daemon
+    import asyncio
+
+    from ..service import Daemon
     from .run import print_summary
 
     cfg = config_mod.load(args.config).with_(link={"lockstep": True, "connect_timeout_s": 20.0})
@@ -50,8 +70,10 @@ def main(args) -> int:
     sitl = start_sitl(port, autopilot=args.autopilot, seed=args.seed)
     t0 = time.monotonic()
     try:
-        code, summary = run_daemon(cfg, f"udpin:127.0.0.1:{port}", [Waypoint(*w) for w in DEMO_MISSION],
-                                   land=True, log_dir=args.log_dir, status_period_s=2.0)
+        d = Daemon(cfg, f"udpin:127.0.0.1:{port}", [Waypoint(*w) for w in DEMO_MISSION],
+                   land=True, log_dir=args.log_dir, status_period_s=2.0)
+        code = asyncio.run(_fly_watching(d, sitl))
+        summary = d.summary
     finally:
         sitl.terminate()
         try:
