@@ -208,12 +208,16 @@ def stream_stats(t, *, gap_factor: float = 3.0) -> StreamStats:
                        int(len(gaps)), float(np.sum(gaps - med)) if len(gaps) else 0.0)
 
 
-def sequence_loss(seq) -> int:
-    """Packets lost from one sender, from its 8-bit sequence numbers in arrival order."""
+def sequence_loss(seq) -> int | None:
+    """Packets lost from one sender, from its 8-bit sequence numbers in arrival order; None when
+    the sender does not number its packets (most consecutive packets carry the same number)."""
     s = np.asarray(seq, dtype=np.int64)
     if len(s) < 2:
         return 0
-    return int(np.sum((np.diff(s) - 1) % 256))
+    d = np.diff(s)
+    if np.count_nonzero(d == 0) > len(d) // 2:
+        return None
+    return int(np.sum((d - 1) % 256))
 
 
 def mode_intervals(t, labels) -> list[tuple[float, float, str]]:

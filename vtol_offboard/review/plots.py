@@ -118,7 +118,7 @@ def write_plots(log, report: dict, out_dir: str) -> list[str]:
         plt.close(fig)
 
     if fd.streams:
-        fig, ax = plt.subplots(figsize=(10, 5))
+        fig, ax = plt.subplots(figsize=(12, 5))
         end = max(float(t[-1]) for t in fd.streams.values() if len(t))
         bins = np.arange(0.0, end + 1.0, 1.0)
         for topic, t in sorted(fd.streams.items(), key=lambda kv: -len(kv[1])):
@@ -130,7 +130,7 @@ def write_plots(log, report: dict, out_dir: str) -> list[str]:
         ax.set_xlabel("time [s]")
         ax.set_ylabel("messages per second")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, ncol=2, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)  # beside the axes: no line hidden
         ax.set_title("Stream rates (1 s bins)")
         _save(fig, os.path.join(out_dir, "streams.png"), written)
         plt.close(fig)

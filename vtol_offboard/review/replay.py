@@ -2,10 +2,12 @@
 
 Inputs, per recorded HIGHRES_IMU sample (in arrival order; float fields restored to the exact
 float32 the message carried): b2 = (xacc, yacc, zacc), b1 =
-(xmag, ymag, zmag); p, v = the latest LOCAL_POSITION_NED received before it; p_ref and dt from
+(xmag, ymag, zmag); p, v = the latest LOCAL_POSITION_NED received before it; but where the
+daemon's recorded step holds p, v, b1, b2 (what it really fed the law, after its own source
+selection and filtering) those are used; p_ref and dt from
 the recorded ``/controller/state`` step that used this sample (matched by ``imu_time_usec``),
-else dt from the IMU's own ``time_usec``.  The replayed controller starts with v_hat = 0 at the
-first recorded step, as the daemon's did.  With the recorded gains the replay reproduces the
+else dt from the IMU's own ``time_usec``.  The replayed controller starts at the first recorded step
+with v_hat = that step's recorded v (the daemon creates its controller with v_hat0 = v).  With the recorded gains the replay reproduces the
 recorded commands up to the float32 rounding of the MAVLink fields (a check of the recording);
 with other gains it shows how the commands would have differed, open loop: the vehicle's
 response to the different commands is of course not in the log.
@@ -123,7 +125,7 @@ def replay(log, gains: Gains | None = None, r1=None) -> ReplayResult:
     log.require(POS)
     gains = gains or recorded_gains(log) or Gains()
     r1 = tuple(r1) if r1 is not None else (recorded_r1(log) or (0.2, 0.0, 0.45))
-    ctrl = ObserverFreeController(gains=gains, r1=r1)
+    ctrl = None  # made at the first recorded step: v_hat starts at that step's v, as the daemon's
 
     # recorded steps by the IMU sample they used
     rec_steps: dict[int, dict] = {}
@@ -168,8 +170,14 @@ def replay(log, gains: Gains | None = None, r1=None) -> ReplayResult:
             continue  # the daemon did not step on this sample either
         b1 = _f32(m["xmag"], m["ymag"], m["zmag"])
         b2 = _f32(m["xacc"], m["yacc"], m["zacc"])
+        sp, sv = p, v
+        if rec is not None:  # the inputs the daemon used, when its step recorded them
+            sp, sv = _vec3(rec.get("p")) or p, _vec3(rec.get("v")) or v
+            b1, b2 = _vec3(rec.get("b1")) or b1, _vec3(rec.get("b2")) or b2
+        if ctrl is None:
+            ctrl = ObserverFreeController(gains=gains, r1=r1, v_hat0=sv if rec is not None else (0.0, 0.0, 0.0))
         try:
-            cmd = ctrl.update(dt, p, v, b1, b2, p_ref)
+            cmd = ctrl.update(dt, sp, sv, b1, b2, p_ref)
         except InvalidMeasurement:
             rejected += 1
             continue
@@ -189,6 +197,13 @@ def _f32(*values) -> tuple:
     """MAVLink float fields are float32; the JSON holds 9 significant digits of them, which
     round back to the exact float32 (null -> nan)."""
     return tuple(float(np.float32(_f(x))) for x in values)
+
+
+def _vec3(x):
+    """A recorded 3-vector as floats, or None (absent, null, or holding a null)."""
+    if x is None or len(x) != 3 or any(c is None for c in x):
+        return None
+    return (float(x[0]), float(x[1]), float(x[2]))
 
 
 def _f(x) -> float:

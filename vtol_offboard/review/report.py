@@ -162,9 +162,12 @@ def _link_loss(log: FlightLog) -> dict:
         h = packet_header(pkt)
         if h:
             seqs.setdefault(f"{h[1]}/{h[2]}", []).append(h[0])
-    return {src: {"packets": len(s), "lost": M.sequence_loss(s),
-                  "loss_pct": 100.0 * M.sequence_loss(s) / (len(s) + M.sequence_loss(s))}
-            for src, s in sorted(seqs.items())}
+    out = {}
+    for src, s in sorted(seqs.items()):
+        lost = M.sequence_loss(s)
+        out[src] = {"packets": len(s), "lost": lost,
+                    "loss_pct": None if lost is None else 100.0 * lost / (len(s) + lost)}
+    return out
 
 
 def build_report(log: FlightLog, *, band_frac: float = 0.02, band_min: float = 0.1,
@@ -321,7 +324,8 @@ def format_table(rep: dict) -> str:
         out.append("\nStreams (dropout: an interval > 3x the median)\n" + _table(
             rows, ["stream", "count", "rate [Hz]", "max gap [ms]", "dropouts"]))
     if rep["link_loss"]:
-        rows = [[src, str(v["packets"]), str(v["lost"]), _f(v["loss_pct"], "{:.2f}")] for src, v in rep["link_loss"].items()]
+        rows = [[src, str(v["packets"]), "n/a: sequence not numbered" if v["lost"] is None else str(v["lost"]),
+                 _f(v["loss_pct"], "{:.2f}")] for src, v in rep["link_loss"].items()]
         out.append("\nLink (MAVLink sequence numbers, received)\n" + _table(rows, ["sys/comp", "packets", "lost", "loss %"]))
     return "\n".join(out)
 
