@@ -227,7 +227,7 @@ def _failure_note(cert) -> str:
 def run(quick: bool = False, dask_address: str | None = None, processes: int = 2) -> str:
     t0 = time.time()
     n = 40 if quick else 1000
-    n_base = 10 if quick else 200
+    n_base = 10 if quick else 100
     g, a = BENCH_GAINS, AGGRESSIVE
     res = scenario_results(quick, processes)
     parts = ["## Control quality", "",
