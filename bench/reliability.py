@@ -109,6 +109,7 @@ class Truth:
     out_of_range: list = field(default_factory=list)   # SET_ATTITUDE_TARGET outside 0..1 / rate limit
     stranger_received: int = 0          # datagrams the daemon sent to the stranger socket
     injected: collections.Counter = field(default_factory=collections.Counter)
+    injected_empty: int = 0             # generated but empty (a field pymavlink cannot pack): not sent
     sim_t: float = 0.0                  # latest HIGHRES_IMU time [s]
     armed_ever: bool = False
     armed: bool = False
@@ -117,6 +118,7 @@ class Truth:
     landed_state: int = 0
     min_z: float = 0.0
     last_z: float = 0.0
+    max_x: float = 0.0
     setpoints: int = 0
 
     def as_dict(self) -> dict:
@@ -250,6 +252,7 @@ class Proxy(threading.Thread):
                     t.landed_state = m.landed_state
                 elif typ == "LOCAL_POSITION_NED":
                     t.last_z = m.z
+                    t.max_x = max(t.max_x, m.x)
                     t.min_z = min(t.min_z, m.z)
 
     def _on_tick(self):
@@ -275,7 +278,9 @@ class Proxy(threading.Thread):
             kind, dg = next(self._gen)
             n += 1
             t.injected[kind] += 1
-            if dg:
+            if not dg:
+                t.injected_empty += 1
+            else:
                 try:
                     sock.sendto(dg, self.daemon_addr)
                 except OSError:
@@ -521,7 +526,7 @@ def rss_kib(pid: int) -> int:
 
 # ====================================================================== the runs
 def run_fuzz(count=100_000, seed=1, per_imu=1.0, as_autopilot=False, workdir=None, timeout=None,
-             daemon="subprocess", kinds=injector.KINDS, record=True) -> dict:
+             daemon="subprocess", kinds=injector.KINDS, record=True, from_t=0.0) -> dict:
     """A flight that holds until ``count`` datagrams went in, then lands; the figures."""
     workdir = workdir or tempfile.mkdtemp(prefix="rel-fuzz-")
     hold = max(5.0, count / (250.0 * per_imu) + 5.0)   # the injection ends inside the hold
@@ -529,15 +534,17 @@ def run_fuzz(count=100_000, seed=1, per_imu=1.0, as_autopilot=False, workdir=Non
     t0 = time.monotonic()
     with Rig(workdir, ("--target", "0,0,-3", "--hold", f"{hold:.0f}", "--land"), seed=seed, daemon=daemon,
              record=record, inject_count=count, inject_seed=seed, per_imu=per_imu, kinds=kinds,
-             inject_as_autopilot=as_autopilot) as rig:
+             inject_as_autopilot=as_autopilot, inject_from_t=from_t) as rig:
         code = rig.wait(timeout)
         rig.stop()
         t = rig.proxy.truth
         res = {
             "command": f"python -m bench.reliability fuzz --count {count} --seed {seed}"
-                       + (" --as-autopilot" if as_autopilot else ""),
+                       + (f" --per-imu {per_imu:g}" if per_imu != 1.0 else "")
+                       + (f" --as-autopilot --from-t {from_t:g}" if as_autopilot else ""),
             "exit_code": code, "wall_s": round(time.monotonic() - t0, 1), "sim_s": round(t.sim_t, 1),
             "injected": dict(t.injected), "injected_total": sum(t.injected.values()),
+            "injected_sent": sum(t.injected.values()) - t.injected_empty,
             "crashes": 0 if isinstance(code, int) and code >= 0 else 1,
             "nonfinite_sent": len(t.nonfinite), "wrong_target_sent": len(t.wrong_target),
             "out_of_range_setpoints": len(t.out_of_range), "stranger_received": t.stranger_received,
@@ -734,6 +741,8 @@ def main(argv=None) -> int:
     f.add_argument("--seed", type=int, default=1)
     f.add_argument("--per-imu", type=float, default=1.0, help="datagrams injected per HIGHRES_IMU (default 1)")
     f.add_argument("--as-autopilot", action="store_true", help="inject from the autopilot's (bound) address")
+    f.add_argument("--from-t", type=float, default=None,
+                   help="start injecting at this simulated time (default 0; 12 with --as-autopilot: in flight)")
     k = sub.add_parser("kill", help="SIGKILL mid-flight, recover, compare with the wire")
     k.add_argument("--seed", type=int, default=1)
     k.add_argument("--at", type=float, default=300.0, help="simulated seconds before the kill (default 300)")
@@ -750,8 +759,11 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     results = {}
     if args.run in ("fuzz", "all"):
+        ap = getattr(args, "as_autopilot", False)
+        from_t = getattr(args, "from_t", None)
         results["fuzz"] = run_fuzz(getattr(args, "count", 100_000), getattr(args, "seed", 1),
-                                   getattr(args, "per_imu", 1.0), getattr(args, "as_autopilot", False))
+                                   getattr(args, "per_imu", 1.0), ap,
+                                   from_t=(12.0 if ap else 0.0) if from_t is None else from_t)
         results["fuzz"].pop("truth", None)
     if args.run in ("kill", "all"):
         results["kill"] = run_kill(getattr(args, "seed", 1), getattr(args, "at", 300.0) if args.run == "kill" else 300.0)
