@@ -373,6 +373,15 @@ class E2EFlight:
     def wait_sim_time(self, t: float, timeout: float = 30.0) -> bool:
         return self.wait_until(lambda: self.sim_t >= t, timeout)
 
+    def next_vehicle_heartbeat(self, timeout: float = 5.0) -> Optional[Beat]:
+        """The autopilot's next HEARTBEAT on the GCS link (1 Hz there), also after the daemon
+        has exited (the stub free-runs then); None on timeout."""
+        n = len(self.heartbeats)
+
+        def new():
+            return [b for b in self.heartbeats[n:] if b.src_component == 1]
+        return new()[0] if self.wait_until(lambda: bool(new()), timeout, stop_on_exit=False) else None
+
     def truth_between(self, t0: float, t1: float) -> List[Truth]:
         return [s for s in self.truth if t0 <= s.t <= t1]
 

@@ -52,11 +52,8 @@ def test_acceptance_flight_against_ground_truth(tmp_path):
         assert f.summary["final_error_m"] < 0.2, rep
         # disarmed: the vehicle's own heartbeat on the GCS link says so (1 Hz; the stub free-runs
         # once the daemon is gone)
-        n = len(f.heartbeats)
-        assert f.wait_until(lambda: any(b.src_component == 1 for b in f.heartbeats[n:]), 5,
-                            stop_on_exit=False), rep
-        beat = [b for b in f.heartbeats[n:] if b.src_component == 1][0]
-        assert not beat.base_mode & 128, rep
+        beat = f.next_vehicle_heartbeat()
+        assert beat is not None and not beat.base_mode & 128, rep
         assert not f.console_lines("denied"), rep
         # every phase went to the GCS as STATUSTEXT from the daemon (system 1, component 191)
         for ph in ("takeoff", "mission", "land", "disarm", "done"):
