@@ -99,6 +99,8 @@ def px4_mode(custom_mode: int) -> tuple[int, int]:
 class Truth:
     """What the proxy saw, on the wire."""
     sitl_datagrams: int = 0             # SITL -> daemon, forwarded
+    sitl_after_bind: int = 0            # ... once the daemon was bound (what it records)
+    progress: list = field(default_factory=list)    # (wall monotonic, sitl_after_bind, daemon_messages) per IMU
     sitl_types: collections.Counter = field(default_factory=collections.Counter)
     daemon_messages: int = 0            # daemon -> SITL, parsed
     daemon_types: collections.Counter = field(default_factory=collections.Counter)
@@ -169,6 +171,7 @@ class Proxy(threading.Thread):
             self.sitl_parser.signing.secret_key = key
             self.sitl_parser.signing.allow_unsigned_callback = lambda mav, msgid: True
         self.error = None
+        self.track_progress = False
 
     @property
     def port_for_sitl(self) -> int:
@@ -226,6 +229,8 @@ class Proxy(threading.Thread):
         except OSError:
             pass   # the daemon is not listening (killed): the SITL's datagram is lost like on a real link
         t.sitl_datagrams += 1
+        if self.bound.is_set():
+            t.sitl_after_bind += 1
         if len(data) < 12 or data[0] != 0xFD:
             return
         msgid = data[7] | (data[8] << 8) | (data[9] << 16)
@@ -233,6 +238,8 @@ class Proxy(threading.Thread):
         if msgid == 105:        # HIGHRES_IMU: time_usec is the first payload field
             payload = data[10:10 + data[1]] + bytes(8)
             t.sim_t = int.from_bytes(payload[:8], "little") * 1e-6
+            if self.track_progress:
+                t.progress.append((time.monotonic(), t.sitl_after_bind, t.daemon_messages))
             self._on_tick()
         elif msgid in (0, 245, 32):
             try:
@@ -324,9 +331,10 @@ class Proxy(threading.Thread):
                     t.out_of_range.append((m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate))
 
 
-def write_config(path: str, *, key_file: str | None = None, extra: str = "") -> str:
+def write_config(path: str, *, key_file: str | None = None, extra: str = "", lockstep=True) -> str:
     r1 = ", ".join(f"{x}" for x in R1_GAUSS)
-    text = (f"[link]\nlockstep = true\nconnect_timeout_s = 20.0\n\n[magfield]\nvector = [{r1}]\n\n")
+    text = (f"[link]\nlockstep = {'true' if lockstep else 'false'}\nconnect_timeout_s = 20.0\n\n"
+            f"[magfield]\nvector = [{r1}]\n\n")
     if key_file:
         text += f'[signing]\nkey_file = "{key_file}"\nallow_unsigned = false\n\n'
     text += extra
@@ -344,7 +352,7 @@ class Rig:
 
     def __init__(self, workdir: str, daemon_args=("--target", "0,0,-3", "--hold", "2", "--land"), *,
                  sitl_args=(), seed=0, key: bytes | None = None, daemon="subprocess",
-                 config_extra: str = "", record=True, **proxy_kw):
+                 config_extra: str = "", record=True, lockstep=True, **proxy_kw):
         self.workdir = workdir
         os.makedirs(workdir, exist_ok=True)
         self.log_dir = os.path.join(workdir, "logs")
@@ -355,8 +363,9 @@ class Rig:
             self.key_file = os.path.join(workdir, "signing.key")
             with open(self.key_file, "w") as f:
                 f.write(key.hex())
+        self.lockstep = lockstep
         self.config = write_config(os.path.join(workdir, "daemon.toml"), key_file=self.key_file,
-                                   extra=config_extra)
+                                   extra=config_extra, lockstep=lockstep)
         self.proxy = Proxy(self.daemon_port, key=key, **proxy_kw)
         self.gcs_sink = _udp(1 << 16)
         self.seed = seed
@@ -374,7 +383,7 @@ class Rig:
     def start(self):
         self.proxy.start()
         self._start_daemon()
-        cmd = [sys.executable, "-m", "sitl_stub", "--lockstep", "--seed", str(self.seed),
+        cmd = [sys.executable, "-m", "sitl_stub", *(["--lockstep"] if self.lockstep else []), "--seed", str(self.seed),
                "--companion-port", "0", "--gcs-port", "0",
                "--companion-remote", f"127.0.0.1:{self.proxy.port_for_sitl}",
                "--gcs-remote", f"127.0.0.1:{self.gcs_sink.getsockname()[1]}", *self.sitl_args]
@@ -393,8 +402,8 @@ class Rig:
         if self.daemon_kind == "inproc":
             self._start_inproc(url)
             return
-        cmd = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", url, "--lockstep",
-               "--config", self.config, "--summary-json", self.summary_path, *self.daemon_args]
+        cmd = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", url,
+               *(["--lockstep"] if self.lockstep else []), "--config", self.config, "--summary-json", self.summary_path, *self.daemon_args]
         cmd += ["--log-dir", self.log_dir] if self.record else ["--no-record"]
         self.out = open(os.path.join(self.workdir, "daemon.out"), "w+")
         self.err = open(os.path.join(self.workdir, "daemon.err"), "w+")
@@ -558,20 +567,30 @@ def run_fuzz(count=100_000, seed=1, per_imu=1.0, as_autopilot=False, workdir=Non
     return res
 
 
-def run_kill(seed=1, kill_at=40.0, workdir=None, daemon_args=None) -> dict:
-    """SIGKILL the daemon at simulated time ``kill_at``, recover its MCAP, compare with the wire."""
+def run_kill(seed=1, kill_at=40.0, workdir=None, daemon_args=None, lockstep=True, margin_s=1.0) -> dict:
+    """SIGKILL the daemon at simulated time ``kill_at``, recover its MCAP with ``vtol-offboard
+    review --recover``, compare with what crossed the wire once the daemon was bound (the SITL's
+    messages to it and its messages to the SITL; one message per datagram).  ``fraction`` is
+    over everything up to the kill; ``fraction_before_margin`` over what crossed the wire up to
+    ``margin_s`` wall seconds before it (the recorder closes a chunk every 0.5 s: that part must
+    all be there).  ``lockstep=False``: the SITL runs in real time, the flight as in the field."""
     from vtol_offboard.recording.recover import recover
     workdir = workdir or tempfile.mkdtemp(prefix="rel-kill-")
     args = daemon_args or ("--target", "0,0,-3", "--hold", "100000", "--land")
-    with Rig(workdir, args, seed=seed) as rig:
+    t0 = time.monotonic()
+    with Rig(workdir, args, seed=seed, lockstep=lockstep) as rig:
+        rig.proxy.track_progress = True
         ev = rig.proxy.at(kill_at)
-        if not ev.wait(300):
+        if not ev.wait(max(300.0, 2 * kill_at)):
             raise RuntimeError(f"the flight did not reach t={kill_at} s: {rig.output()[-2000:]}")
         os.kill(rig.pid, signal.SIGKILL)
+        kill_wall = time.monotonic()
         rig.wait(10)
         t = rig.proxy.truth
-        sent_by_sitl = t.sitl_datagrams      # one message per datagram
+        sent_by_sitl = t.sitl_after_bind
         sent_by_daemon = t.daemon_messages
+        before = [p for p in t.progress if p[0] <= kill_wall - margin_s]
+        early = (before[-1][1] + before[-1][2]) if before else 0
         rig.stop()
         mcap = rig.logs(".mcap")[0]
         tlog = rig.logs(".tlog")[0]
@@ -582,14 +601,19 @@ def run_kill(seed=1, kill_at=40.0, workdir=None, daemon_args=None) -> dict:
         tlog_n = count_tlog(tlog)
         rep = recover(mcap, out + ".check.mcap")
     n_in, n_out = counts["in"], counts["out"]
+    total = sent_by_sitl + sent_by_daemon
     return {
-        "command": f"python -m bench.reliability kill --seed {seed} --at {kill_at:g}",
-        "kill_at_sim_s": kill_at, "recover_exit": rec.returncode, "recover_text": rec.stdout.strip()[-500:],
-        "sitl_sent": sent_by_sitl, "daemon_sent": sent_by_daemon, "wire_total": sent_by_sitl + sent_by_daemon,
+        "command": f"python -m bench.reliability kill --seed {seed} --at {kill_at:g}"
+                   + ("" if lockstep else " --realtime"),
+        "kill_at_sim_s": kill_at, "wall_s": round(time.monotonic() - t0, 1), "lockstep": lockstep,
+        "recover_exit": rec.returncode, "recover_text": rec.stdout.strip()[-500:],
+        "sitl_sent": sent_by_sitl, "daemon_sent": sent_by_daemon, "wire_total": total,
         "recovered_in": n_in, "recovered_out": n_out, "recovered_mavlink": n_in + n_out,
+        "lost": total - (n_in + n_out),
         "recovered_messages_all": rep.messages, "tlog_packets": tlog_n,
-        "fraction": (n_in + n_out) / max(1, sent_by_sitl + sent_by_daemon),
+        "fraction": (n_in + n_out) / max(1, total),
         "fraction_in": n_in / max(1, sent_by_sitl), "fraction_out": n_out / max(1, sent_by_daemon),
+        "wire_before_margin": early, "fraction_before_margin": min(1.0, (n_in + n_out) / max(1, early)),
         "mcap_bytes": os.path.getsize(mcap),
     }
 
@@ -746,6 +770,7 @@ def main(argv=None) -> int:
     k = sub.add_parser("kill", help="SIGKILL mid-flight, recover, compare with the wire")
     k.add_argument("--seed", type=int, default=1)
     k.add_argument("--at", type=float, default=300.0, help="simulated seconds before the kill (default 300)")
+    k.add_argument("--realtime", action="store_true", help="SITL in real time (not lockstep), the daemon too")
     t = sub.add_parser("term", help="SIGTERM during the hold")
     t.add_argument("--at", type=float, default=20.0)
     m = sub.add_parser("memory", help="RSS and log size over a long hold")
@@ -766,7 +791,8 @@ def main(argv=None) -> int:
                                    from_t=(12.0 if ap else 0.0) if from_t is None else from_t)
         results["fuzz"].pop("truth", None)
     if args.run in ("kill", "all"):
-        results["kill"] = run_kill(getattr(args, "seed", 1), getattr(args, "at", 300.0) if args.run == "kill" else 300.0)
+        results["kill"] = run_kill(getattr(args, "seed", 1), getattr(args, "at", 300.0) if args.run == "kill" else 300.0,
+                                   lockstep=not getattr(args, "realtime", False))
     if args.run in ("term", "all"):
         results["term"] = run_term(term_at=getattr(args, "at", 20.0) if args.run == "term" else 20.0)
     if args.run in ("memory", "all"):
