@@ -129,6 +129,9 @@ class Daemon:
         self.pos_check = PositionConsistency()
         self.rebooted = False
         self._superseded = False        # this IMU sample has a newer one in the same read
+        self._capture = None            # sent messages held back for one control_step record
+        self._imu_recorded = False
+        self._step_api = False
         self.last_cmd = None
         self.last_thrust = 0.0
         self.saturations = 0
@@ -176,7 +179,8 @@ class Daemon:
             self._meta["r1"] = list(self.r1)
             self._meta["r1_source"] = "config"
         self.rec = self._recorder_arg or make_recorder(self.log_dir, self._meta)
-        self.link.on_sent = lambda m: self.rec.mavlink_out(m, time.time_ns())
+        self.link.on_sent = self._on_sent
+        self._step_api = callable(getattr(self.rec, "control_step", None))
         where = self.url
         if self.link.udp_server:
             host, port = self.link.conn.port.getsockname()[:2]
@@ -224,6 +228,12 @@ class Daemon:
             self.rec.close()
             self.link.close()
         return self.exit_code if self.exit_code is not None else 1
+
+    def _on_sent(self, m):
+        if self._capture is not None:
+            self._capture.append(m)     # recorded with its control step (FlightRecorder.control_step)
+        else:
+            self.rec.mavlink_out(m, time.time_ns())
 
     def request_stop(self, sig=None):
         name = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}.get(sig, "stop")
@@ -459,10 +469,16 @@ class Daemon:
             self._bind(msg, addr)
         if not link.accept(msg):
             return
-        self.rec.mavlink_in(msg, t_ns)
         if typ == "HIGHRES_IMU":
-            self._on_imu(msg, t_ns)
-        elif typ == "LOCAL_POSITION_NED":
+            self._imu_recorded = False
+            try:
+                self._on_imu(msg, t_ns)
+            finally:
+                if not self._imu_recorded:
+                    self.rec.mavlink_in(msg, t_ns)
+            return
+        self.rec.mavlink_in(msg, t_ns)
+        if typ == "LOCAL_POSITION_NED":
             if self.cfg.position.source == "local":
                 self._on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif typ == "GLOBAL_POSITION_INT":
@@ -655,18 +671,30 @@ class Daemon:
         if not safety_mod.finite_command(rates, thrust):
             self.non_finite = "command"
             return
+        sent = []
         if self._superseded:
             self.counters["superseded_setpoints"] += 1
         else:
-            self.link.attitude_target(tb_ms, rates, thrust)
+            self._capture = sent if self._step_api else None
+            try:
+                self.link.attitude_target(tb_ms, rates, thrust)
+            finally:
+                self._capture = None
+        t_out = time.time_ns()
         self.last_thrust = thrust
         self.last_cmd = cmd
         self.steps += 1
-        self.rec.controller_state({"cmd": cmd, "p": self.p, "v": self.v, "b1": self.b1, "b2": acc,
-                                   "p_ref": p_ref, "target": self.seq.goal, "thrust": thrust,
-                                   "sat_thrust": sat, "sat_rate": sat_rate, "imu_time_usec": tus,
-                                   "latency": (time.time_ns() - t_ns) * 1e-9,
-                                   "phase": self.seq.phase.value}, t_ns)
+        extra = {"p": self.p, "v": self.v, "b1": self.b1, "b2": acc,
+                 "p_ref": p_ref, "target": self.seq.goal, "thrust": thrust,
+                 "sat_thrust": sat, "sat_rate": sat_rate, "imu_time_usec": tus,
+                 "latency": (t_out - t_ns) * 1e-9, "phase": self.seq.phase.value}
+        if self._step_api:
+            # one enqueue for the IMU sample, the setpoint and the controller state
+            self.rec.control_step(msg, sent[0] if sent else None, cmd, extra, t_ns, t_out)
+            self._imu_recorded = True
+        else:
+            extra["cmd"] = cmd
+            self.rec.controller_state(extra, t_ns)
 
     # ---------------------------------------------------------------- end
     def _finish_summary(self):
