@@ -12,8 +12,11 @@ The ArduPilot personality starts with every stream off (only HEARTBEAT), as Ardu
 until a GCS asks; REQUEST_DATA_STREAM is honoured there too.
 
 Time: `Server.run()` paces ticks to the wall clock (x `speed`), or, with `lockstep`, advances
-one tick per SET_ATTITUDE_TARGET received on the companion link. Until the first such message,
-and again after a wall-clock timeout without one (counted in `lockstep_timeouts`, reported in
+one tick per SET_ATTITUDE_TARGET received on the companion link. The clock holds at t = 0
+until the companion link hears its client's first message (a HEARTBEAT goes out every 0.1 s
+wall meanwhile, so a client can discover the vehicle): how long a client takes to start cannot
+shift a lockstep run in simulation time.  From then until the first setpoint, and again after
+a wall-clock timeout without one (counted in `lockstep_timeouts`, reported in
 NAMED_VALUE_INT "LS_TMO" and on exit), it free-runs at `speed`, so a silent client never
 freezes the vehicle. Sockets are non-blocking and waited on with select(); nothing sleeps.
 
@@ -193,7 +196,9 @@ class Link:
         self.heard = False
 
     def send(self, msg, t: float) -> None:
-        self.send_raw(msg.pack(self.mav), t)
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF  # pack() does not advance it; PX4 numbers every packet
+        self.send_raw(buf, t)
 
     def send_raw(self, buf: bytes, t: float) -> None:
         """Send packed bytes (a forwarded message keeps its source ids) with loss, latency and
@@ -652,10 +657,21 @@ class Server:
         period = sim.tick_s / max(cfg.speed, 1e-6)
         next_wall = time.monotonic()
         end_ticks = None if cfg.duration is None else int(round(cfg.duration / sim.tick_s))
+        next_beacon = 0.0
         while self.running:
             if end_ticks is not None and sim.ticks >= end_ticks:
                 break
             now = time.monotonic()
+            if cfg.lockstep and not self.companion.heard:
+                # Hold the clock until the client speaks; beacon so it can find us.
+                if now >= next_beacon:
+                    for link in self.links:
+                        self.send(link, HEARTBEAT)
+                        link.flush(sim.t)
+                    next_beacon = now + 0.1
+                self.poll(next_beacon - now)
+                next_wall = time.monotonic()
+                continue
             if self.lockstep_engaged:
                 wait = self._last_lockstep_wall + cfg.lockstep_timeout - now
                 if wait <= 0.0:
