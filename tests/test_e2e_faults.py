@@ -9,6 +9,7 @@ the true position within the documented bound of the hold point while the fault 
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -164,6 +165,9 @@ def test_sitl_restart_mid_flight_stops_commanding(tmp_path):
     with fly(tmp_path, hold=30.0) as f:
         assert f.wait_sim_time(T, 40), f.report()
         f.restart_sitl()                                  # same ports, a fresh boot
+        # Lockstep runs many times faster than the wall clock, so the old boot ran on a little
+        # after T before it was stopped: its own exit line says when its clock stopped.
+        t_end = float(re.search(r"sitl_stub: t=([0-9.]+)s", f.sitl_stderr).group(1))
         code = f.wait(60)
         assert code == 2, f.report()
         # the new boot's first HEARTBEAT (POSCTL, disarmed) or its IMU clock restarting at 0,
@@ -171,8 +175,8 @@ def test_sitl_restart_mid_flight_stops_commanding(tmp_path):
         reason = f.summary["failsafe"][0]
         assert reason in ("takeover", "autopilot_reboot"), f.report()
         assert f.texts(rf"^FAILSAFE {reason}"), [t.text for t in f.statustexts]
-        # the SITL stopped within one lockstep tick of T, the failsafe came with the new boot
-        assert abs(f.summary["failsafe_t"] - T) < 0.1, f.report()
+        # the failsafe came with the new boot: at the old boot's last sample, not later
+        assert t_end >= T and abs(f.summary["failsafe_t"] - t_end) < 0.1, (t_end, f.report())
     log, rep = story(f)
     assert any(f"FAILSAFE {reason}" in e["text"] for e in rep["failsafes"])
     assert log_events(log, r"went backwards")           # the new clock is in the log
