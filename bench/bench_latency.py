@@ -9,23 +9,16 @@ unanswered; MAVSDK's p99 at least 3x the daemon's.
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
+from sitl_stub.ports import free_udp_port
 from bench.latency_harness import FakeVehicle, decode_time_boot_ms, decode_yaw_rate_ms
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def SPOKE(vehicle, msg) -> bool:
@@ -55,7 +48,7 @@ def responder_commands(port: int, tmp: Path) -> dict:
 def _daemon_command(port: int, tmp: Path):
     """The daemon flying a fixed target: the fake vehicle reports armed in OFFBOARD and acks all."""
     try:
-        import vtol_offboard.commands.run  # noqa: F401
+        import vtol_offboard.commands.run  # noqa: F401  (the daemon is installed)
     except ImportError:
         return None
 

@@ -10,7 +10,6 @@ Goal: >= 25x real time (issue 3).
 """
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
 import sys

@@ -48,6 +48,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from sitl_stub import injector  # noqa: E402
+from sitl_stub.ports import free_udp_port  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 READY_RE = re.compile(r"sitl_stub ready .*companion=[\d.]+:(\d+)->")
@@ -57,12 +58,6 @@ AUTOPILOT = (1, 1)
 PX4_AUTO, PX4_LOITER, PX4_LAND, PX4_OFFBOARD = 4, 3, 6, 6
 
 
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _udp(bufsize=8 << 20) -> socket.socket:

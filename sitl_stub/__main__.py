@@ -12,6 +12,8 @@ import argparse
 import signal
 import sys
 
+from vtol_offboard.config import load_signing_key as load_key
+
 from .faults import HELP as FAULT_HELP, FaultSyntaxError, parse_fault
 
 EPILOG = """\
@@ -104,19 +106,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def load_key(path: str) -> bytes:
-    """A MAVLink 2 signing key file: 32 raw bytes or 64 hex characters."""
-    with open(path, "rb") as f:
-        data = f.read()
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    raise ValueError(f"{path}: a signing key is 32 raw bytes or 64 hex characters")
 
 
 def main(argv=None) -> int:

@@ -27,14 +27,13 @@ from __future__ import annotations
 
 import bisect
 import math
-import os
 import random
 import select
 import socket
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Deque, Dict, List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -42,7 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from .fastpack import Prepacked, packer, parse_datagram
 from .sim import Simulation
 from .vehicle import (
-    MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_UNSUPPORTED, GRAVITY, as_int, euler_of, yaw_of,
+    MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, GRAVITY, as_int, euler_of, yaw_of,
 )
 
 Addr = Tuple[str, int]

@@ -44,7 +44,7 @@ kept for the API and for a wind model built by the caller with the same seed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from vtol_offboard.gains import GRAVITY
 

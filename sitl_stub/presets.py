@@ -22,7 +22,7 @@ control-allocation normalisation (see ``VehicleParams.torque_scale``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 from vtol_offboard.gains import GRAVITY
 

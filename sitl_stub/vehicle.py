@@ -28,7 +28,7 @@ same body-rate + thrust command that SET_ATTITUDE_TARGET gives the plant.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import List, Optional, Sequence, Tuple
 
 from .params import ParamStore, px4_params

@@ -34,16 +34,11 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_stub.ports import free_udp_port  # noqa: F401  (re-exported for the tests)
+
 READY_RE = re.compile(r"sitl_stub ready .*companion=[\d.]+:(\d+)->.* gcs=[\d.]+:(\d+)->")
 
 
-def free_udp_port() -> int:
-    """A UDP port free right now on 127.0.0.1 (tiny race; prefer binding port 0 yourself)."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _udpin(port: int = 0):

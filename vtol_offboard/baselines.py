@@ -27,7 +27,7 @@ deterministic: the only state is the filters' and integrators', advanced by ``up
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from .gains import GRAVITY, Gains
 

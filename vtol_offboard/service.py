@@ -699,7 +699,6 @@ class Daemon:
     # ---------------------------------------------------------------- end
     def _finish_summary(self):
         s = self.seq
-        goal = s.waypoints[-1].p if s and s.waypoints else None
         self.summary = {
             "exit_code": self.exit_code,
             "phase": s.phase.value if s else "no autopilot",

@@ -12,13 +12,6 @@ def add_arguments(p):
     p.add_argument("--config", metavar="FILE", help="TOML configuration for the daemon")
 
 
-def free_udp_port() -> int:
-    import socket
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def start_sitl(port: int, *, autopilot="px4", seed=0, extra=()):
@@ -60,6 +53,8 @@ def main(args) -> int:
     from .. import config as config_mod
     from ..reference import Waypoint
     import asyncio
+
+    from sitl_stub.ports import free_udp_port
 
     from ..service import Daemon
     from .run import print_summary
