@@ -3,8 +3,8 @@
     python -m bench.responders floor  --connect udpin:127.0.0.1:PORT
     python -m bench.responders mavsdk --connect udpin://0.0.0.0:PORT
 
-floor:  bare pymavlink: parse each HIGHRES_IMU and answer at once with a SET_ATTITUDE_TARGET
-        (no law, no logging).  time_boot_ms carries the sample's time (time_usec // 1000).
+floor:  bare pymavlink: block on the socket, parse each HIGHRES_IMU and answer at once with a
+        SET_ATTITUDE_TARGET (no law, no logging, no event loop).  time_boot_ms carries the sample's time (time_usec // 1000).
 mavsdk: the same loop written with MAVSDK (subscribe to the IMU, send set_attitude_rate on each
         sample).  MAVSDK fills time_boot_ms with its own clock, so the sample time (ms) is
         encoded in the yaw rate: yaw_deg_s = (ms % 100000) * 0.001 (exact after rounding).
@@ -20,14 +20,23 @@ os.environ.setdefault("MAVLINK20", "1")
 
 
 def floor(url: str) -> int:
+    """The tightest pymavlink loop: block in recvfrom, parse, answer on the same socket.
+
+    (``recv_match(blocking=True)`` would add pymavlink's own polling between datagrams, which
+    is not the floor the daemon should be compared with.)
+    """
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(url, source_system=1, source_component=191, dialect="common")
-    mav = conn.mav
+    mav, sock = conn.mav, conn.port
+    sock.setblocking(True)
     while True:
-        m = conn.recv_match(type="HIGHRES_IMU", blocking=True)
-        mav.set_attitude_target_send(int(m.time_usec // 1000), 1, 1, 128, [1.0, 0.0, 0.0, 0.0],
-                                     0.0, 0.0, 0.0, 0.5)
+        data, addr = sock.recvfrom(65536)
+        for m in mav.parse_buffer(data) or ():
+            if m.get_type() == "HIGHRES_IMU":
+                out = mav.set_attitude_target_encode(int(m.time_usec // 1000), 1, 1, 128, [1.0, 0.0, 0.0, 0.0],
+                                                     0.0, 0.0, 0.0, 0.5)
+                sock.sendto(out.pack(mav), addr)
 
 
 async def _mavsdk(url: str) -> None:
