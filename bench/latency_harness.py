@@ -154,15 +154,18 @@ class FakeVehicle:
         """
         end = time.perf_counter() + seconds
         next_hb = 0.0
+        next_imu = time.perf_counter()
         while time.perf_counter() < end:
             now = time.perf_counter()
             if now >= next_hb:
                 self.heartbeat()
                 next_hb = now + 0.25
-            self.t_us += 4000
-            self.imu(self.t_us)
-            self.local_position(self.t_us // 1000)
-            select.select([self.sock], [], [], 0.004)
+            if now >= next_imu:  # paced by the wall clock: the sensor clock must not race ahead
+                self.t_us += 4000
+                self.imu(self.t_us)
+                self.local_position(self.t_us // 1000)
+                next_imu += 0.004
+            select.select([self.sock], [], [], max(0.0, min(next_imu, next_hb) - time.perf_counter()))
             for msg in self.receive():
                 if until is not None and until(self, msg):
                     return True
