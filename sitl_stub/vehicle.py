@@ -13,9 +13,10 @@ Behaviour follows PX4 v1.15 where it matters to a companion computer:
   * HEARTBEAT base_mode / custom_mode as PX4's `get_mavlink_navigation_mode()` sets them:
     CUSTOM_MODE_ENABLED always, SAFETY_ARMED when armed, AUTO|GUIDED|STABILIZE in AUTO and
     OFFBOARD, MANUAL_INPUT|STABILIZE in POSCTL; main mode in bits 16-23, sub mode in 24-31.
-  * OFFBOARD is entered only after a setpoint stream of >= 2 Hz for >= 1 s (else
-    MAV_RESULT_DENIED); leaving it on offboard loss after COM_OF_LOSS_T: Hold, or Land when the
-    position estimate is invalid.
+  * OFFBOARD is granted as soon as one keep-alive setpoint arrived within COM_OF_LOSS_T (as
+    PX4's HealthAndArmingChecks/checks/offboardCheck.cpp: the offboard signal is "lost" only when
+    the last offboard_control_mode is older than COM_OF_LOSS_T), else MAV_RESULT_DENIED; leaving
+    it on offboard loss after COM_OF_LOSS_T: Hold, or Land when the position estimate is invalid.
   * SET_ATTITUDE_TARGET as mavlink_receiver.cpp reads it: type_mask bit 7 (128) ignores the
     attitude, then roll and pitch rates are required and yaw rate may be ignored; bit 6 (64)
     ignores thrust and such a setpoint does not keep offboard alive.
@@ -301,7 +302,6 @@ class Px4Vehicle:
         self.home_set = False
         self.sp = OffboardSetpoint()
         self.sp_last_t = -1e9        # last keep-alive offboard setpoint
-        self.sp_stream_start = -1e9  # start of the current unbroken (gaps <= 0.5 s) stream
         self.hold_target: Optional[Vec3] = None
         self.hold_yaw = 0.0
         self.takeoff_alt = 2.5
@@ -366,16 +366,14 @@ class Px4Vehicle:
 
     # ----- offboard signal ------------------------------------------------------------------
     def _keepalive(self, t: float) -> None:
-        if t - self.sp_last_t > 0.5:  # stream broken (below 2 Hz): a new run starts here
-            self.sp_stream_start = t
         self.sp_last_t = t
 
     def offboard_signal_ok(self, t: float) -> bool:
         return t - self.sp_last_t <= self.params.get("COM_OF_LOSS_T", 1.0)
 
     def offboard_entry_ok(self, t: float) -> bool:
-        """Setpoint stream of at least 2 Hz (no gap > 0.5 s) for at least 1 s, still alive."""
-        return t - self.sp_last_t <= 0.5 and self.sp_last_t - self.sp_stream_start >= 1.0 - 1e-9
+        """PX4 offboardCheck.cpp: a keep-alive setpoint within COM_OF_LOSS_T, no pre-stream."""
+        return self.offboard_signal_ok(t)
 
     def on_attitude_target(self, t: float, type_mask: int, q: Quat, rates: Vec3, thrust: float) -> bool:
         """SET_ATTITUDE_TARGET as PX4 v1.15 mavlink_receiver reads it. Returns True if used."""

@@ -2,7 +2,8 @@
 
 Connects on udpin://0.0.0.0:<free port> (the stub's GCS link sends there, as PX4 SITL sends to
 14550), discovers the autopilot, checks health, arms, starts offboard with an attitude-rate
-setpoint, climbs on thrust 0.75, sees OFFBOARD, lands and sees the auto-disarm after landing.
+setpoint in MAVSDK's canonical order (one set_attitude_rate, then start at once: no
+pre-stream), climbs on thrust 0.75, sees OFFBOARD, lands and sees the auto-disarm after landing.
 """
 from __future__ import annotations
 
@@ -50,10 +51,11 @@ def test_mavsdk_offboard_attitude_rate_climb_land_disarm():
             act.arm()
             assert _until(tel.armed, 5)
 
-            # PX4 (and the stub) want a setpoint stream before OFFBOARD: MAVSDK streams at 20 Hz.
+            # MAVSDK's canonical flow (its examples/offboard_*.py): one setpoint, then start at
+            # once. Current PX4 grants OFFBOARD as soon as a setpoint arrived within
+            # COM_OF_LOSS_T (offboardCheck.cpp); the stub must not be stricter.
             off.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.75))
-            time.sleep(0.6)  # > 1 s of simulation time at --speed 3
-            off.start()
+            off.start()   # raises OffboardError (COMMAND_DENIED) if the stub refused
             assert _until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5)
             assert _until(lambda: tel.position_velocity_ned().position.down_m < -3.0, 10), "no climb on thrust 0.75"
             assert tel.in_air()

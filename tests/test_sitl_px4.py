@@ -110,8 +110,8 @@ def test_offboard_denied_without_stream_then_flies_and_fails_safe(sitl):
     # A stream that ignores thrust does not count (type_mask bit 6).
     stream_setpoints(comp, 1.5, thrust=0.0, type_mask=128 | 64)
     assert command(comp, M.MAV_CMD_DO_SET_MODE, *offboard) == M.MAV_RESULT_DENIED
-    # 2 Hz+ for 1 s of simulation time: accepted.
-    stream_setpoints(comp, 1.2, thrust=0.75)
+    # A setpoint with thrust within COM_OF_LOSS_T (PX4's offboardCheck.cpp): accepted.
+    stream_setpoints(comp, 0.1, thrust=0.75)
     assert command(comp, M.MAV_CMD_DO_SET_MODE, *offboard) == M.MAV_RESULT_ACCEPTED
     hb = wait_msg(comp, "HEARTBEAT", 3, cond=lambda m: (m.custom_mode >> 16) & 0xFF == 6)
     assert hb is not None

@@ -34,16 +34,21 @@ def _armed_sim():
     return s, s.vehicle
 
 
-def test_offboard_entry_needs_two_hertz_for_one_second():
+def test_offboard_entry_needs_one_setpoint_within_com_of_loss_t():
+    """PX4 offboardCheck.cpp: OFFBOARD is available once a keep-alive setpoint arrived within
+    COM_OF_LOSS_T (1 s); there is no pre-stream, and a stale or thrust-less setpoint is not one."""
     s, v = _armed_sim()
-    for _ in range(3):                       # 1 Hz stream: gaps > 0.5 s break it
-        v.on_attitude_target(s.t, 128, (1, 0, 0, 0), (0, 0, 0), 0.3)
-        s.run_for(0.9)
+    assert v.command(V.MAV_CMD_DO_SET_MODE, [1, 6, 0], s.t) == V.MAV_RESULT_DENIED   # none yet
+    v.on_attitude_target(s.t, 128 | 64, (1, 0, 0, 0), (0, 0, 0), 0.3)               # thrust ignored
     assert v.command(V.MAV_CMD_DO_SET_MODE, [1, 6, 0], s.t) == V.MAV_RESULT_DENIED
-    for _ in range(3):                       # 2.5 Hz for 1.2 s: accepted
-        v.on_attitude_target(s.t, 128, (1, 0, 0, 0), (0, 0, 0), 0.3)
-        s.run_for(0.4)
     v.on_attitude_target(s.t, 128, (1, 0, 0, 0), (0, 0, 0), 0.3)
+    s.run_for(1.1)                                                                  # older than 1 s
+    assert v.command(V.MAV_CMD_DO_SET_MODE, [1, 6, 0], s.t) == V.MAV_RESULT_DENIED
+    v.params.set("COM_OF_LOSS_T", 2.0)                                              # the parameter decides
+    assert v.command(V.MAV_CMD_DO_SET_MODE, [1, 6, 0], s.t) == V.MAV_RESULT_ACCEPTED
+    v.command(V.MAV_CMD_DO_SET_MODE, [1, 4, 3], s.t)                                # back to AUTO.LOITER
+    v.params.set("COM_OF_LOSS_T", 1.0)
+    v.on_attitude_target(s.t, 128, (1, 0, 0, 0), (0, 0, 0), 0.3)                    # one fresh setpoint
     assert v.command(V.MAV_CMD_DO_SET_MODE, [1, 6, 0], s.t) == V.MAV_RESULT_ACCEPTED
     assert v.nav_state == V.NAV_OFFBOARD
 
