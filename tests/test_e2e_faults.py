@@ -179,7 +179,18 @@ def test_sitl_restart_mid_flight_stops_commanding(tmp_path):
         assert t_end >= T and abs(f.summary["failsafe_t"] - t_end) < 0.1, (t_end, f.report())
     log, rep = story(f)
     assert any(f"FAILSAFE {reason}" in e["text"] for e in rep["failsafes"])
-    assert log_events(log, r"went backwards")           # the new clock is in the log
+    # The reason is decided by which of the new boot's first messages the daemon reads first;
+    # the log must hold that message, whichever it was (not a timing-dependent side effect).
+    if reason == "autopilot_reboot":
+        assert log_events(log, r"went backwards")       # the new boot's IMU clock, restarted
+    else:
+        # the new boot's HEARTBEAT: disarmed and not OFFBOARD (main mode 6), after the flight's
+        # armed OFFBOARD heartbeats (the log keeps the receive order)
+        hbs = [m for m in log.messages["/mavlink/in/HEARTBEAT"] if m["autopilot"] == 12]
+        flying = [i for i, m in enumerate(hbs) if m["base_mode"] & 128 and (m["custom_mode"] >> 16) & 0xFF == 6]
+        assert flying, "no armed OFFBOARD heartbeat in the log"
+        assert any(not m["base_mode"] & 128 and (m["custom_mode"] >> 16) & 0xFF != 6
+                   for m in hbs[flying[-1] + 1:]), "no heartbeat of the new boot in the log"
     arms = [m for m in log.messages["/mavlink/out/COMMAND_LONG"] if m["command"] == 400 and m["param1"] == 1.0]
     assert len(arms) == 1, arms                        # the new boot was never armed by us
     # nothing was sent to the new boot: every setpoint is from the first one's clock
