@@ -283,3 +283,132 @@ def test_accepts_numpy_arrays_and_returns_plain_floats():
                       np.array([0, 0, -g]), np.array([1.0, 0, 0]))
     assert len(cmd.body_rate) == 3 and all(type(x) is float for x in cmd.body_rate)
     assert type(cmd.thrust) is float
+
+
+# --- the extensions (26'), (33'), (34'): trajectory feedforward and bounded integral ---------
+
+def test_tracking_law_is_exactly_the_paper_law_for_a_constant_reference():
+    # v_ref = a_ref = j_ref = 0 and ki = 0: the paper's (26), (33), (34) to the last bit.
+    rng = np.random.default_rng(RNG_SEED)
+    r1 = np.array([0.17, 0.01, 0.47])
+    for _ in range(100):
+        p, v, p_ref = rng.normal(size=3) * 10, rng.normal(size=3) * 3, rng.normal(size=3) * 10
+        b1, b2, v_hat = rng.normal(size=3), rng.normal(size=3) * 8, rng.normal(size=3) * 2
+        a = ObserverFreeController(Gains(), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
+        b = ObserverFreeController(Gains(ki=0.0), r1=r1, v_hat0=v_hat).update(
+            0.004, p, v, b1, b2, p_ref, (0, 0, 0), (0, 0, 0), (0, 0, 0), integrate=True)
+        assert a == b
+        assert b.zeta == (0.0, 0.0, 0.0) and b.mu_i == (0.0, 0.0, 0.0)
+
+
+def _random_extended(rng, gains):
+    p, v, p_ref = rng.normal(size=3) * 10, rng.normal(size=3) * 3, rng.normal(size=3) * 10
+    v_ref, a_ref, j_ref = rng.normal(size=3) * 3, rng.normal(size=3) * 0.4, rng.normal(size=3) * 2
+    b1, b2, v_hat = rng.normal(size=3), rng.normal(size=3) * 8, rng.normal(size=3) * 2
+    zeta = rng.normal(size=3) * rng.choice([0.1, 1.0, 5.0])
+    return p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, v_hat, zeta
+
+
+def test_fast_extended_update_equals_reference_equations():
+    from vtol_offboard.controller import ZETA_MAX
+
+    rng = np.random.default_rng(RNG_SEED + 1)
+    r1 = np.array([0.17, 0.01, 0.47])
+    for gains in (Gains(ki=0.8), Gains(kp=2.5, kv=2.5, ki=2.0, ki_bound=1.5)):
+        for integrate in (True, False):
+            for _ in range(100):
+                p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, v_hat, zeta = _random_extended(rng, gains)
+                ctrl = ObserverFreeController(gains, r1=r1, v_hat0=v_hat)
+                z0 = zeta if np.linalg.norm(zeta) <= ZETA_MAX else zeta / np.linalg.norm(zeta) * ZETA_MAX
+                ctrl.reset(v_hat, z0)
+                a_ref[2] = min(a_ref[2], 0.9 * ctrl.a_ref_down_max)
+                assert np.linalg.norm(a_ref) < ctrl.a_ref_max and a_ref[2] < ctrl.a_ref_down_max  # no guard
+                cmd = ctrl.update(1e-4, p, v, b1, b2, p_ref, v_ref, a_ref, j_ref, integrate=integrate)
+                u_t, omega, _ = eq.reference_step(gains, r1, g, v_hat, 1e-4, p, v, b1, b2, p_ref,
+                                                  v_ref, a_ref, j_ref, z0, integrate)
+                assert cmd.thrust == pytest.approx(u_t, rel=1e-12)
+                np.testing.assert_allclose(cmd.body_rate, omega, rtol=1e-9, atol=1e-9)
+                mu_d = eq.desired_acceleration_tracking(p - p_ref, v - v_ref, z0, a_ref, gains.kp,
+                                                        gains.kv, gains.ki_bound)
+                np.testing.assert_allclose(cmd.mu_d, mu_d, atol=1e-12)
+                np.testing.assert_allclose(cmd.e_v, v - v_ref, atol=1e-12)
+
+
+def test_f_mu_d_tracking_is_mu_d_dot_along_the_flow():
+    # (33') with e_mu = 0 and delta = 0: along p_dot = v, v_dot = mu_d, zeta_dot = (ki/kI) e_p and a
+    # reference p_r(t) with its own derivatives, mu_d_dot = f_mu_d (central difference in t).
+    rng = np.random.default_rng(RNG_SEED + 2)
+    G = Gains(kp=2.5, kv=3.0, ki=1.2, ki_bound=1.5)
+    kI, gi = G.ki_bound, G.ki / G.ki_bound
+    for _ in range(20):
+        c = rng.normal(size=(4, 3)) * np.array([[5], [2], [0.5], [0.3]])   # p_r(t) = sum c_k t^k / k!
+
+        def ref(t):
+            pr = c[0] + c[1] * t + c[2] * t**2 / 2 + c[3] * t**3 / 6
+            vr = c[1] + c[2] * t + c[3] * t**2 / 2
+            ar = c[2] + c[3] * t
+            return pr, vr, ar, c[3]
+
+        t0 = rng.uniform(-1, 1)
+        p, v, zeta = rng.normal(size=3) * 4, rng.normal(size=3) * 2, rng.normal(size=3) * 0.7
+        pr, vr, ar, jr = ref(t0)
+        mu = eq.desired_acceleration_tracking(p - pr, v - vr, zeta, ar, G.kp, G.kv, kI)
+        zd = gi * (p - pr)
+        h_ = 1e-6
+
+        def mu_at(s):
+            prs, vrs, ars, _ = ref(t0 + s)
+            return eq.desired_acceleration_tracking(p + s * v - prs, v + s * mu - vrs, zeta + s * zd, ars,
+                                                    G.kp, G.kv, kI)
+
+        fd = (mu_at(h_) - mu_at(-h_)) / (2 * h_)
+        f = eq.f_mu_d_tracking(p - pr, v - vr, zeta, zd, mu, ar, jr, G.kp, G.kv, kI)
+        np.testing.assert_allclose(f, fd, atol=1e-6)
+
+
+def test_thrust_stays_inside_28_prime_with_feedforward_and_integral():
+    # mu_d3 <= a_r3 + kp + kv + kI < g with a_r3 guarded to a_ref_down_max, |a_r| to a_ref_max:
+    # u_t inside (28') and the desired tilt below 90 deg (eta_d^2 > 1/2), however large a_r was.
+    rng = np.random.default_rng(RNG_SEED + 3)
+    G = Gains(ki=1.0)
+    for _ in range(500):
+        p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, v_hat, zeta = _random_extended(rng, G)
+        a_ref = a_ref * rng.choice([1.0, 10.0, 1e3])        # far beyond what a planner would ask
+        ctrl = ObserverFreeController(G, r1=(0.2, 0, 0.45))
+        ctrl.reset((0, 0, 0), zeta / max(1.0, np.linalg.norm(zeta) / 3.0))
+        cmd = ctrl.update(0.004, p, v, b1, b2, p_ref, v_ref, a_ref, j_ref)
+        lo, hi = G.thrust_bounds(g, ctrl.a_ref_max, ctrl.a_ref_down_max)
+        assert lo == pytest.approx(0.2 * g) and lo - 1e-9 <= cmd.thrust <= hi + 1e-9
+        assert np.linalg.norm(cmd.a_ref) <= ctrl.a_ref_max * (1 + 1e-12)
+        assert cmd.a_ref[2] <= ctrl.a_ref_down_max + 1e-12 and cmd.q_d[0] ** 2 > 0.5
+        assert np.linalg.norm(cmd.mu_i) < G.ki_bound
+
+
+def test_integral_integrates_freezes_and_clamps():
+    from vtol_offboard.controller import ZETA_MAX
+
+    G = Gains(ki=0.6, ki_bound=1.5)
+    ctrl = ObserverFreeController(G, r1=(0.2, 0, 0.45))
+    args = (0.01, (1.0, 0.0, 0.0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    ctrl.update(*args)
+    np.testing.assert_allclose(ctrl.zeta, (0.01 * 0.6 / 1.5, 0, 0), rtol=1e-12)    # (ki/kI) e_p dt
+    z = ctrl.zeta
+    ctrl.update(*args, integrate=False)
+    assert ctrl.zeta == z                                                          # frozen
+    for _ in range(5000):
+        cmd = ctrl.update(*args)
+    assert np.linalg.norm(ctrl.zeta) == pytest.approx(ZETA_MAX)                    # clamped
+    assert cmd.mu_i[0] == pytest.approx(-1.5 * ZETA_MAX / math.sqrt(1 + ZETA_MAX**2))  # |mu_i| < kI
+    back = ctrl.update(0.01, (-1.0, 0, 0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    assert back.zeta[0] == pytest.approx(ZETA_MAX)
+    assert ctrl.zeta[0] < ZETA_MAX                                                 # unwinds at once
+
+
+def test_integral_gain_validation():
+    with pytest.raises(ValueError, match="ki = 1 > 0 needs ki_bound > 0"):
+        Gains(ki=1.0, ki_bound=0.0).validate()
+    with pytest.raises(ValueError, match=r"kp \+ kv \+ ki_bound < g"):
+        Gains(kp=4, kv=4, ki=1.0, ki_bound=2.0).validate()
+    with pytest.raises(ValueError, match="ki must be >= 0"):
+        Gains(ki=-0.1).validate()
+    Gains(kp=4, kv=4, ki=0.0, ki_bound=2.0).validate()   # the bound only counts with ki > 0

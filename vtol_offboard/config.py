@@ -212,6 +212,8 @@ def _validate_section(name: str, cls, table: dict, source: str):
 def _check_value(section, k, key, v):
     s = section
     if s == "gains":
+        if k in ("ki", "ki_bound"):
+            return float(_num(key, v, lo=0.0))
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "thrust":
         if k == "hover_thrust":

@@ -5,7 +5,24 @@ mu_d (26) -> u_t, Q_d (19)-(21) -> M(mu_d) (24), f_mu_d (33) -> beta (35) -> ome
 the adaptive state v_hat (36) is advanced over the sample interval.  The attitude is never
 estimated: the accelerometer b2 and magnetometer b1 enter the law directly.
 
-Frames and units (``../shared/FRAMES.md``): p, v, p_ref in local NED (m, m/s); b1 the
+Two extensions, both reducing exactly to the paper's law when switched off (docs/tracking.md
+has the derivation, what is proven and what is checked by campaign only):
+
+* trajectory feedforward: a reference (p_r, v_r, a_r, j_r) instead of a constant p_r,
+  mu_d = a_r - kp h(e_p) - kv h(e_v) - kI h(zeta)   (26'),  e_p = p - p_r, e_v = v - v_r;
+* bounded integral action: zeta_dot = (ki / kI) e_p (frozen when the caller says so, and at
+  |zeta| = ZETA_MAX when growing), entering mu_d through kI h(zeta), |kI h(zeta)| < kI.
+f_mu_d (33) becomes (33'): j_r - kp phi(e_p) e_v - kv phi(e_v) (mu_d - a_r) - kI phi(zeta) zeta_dot,
+and omega (34') uses phi(e_v) in place of phi(v).  With v_r = a_r = j_r = 0 and ki = 0 this is
+(26), (33), (34) to the last bit (tests/test_controller_equations.py holds it so).
+The bound (27) becomes kp + kv + kI < g.  The feedforward needs its own guard: what keeps
+mu_d off L (18) and u_t from vanishing is the *downward* component, mu_d3 < g, not |mu_d| < g
+(a horizontal a_r only tilts the thrust).  So a_r is clipped to |a_r| <= ``a_ref_max`` and its
+down component to ``a_ref_down_max`` = g (1 - THRUST_FLOOR) - kp - kv - kI; then (28') holds:
+g THRUST_FLOOR <= u_t <= g + kp + kv + kI + a_ref_max.  A planner that respects both never
+sees the guard act.
+
+Frames and units (docs/frames.md): p, v, p_ref in local NED (m, m/s); b1 the
 magnetometer in body FRD, any unit (only its direction is used); b2 the accelerometer's
 specific force in FRD, m/s^2 (reads (0, 0, -g) level at rest); omega in FRD, rad/s, which is
 exactly SET_ATTITUDE_TARGET's body_roll/pitch/yaw_rate; u_t = T/m_b in m/s^2.
@@ -46,6 +63,10 @@ class ControlCommand:
     beta:      the vector-measurement correction term (35), rad/s, FRD.
     e_p:       position error p - p_ref, m, NED.
     dt:        the sample interval the step integrated over, s.
+    e_v:       velocity error v - v_ref, m/s, NED (= v for a constant reference).
+    zeta:      integral state (26') used by this step (before its update), NED.
+    mu_i:      the integral's part of mu_d, -kI h(zeta), m/s^2, NED.
+    a_ref:     the feedforward acceleration actually used (after the a_ref_max guard), m/s^2.
     """
 
     thrust: float
@@ -57,6 +78,14 @@ class ControlCommand:
     beta: tuple
     e_p: tuple
     dt: float
+    e_v: tuple = (0.0, 0.0, 0.0)
+    zeta: tuple = (0.0, 0.0, 0.0)
+    mu_i: tuple = (0.0, 0.0, 0.0)
+    a_ref: tuple = (0.0, 0.0, 0.0)
+
+ZERO3 = (0.0, 0.0, 0.0)
+ZETA_MAX = 3.0          # |zeta| clamp: |h(zeta)| <= 0.949, so the integral can unwind quickly
+THRUST_FLOOR = 0.2      # of g: the least u_t the feedforward guard leaves (the lower bound of (28'))
 
 
 def _vec3(name: str, x) -> tuple[float, float, float]:
@@ -74,7 +103,8 @@ def _vec3(name: str, x) -> tuple[float, float, float]:
 
 
 class ObserverFreeController:
-    """The law (26), (19)-(21), (24), (33)-(36) with its adaptive state v_hat.
+    """The law (26), (19)-(21), (24), (33)-(36) with its adaptive state v_hat, and the
+    feedforward / integral extensions (26'), (33'), (34') of the module docstring.
 
     >>> ctrl = ObserverFreeController(gains=Gains(), r1=(0.2, 0.0, 0.45))
     >>> cmd = ctrl.update(0.004, (0, 0, -5), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -9.80665), (0, 0, -5))
@@ -85,12 +115,15 @@ class ObserverFreeController:
     same at every site).  ``v_hat0``: initial adaptive state (default: zero).
     ``max_dt``: longest sample interval accepted, s; a longer gap is the caller's to handle
     (``InvalidMeasurement``), because integrating v_hat across it would be meaningless.
+    ``a_ref_max``: the largest feedforward |a_r| used, m/s^2 (a larger one is scaled down with
+    its jerk); ``a_ref_down_max`` (derived): the largest downward a_r3, g (1 - THRUST_FLOOR) -
+    kp - kv - kI (a larger one is clipped, its jerk dropped).
     """
 
-    __slots__ = ("gains", "g", "r1", "max_dt", "_vh", "_k")
+    __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "_vh", "_z", "_k")
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *, g: float = GRAVITY,
-                 v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5):
+                 v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0):
         self.gains = (gains or Gains()).validate(g)
         r = _vec3("r1", r1)
         n = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
@@ -102,21 +135,36 @@ class ObserverFreeController:
             raise ValueError(f"max_dt must be a positive finite number of seconds, got {max_dt!r}")
         self.max_dt = float(max_dt)
         self._vh = _vec3("v_hat0", v_hat0)
+        self._z = ZERO3
         k = self.gains
-        self._k = (k.kp, k.kv, k.k1, k.gamma1, k.gamma2)
+        self._k = (k.kp, k.kv, k.k1, k.gamma1, k.gamma2, k.ki, k.integral_bound)
+        if not (a_ref_max >= 0.0 and math.isfinite(a_ref_max)):
+            raise ValueError(f"a_ref_max must be a finite number >= 0 m/s^2, got {a_ref_max!r}")
+        self.a_ref_max = float(a_ref_max)
+        self.a_ref_down_max = max(0.0, self.g * (1.0 - THRUST_FLOOR) - k.kp - k.kv - k.integral_bound)
 
     @property
     def v_hat(self) -> tuple[float, float, float]:
         """The adaptive state v_hat of (36), m/s, NED."""
         return self._vh
 
-    def reset(self, v_hat0=(0.0, 0.0, 0.0)) -> None:
+    @property
+    def zeta(self) -> tuple[float, float, float]:
+        """The integral state of (26'), NED (its contribution to mu_d is -kI h(zeta))."""
+        return self._z
+
+    def reset(self, v_hat0=(0.0, 0.0, 0.0), zeta0=(0.0, 0.0, 0.0)) -> None:
         """Restart the adaptive state (e.g. after a sensor gap the caller could not bridge)."""
         self._vh = _vec3("v_hat0", v_hat0)
+        self._z = _vec3("zeta0", zeta0)
 
-    def update(self, dt, p, v, b1, b2, p_ref) -> ControlCommand:
+    def update(self, dt, p, v, b1, b2, p_ref, v_ref=None, a_ref=None, j_ref=None, *,
+               integrate: bool = True) -> ControlCommand:
         """One sample of the law; see the module docstring for frames and units.
 
+        ``v_ref``, ``a_ref``, ``j_ref``: the reference's velocity, acceleration and jerk (NED;
+        None = 0, the paper's constant reference).  ``integrate``: advance the integral state
+        (False freezes it: on the ground, during a take-off ramp, while the thrust saturates).
         Raises ``InvalidMeasurement`` (a ``ValueError``) for a non-finite input, a zero-length
         b1 or b2, or dt outside (0, max_dt]; the state is then unchanged.
         """
@@ -128,6 +176,16 @@ class ObserverFreeController:
         m1, m2, m3 = _vec3("b1", b1)
         ax, ay, az = _vec3("b2", b2)
         rx, ry, rz = _vec3("p_ref", p_ref)
+        wrx, wry, wrz = ZERO3 if v_ref is None else _vec3("v_ref", v_ref)
+        arx, ary, arz = ZERO3 if a_ref is None else _vec3("a_ref", a_ref)
+        jrx, jry, jrz = ZERO3 if j_ref is None else _vec3("j_ref", j_ref)
+        if arz > self.a_ref_down_max:
+            # keep mu_d3 < g (off L, u_t above the floor): a planner should never ask this much
+            arz, jrz = self.a_ref_down_max, 0.0
+        na = arx * arx + ary * ary + arz * arz
+        if na > self.a_ref_max * self.a_ref_max:
+            sc = self.a_ref_max / math.sqrt(na)
+            arx, ary, arz, jrx, jry, jrz = arx * sc, ary * sc, arz * sc, jrx * sc, jry * sc, jrz * sc
         nb1 = math.sqrt(m1 * m1 + m2 * m2 + m3 * m3)
         if nb1 < 1e-12:
             raise InvalidMeasurement("b1 (magnetometer) is the zero vector: no direction to use")
@@ -136,20 +194,30 @@ class ObserverFreeController:
         m1 /= nb1
         m2 /= nb1
         m3 /= nb1
-        kp, kv, k1, gamma1, gamma2 = self._k
+        kp, kv, k1, gamma1, gamma2, ki, kI = self._k
         g = self.g
 
-        # (26) mu_d = -kp h(e_p) - kv h(v), h(u) = u / sqrt(1 + |u|^2)  (8)
+        # (26') mu_d = a_r - kp h(e_p) - kv h(e_v) - kI h(zeta), h(u) = u / sqrt(1 + |u|^2)  (8)
+        # (with v_r = a_r = 0, zeta = 0: the paper's (26))
         ex, ey, ez = px - rx, py - ry, pz - rz
+        uvx, uvy, uvz = vx - wrx, vy - wry, vz - wrz
         ne2 = ex * ex + ey * ey + ez * ez
-        nv2 = vx * vx + vy * vy + vz * vz
+        nv2 = uvx * uvx + uvy * uvy + uvz * uvz
         se = 1.0 / math.sqrt(1.0 + ne2)
         sv = 1.0 / math.sqrt(1.0 + nv2)
         hex_, hey, hez = ex * se, ey * se, ez * se
-        hvx, hvy, hvz = vx * sv, vy * sv, vz * sv
-        mux = -kp * hex_ - kv * hvx
-        muy = -kp * hey - kv * hvy
-        muz = -kp * hez - kv * hvz
+        hvx, hvy, hvz = uvx * sv, uvy * sv, uvz * sv
+        zx, zy, zz = self._z
+        nz2 = zx * zx + zy * zy + zz * zz
+        if nz2 > 0.0:
+            sz = 1.0 / math.sqrt(1.0 + nz2)
+            mix, miy, miz = -kI * zx * sz, -kI * zy * sz, -kI * zz * sz
+        else:
+            sz = 1.0
+            mix = miy = miz = 0.0
+        mux = arx - kp * hex_ - kv * hvx + mix
+        muy = ary - kp * hey - kv * hvy + miy
+        muz = arz - kp * hez - kv * hvz + miz
 
         # (19)-(21): a = mu_d - g e3, u_t = |a|, eta_d, q_d = S(mu_d) e3 / (2 u_t eta_d)
         az_ = muz - g
@@ -160,22 +228,35 @@ class ObserverFreeController:
         c = 1.0 / (2.0 * u_t * eta)
         qx, qy = muy * c, -mux * c  # S(mu_d) e3 = (mu2, -mu1, 0); q_d3 = 0
 
-        # (33) f_mu_d = -kp phi(e_p) v + kv phi(v) (kp h(e_p) + kv h(v)),
+        # (33') f_mu_d = j_r - kp phi(e_p) e_v - kv phi(e_v) (mu_d - a_r) - kI phi(zeta) zeta_dot,
         # phi(u) x = (1+|u|^2)^(-3/2) ((1+|u|^2) x - u (u.x))   (8)
+        # (the paper's (33) for a constant reference and no integral: -mu_d = kp h + kv h)
         ce = se * se * se
-        ev = ex * vx + ey * vy + ez * vz
+        ev = ex * uvx + ey * uvy + ez * uvz
         t1 = 1.0 + ne2
-        fx = -kp * ce * (t1 * vx - ex * ev)
-        fy = -kp * ce * (t1 * vy - ey * ev)
-        fz = -kp * ce * (t1 * vz - ez * ev)
-        # -mu_d = kp h(e_p) + kv h(v); phi(v) is needed twice, so keep its pieces
+        fx = jrx - kp * ce * (t1 * uvx - ex * ev)
+        fy = jry - kp * ce * (t1 * uvy - ey * ev)
+        fz = jrz - kp * ce * (t1 * uvz - ez * ev)
+        # phi(e_v) is needed twice, so keep its pieces
         cv = sv * sv * sv
         t2 = 1.0 + nv2
-        wx, wy, wz = -mux, -muy, -muz
-        vw = vx * wx + vy * wy + vz * wz
-        fx += kv * cv * (t2 * wx - vx * vw)
-        fy += kv * cv * (t2 * wy - vy * vw)
-        fz += kv * cv * (t2 * wz - vz * vw)
+        wx, wy, wz = arx - mux, ary - muy, arz - muz
+        vw = uvx * wx + uvy * wy + uvz * wz
+        fx += kv * cv * (t2 * wx - uvx * vw)
+        fy += kv * cv * (t2 * wy - uvy * vw)
+        fz += kv * cv * (t2 * wz - uvz * vw)
+        # zeta_dot = (ki / kI) e_p, except frozen, or at the clamp and growing
+        if integrate and ki > 0.0 and not (nz2 >= ZETA_MAX * ZETA_MAX and zx * ex + zy * ey + zz * ez > 0.0):
+            gi = ki / kI
+            zdx, zdy, zdz = gi * ex, gi * ey, gi * ez
+            cz = sz * sz * sz
+            zd = zx * zdx + zy * zdy + zz * zdz
+            t3 = 1.0 + nz2
+            fx -= kI * cz * (t3 * zdx - zx * zd)
+            fy -= kI * cz * (t3 * zdy - zy * zd)
+            fz -= kI * cz * (t3 * zdz - zz * zd)
+        else:
+            zdx = zdy = zdz = 0.0
 
         # R_d x = x + 2 q x (q x x) - 2 eta q x x   (3);  R_d^T x flips the sign of the eta term.
         # With q_d3 = 0:  q x x = (qy x3, -qx x3, qx x2 - qy x1).
@@ -186,11 +267,11 @@ class ObserverFreeController:
         Dx = dx + 2.0 * ccx + 2.0 * eta * cx
         Dy = dy + 2.0 * ccy + 2.0 * eta * cy
         Dz = dz + 2.0 * ccz + 2.0 * eta * cz
-        # x = f_mu_d - kv phi(v) d
-        vD = vx * Dx + vy * Dy + vz * Dz
-        xx = fx - kv * cv * (t2 * Dx - vx * vD)
-        xy = fy - kv * cv * (t2 * Dy - vy * vD)
-        xz = fz - kv * cv * (t2 * Dz - vz * vD)
+        # x = f_mu_d - kv phi(e_v) d
+        vD = uvx * Dx + uvy * Dy + uvz * Dz
+        xx = fx - kv * cv * (t2 * Dx - uvx * vD)
+        xy = fy - kv * cv * (t2 * Dy - uvy * vD)
+        xz = fz - kv * cv * (t2 * Dz - uvz * vD)
 
         # (24) M(mu_d) x = (1 / (4 eta^2 u_t^4)) (-4 S(mu)e3 e3^T + 4 eta^2 u_t S(e3) + 2 S(mu)
         #                  - 2 mu3 S(e3)) S(a)^2 x,   S(a)^2 x = a (a.x) - |a|^2 x
@@ -226,7 +307,7 @@ class ObserverFreeController:
         by = gamma1 * (Rr_z * m1 - Rr_x * m3) + gk * (Rt_z * ax - Rt_x * az)
         bz = gamma1 * (Rr_x * m2 - Rr_y * m1) + gk * (Rt_x * ay - Rt_y * ax)
 
-        # (34) omega = M(mu_d) (f_mu_d - kv phi(v) R_d^T (b2 + u_t e3)) + beta
+        # (34') omega = M(mu_d) (f_mu_d - kv phi(e_v) R_d^T (b2 + u_t e3)) + beta
         ox += bx
         oy += by
         oz += bz
@@ -252,5 +333,14 @@ class ObserverFreeController:
             # Unreachable for finite inputs under (27); kept so no NaN can ever leave.
             raise InvalidMeasurement("the law produced a non-finite value; sample rejected")
         self._vh = vh
+        z_used = self._z
+        if zdx or zdy or zdz:
+            nzx, nzy, nzz = zx + zdx * dt, zy + zdy * dt, zz + zdz * dt
+            n2 = nzx * nzx + nzy * nzy + nzz * nzz
+            if n2 > ZETA_MAX * ZETA_MAX:
+                c = ZETA_MAX / math.sqrt(n2)
+                nzx, nzy, nzz = nzx * c, nzy * c, nzz * c
+            self._z = (nzx, nzy, nzz)
         return ControlCommand(u_t, omega, (mux, muy, muz), (eta, qx, qy, 0.0), vh,
-                              (tx, ty, tz), (bx, by, bz), (ex, ey, ez), dt)
+                              (tx, ty, tz), (bx, by, bz), (ex, ey, ez), dt,
+                              (uvx, uvy, uvz), z_used, (mix, miy, miz), (arx, ary, arz))

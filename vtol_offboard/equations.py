@@ -33,6 +33,25 @@ def desired_acceleration(e_p, v, kp: float, kv: float) -> np.ndarray:
     return -kp * h(e_p) - kv * h(v)
 
 
+def desired_acceleration_tracking(e_p, e_v, zeta, a_r, kp: float, kv: float, kI: float) -> np.ndarray:
+    """mu_d = a_r - k_p h(e_p) - k_v h(e_v) - k_I h(zeta), eq. (26') (docs/tracking.md).
+
+    e_p = p - p_r, e_v = v - v_r; zeta the integral state.  With v_r = a_r = 0, zeta = 0 it is (26).
+    """
+    return np.asarray(a_r, float) - kp * h(e_p) - kv * h(e_v) - kI * h(zeta)
+
+
+def f_mu_d_tracking(e_p, e_v, zeta, zeta_dot, mu_d, a_r, j_r, kp: float, kv: float, kI: float) -> np.ndarray:
+    """f_mu_d = j_r - k_p phi(e_p) e_v - k_v phi(e_v) (mu_d - a_r) - k_I phi(zeta) zeta_dot, eq. (33').
+
+    The part of mu_d_dot known without the attitude when v_dot = mu_d (e_mu = delta = 0); with a
+    constant reference and no integral it is (33).  m/s^3, NED.
+    """
+    return (np.asarray(j_r, float) - kp * phi(e_p) @ np.asarray(e_v, float)
+            - kv * phi(e_v) @ (np.asarray(mu_d, float) - np.asarray(a_r, float))
+            - kI * phi(zeta) @ np.asarray(zeta_dot, float))
+
+
 def thrust_from_mu_d(mu_d, g: float) -> float:
     """u_t = ||mu_d - g e3||, eq. (19), m/s^2 (thrust per unit mass)."""
     return float(np.linalg.norm(np.asarray(mu_d, float) - g * E3))
@@ -85,7 +104,9 @@ def beta(R_d, r1, b1, v, v_hat, b2, k1: float, gamma1: float, gamma2: float) -> 
 
 
 def body_rate(M, f_mu, v, R_d, b2, u_t: float, kv: float, beta_) -> np.ndarray:
-    """omega = M(mu_d) (f_mu_d - k_v phi(v) R_d^T (b_2 + u_t e_3)) + beta, eq. (34), rad/s FRD."""
+    """omega = M(mu_d) (f_mu_d - k_v phi(v) R_d^T (b_2 + u_t e_3)) + beta, eq. (34), rad/s FRD.
+
+    For (34') pass e_v = v - v_r as ``v`` and f_mu_d of (33')."""
     return M @ (f_mu - kv * phi(v) @ (R_d.T @ (np.asarray(b2, float) + u_t * E3))) + beta_
 
 
@@ -95,24 +116,38 @@ def v_hat_dot(v, v_hat, R_d, b2, beta_, k1: float, g: float) -> np.ndarray:
     return g * E3 + R_d.T @ b2 + k1 * (np.asarray(v, float) - v_hat) + R_d.T @ np.cross(b2, beta_) / k1
 
 
-def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref):
+def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_ref=None, j_ref=None,
+                   zeta=None, integrate=True):
     """One step of the whole law written straightforwardly in numpy (the benchmark's baseline).
 
     Returns (u_t, omega, v_hat_next).  v_hat is integrated with forward Euler here; the fast
     controller uses the exact zero-order-hold solution of the linear part, which agrees with
-    this to O(dt^2).
+    this to O(dt^2).  With v_ref, a_ref, j_ref (NED) and the integral state zeta it is the
+    extended law (26'), (33'), (34'); zeta_dot = (ki / kI) e_p unless frozen (``integrate``
+    False) or at the clamp |zeta| = ZETA_MAX and growing.
     """
+    from .controller import ZETA_MAX
+
+    z3 = np.zeros(3)
+    v_ref = z3 if v_ref is None else np.asarray(v_ref, float)
+    a_ref = z3 if a_ref is None else np.asarray(a_ref, float)
+    j_ref = z3 if j_ref is None else np.asarray(j_ref, float)
+    zeta = z3 if zeta is None else np.asarray(zeta, float)
+    kI = gains.integral_bound
     r1 = np.asarray(r1, float) / np.linalg.norm(r1)
     b1 = np.asarray(b1, float) / np.linalg.norm(b1)
     b2 = np.asarray(b2, float)
     e_p = np.asarray(p, float) - np.asarray(p_ref, float)
-    mu_d = desired_acceleration(e_p, v, gains.kp, gains.kv)
+    e_v = np.asarray(v, float) - v_ref
+    mu_d = desired_acceleration_tracking(e_p, e_v, zeta, a_ref, gains.kp, gains.kv, kI)
+    growing = zeta @ zeta >= ZETA_MAX ** 2 and zeta @ e_p > 0
+    zeta_dot = gains.ki / kI * e_p if (integrate and gains.ki > 0 and not growing) else z3
     u_t = thrust_from_mu_d(mu_d, g)
     eta_d, q_d = desired_attitude(mu_d, g)
     R_d = rotation_paper(eta_d, q_d)
     M = M_matrix(mu_d, g, u_t, eta_d)
-    f_mu = f_mu_d(e_p, v, gains.kp, gains.kv)
+    f_mu = f_mu_d_tracking(e_p, e_v, zeta, zeta_dot, mu_d, a_ref, j_ref, gains.kp, gains.kv, kI)
     beta_ = beta(R_d, r1, b1, v, v_hat, b2, gains.k1, gains.gamma1, gains.gamma2)
-    omega = body_rate(M, f_mu, v, R_d, b2, u_t, gains.kv, beta_)
+    omega = body_rate(M, f_mu, e_v, R_d, b2, u_t, gains.kv, beta_)
     v_hat_next = v_hat + dt * v_hat_dot(v, v_hat, R_d, b2, beta_, gains.k1, g)
     return u_t, omega, v_hat_next

@@ -39,22 +39,44 @@ class Gains:
     k1: float = 20.0
     gamma1: float = 3.0
     gamma2: float = 0.3
+    # Integral action (26'): zeta_dot = (ki / ki_bound) e_p, mu_d gets -ki_bound h(zeta), so the
+    # integral's part of mu_d never exceeds ki_bound [m/s^2]; ki [m/s^2 per m s] is its gain near
+    # zero.  ki = 0 is the paper's law.
+    ki: float = 0.0
+    ki_bound: float = 1.5
+
+    _NON_NEGATIVE = ("ki", "ki_bound")
 
     def validate(self, g: float = GRAVITY) -> "Gains":
         """Raise ``ValueError`` naming the violated condition; return self when valid."""
         for name, value in asdict(self).items():
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 raise ValueError(f"gain {name} must be a finite number, got {value!r}")
-            if value <= 0.0:
+            if name in self._NON_NEGATIVE:
+                if value < 0.0:
+                    raise ValueError(f"gain {name} must be >= 0, got {value}")
+            elif value <= 0.0:
                 raise ValueError(f"gain {name} must be positive (Theorem 1), got {value}")
-        if not self.kp + self.kv < g:
+        if self.ki > 0.0 and self.ki_bound <= 0.0:
+            raise ValueError(f"gain ki = {self.ki:g} > 0 needs ki_bound > 0 (the integral's bound in m/s^2)")
+        if not self.kp + self.kv + self.integral_bound < g:
             raise ValueError(
-                f"gains violate condition (27) kp + kv < g: kp + kv = {self.kp + self.kv:g} "
+                f"gains violate condition (27) kp + kv{' + ki_bound' if self.ki > 0 else ''} < g: kp + kv"
+                f"{' + ki_bound' if self.ki > 0 else ''} = {self.kp + self.kv + self.integral_bound:g} "
                 f">= g = {g:g} (the thrust could vanish and the attitude extraction (19)-(21) "
                 f"would reach its singularity)"
             )
         return self
 
-    def thrust_bounds(self, g: float = GRAVITY) -> tuple[float, float]:
-        """(c_t_lower, c_t_upper) of eq. (28), m/s^2: u_t never leaves this band."""
-        return g - self.kp - self.kv, g + self.kp + self.kv
+    @property
+    def integral_bound(self) -> float:
+        """kI of (26'): the most the integral adds to |mu_d|, m/s^2 (0 without integral)."""
+        return self.ki_bound if self.ki > 0.0 else 0.0
+
+    def thrust_bounds(self, g: float = GRAVITY, a_ref_max: float = 0.0,
+                      a_ref_down_max: float = 0.0) -> tuple[float, float]:
+        """(c_t_lower, c_t_upper) of eq. (28), m/s^2: u_t never leaves this band.  With the
+        integral and a feedforward of at most ``a_ref_max`` (down component at most
+        ``a_ref_down_max``) it is (28'); the defaults give the paper's (28)."""
+        b = self.kp + self.kv + self.integral_bound
+        return g - b - a_ref_down_max, g + b + a_ref_max
