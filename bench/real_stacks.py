@@ -114,10 +114,12 @@ class RealStack:
         work.mkdir(parents=True, exist_ok=True)
         log_path = work / "stack.log"
         env = dict(os.environ)
+        for stale in ("bin", "rootfs"):   # a reused folder starts fresh too (parameters, dataman)
+            shutil.rmtree(work / stale, ignore_errors=True)
         if kind == "px4":
             src = base / "px4-sih"
             root = work / "rootfs"
-            root.mkdir(exist_ok=True)
+            root.mkdir()
             _px4_shadow_bin(src / "bin", work / "bin")
             (root / "etc").symlink_to(src / "etc")
             env.update(PX4_SYS_AUTOSTART="10040", PX4_SIM_MODEL="sihsim_quadx", PX4_SIMULATOR="sihsim",
