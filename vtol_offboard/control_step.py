@@ -1,0 +1,207 @@
+"""One control step per fresh HIGHRES_IMU sample: a pure function of the sample and the step's state.
+
+The daemon (service.py) decodes the message, checks it is from the autopilot and finite, and
+hands over what it says; ``ControlStep.sample`` returns what to send and what to record.  The
+step owns everything that lives at the IMU rate:
+
+- the IMU sample clock: dt from time_usec (never a wall clock), repeats, gaps, reboots;
+- the latest magnetometer direction (only fresh fields replace it: PX4 refreshes it in ~6 % of
+  HIGHRES_IMU samples, ArduPilot scales it x1000; only its direction is used);
+- the controller (``controller.ObserverFreeController``: the law, its feedforward and integral);
+- the thrust map learned in flight (``thrust_estimator.HoverThrustEstimator``) or a fixed one;
+- the lift-off ramp (``takeoff.LiftoffRamp``) in the sequencer's "liftoff" phase;
+- the body-rate clip and the saturation flags.
+No clock, no I/O, no logging: deterministic given the samples, so tests drive it directly.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .controller import ControlCommand, InvalidMeasurement, ObserverFreeController
+from .safety import finite_command
+from .takeoff import LiftoffRamp, LiftoffState, TakeoffConfig
+from .thrust import ThrustModel
+from .thrust_estimator import HoverThrustEstimator, ThrustEstimatorConfig
+
+ZERO3 = (0.0, 0.0, 0.0)
+MAX_STEP_DT = 0.1          # s: a longer IMU gap is not integrated over (the law restarts its dt)
+REBOOT_BACKSTEP_US = 1_000_000
+
+
+@dataclass(frozen=True)
+class ImuReading:
+    """What one HIGHRES_IMU says: time_usec, the accelerometer (FRD, m/s^2), the magnetometer
+    (FRD, any unit) or None when its fields are not fresh in this message."""
+
+    time_usec: int
+    acc: tuple
+    mag: tuple | None = None
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The reference the law tracks at this sample: p, v, a, j (NED; v = a = j = 0: constant)."""
+
+    p: tuple
+    v: tuple = ZERO3
+    a: tuple = ZERO3
+    j: tuple = ZERO3
+
+
+@dataclass
+class StepResult:
+    """What ``sample`` decided.
+
+    kind: "repeat" (time_usec not newer: skipped), "reboot" (went back by more than 1 s),
+          "first" (the first sample: no dt yet), "gap" (dt > MAX_STEP_DT: not integrated),
+          "none" (send nothing), "idle" (zero rates and thrust), "liftoff" (the ramp),
+          "control" (the law), "rejected" (the law refused the sample), "nonfinite_command".
+    send: a SET_ATTITUDE_TARGET (rates, thrust) should go out now.
+    """
+
+    kind: str
+    dt: float = 0.0
+    send: bool = False
+    rates: tuple = ZERO3
+    thrust: float = 0.0
+    cmd: ControlCommand | None = None
+    ref: Reference | None = None
+    u_t: float = math.nan
+    sat_thrust: bool = False
+    sat_rate: bool = False
+    error: str = ""
+    notes: list = field(default_factory=list)   # (severity, text) for the console / GCS
+
+
+class ControlStep:
+    """Feed ``sample`` with every HIGHRES_IMU that carries a fresh accelerometer."""
+
+    def __init__(self, gains, thrust_prior: ThrustModel, *, max_body_rate: float = 6.0,
+                 learn_thrust: bool = True, estimator_cfg: ThrustEstimatorConfig | None = None,
+                 takeoff_cfg: TakeoffConfig | None = None, prior_source: str = "config",
+                 a_ref_max: float = 5.0):
+        self.gains = gains
+        self.max_body_rate = float(max_body_rate)
+        self.a_ref_max = float(a_ref_max)
+        self.learn_thrust = bool(learn_thrust)
+        self.fixed_map = thrust_prior
+        self.estimator = HoverThrustEstimator(thrust_prior, estimator_cfg, prior_source=prior_source)
+        self.takeoff_cfg = takeoff_cfg or TakeoffConfig()
+        self.ctrl: ObserverFreeController | None = None
+        self.ramp: LiftoffRamp | None = None
+        self.b1 = None
+        self.last_us = None
+        self.last_thrust = 0.0         # the thrust sent last: what acts until the next sample
+        self.last_sat = False
+        self.steps = 0
+        self.saturations = 0
+        self.rate_clips = 0
+        self._converged_said = False
+
+    # ---------------------------------------------------------------- set-up
+    def set_prior(self, prior: ThrustModel, source: str) -> None:
+        """A better prior (the autopilot's hover parameter) before the flight starts."""
+        self.fixed_map = prior
+        self.estimator = HoverThrustEstimator(prior, self.estimator.cfg, prior_source=source)
+        self._converged_said = False
+
+    def start_controller(self, r1, v0=ZERO3) -> None:
+        """(Re)create the law with r1 (NED, any unit) and v_hat = v0 (a fresh flight)."""
+        self.ctrl = ObserverFreeController(self.gains, r1, v_hat0=v0 or ZERO3, a_ref_max=self.a_ref_max)
+
+    def restart_clock(self) -> None:
+        """Forget the sample clock (the autopilot rebooted: its time_usec starts again)."""
+        self.last_us = None
+
+    @property
+    def thrust_map(self) -> ThrustModel:
+        return self.estimator.model() if self.learn_thrust else self.fixed_map
+
+    def _normalised(self, u_t: float) -> tuple[float, bool]:
+        return self.estimator.normalised(u_t) if self.learn_thrust else self.fixed_map.normalised(u_t)
+
+    # ---------------------------------------------------------------- the step
+    def sample(self, imu: ImuReading, *, mode: str, p=None, v=None, reference=None,
+               airborne: bool = False, integrate: bool = False) -> StepResult:
+        """One fresh-accelerometer HIGHRES_IMU sample.
+
+        mode: the sequencer's setpoint mode ("none" | "idle" | "liftoff" | "control").
+        p, v: the latest position estimate (NED) or None.  reference: callable(dt) -> Reference
+        (stepped once per integrated sample, so the reference moves on the IMU clock).
+        airborne: the thrust estimator may learn.  integrate: the law's integral may advance.
+        """
+        tus = int(imu.time_usec)
+        prev = self.last_us
+        if prev is not None and tus <= prev:
+            if prev - tus > REBOOT_BACKSTEP_US:
+                self.last_us = tus
+                return StepResult("reboot")
+            return StepResult("repeat")
+        self.last_us = tus
+        mag = imu.mag
+        if mag is not None and (mag[0] or mag[1] or mag[2]):
+            self.b1 = tuple(mag)
+        if prev is None:
+            return StepResult("first")
+        dt = (tus - prev) * 1e-6
+        if dt > MAX_STEP_DT:
+            self.estimator.freeze()
+            return StepResult("gap", dt)
+        acc = imu.acc
+        sf_up = -acc[2]
+        # the thrust estimator learns from what the last command made the rotors do
+        if self.learn_thrust:
+            self.estimator.update(dt, self.last_thrust, sf_up, airborne=airborne and mode == "control",
+                                  saturated=self.last_sat)
+        res = StepResult(mode, dt)
+        if self.learn_thrust and self.estimator.converged and not self._converged_said:
+            self._converged_said = True
+            est = self.estimator
+            res.notes.append((6, f"thrust map learned: hover {est.hover_thrust:.3f} "
+                                 f"(prior {est.prior.hover_thrust:.3f} from {est.prior_source})"))
+        if mode == "none":
+            return res
+        if mode == "liftoff" and p is not None and v is not None:
+            return self._liftoff(res, dt, p, v, sf_up)
+        self.ramp = None
+        if mode != "control" or self.ctrl is None or p is None or self.b1 is None:
+            res.kind = "idle"
+            res.send = True
+            self.last_thrust, self.last_sat = 0.0, False
+            return res
+        ref = reference(dt) if reference is not None else Reference(tuple(p))
+        res.ref = ref
+        try:
+            cmd = self.ctrl.update(dt, p, v, self.b1, acc, ref.p, ref.v, ref.a, ref.j,
+                                   integrate=integrate and not self.last_sat)
+        except InvalidMeasurement as exc:
+            res.kind, res.error = "rejected", str(exc)
+            return res
+        thrust, sat = self._normalised(cmd.thrust)
+        lim = self.max_body_rate
+        w = cmd.body_rate
+        rates = (min(max(w[0], -lim), lim), min(max(w[1], -lim), lim), min(max(w[2], -lim), lim))
+        res.sat_rate = rates != w
+        res.sat_thrust = sat
+        if not finite_command(rates, thrust):
+            res.kind = "nonfinite_command"
+            return res
+        res.cmd, res.rates, res.thrust, res.u_t, res.send = cmd, rates, thrust, cmd.thrust, True
+        self.last_thrust, self.last_sat = thrust, sat
+        self.steps += 1
+        self.saturations += sat
+        self.rate_clips += res.sat_rate
+        return res
+
+    def _liftoff(self, res: StepResult, dt, p, v, sf_up) -> StepResult:
+        if self.ramp is None:
+            est = self.estimator
+            self.ramp = LiftoffRamp(self.takeoff_cfg, est.hover_thrust, est.e)
+        r = self.ramp
+        thrust = r.step(dt, p, v, sf_up)
+        res.kind, res.send, res.thrust, res.rates = "liftoff", True, thrust, ZERO3
+        self.last_thrust, self.last_sat = thrust, False
+        if r.state is LiftoffState.LIFTED and math.isfinite(r.k_seed):
+            self.estimator.seed(r.k_seed, rel_std=0.05)
+        return res
