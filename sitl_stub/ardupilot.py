@@ -1,6 +1,6 @@
 """The ArduCopter personality: the same vehicle as ArduCopter SITL shows it to a companion.
 
-Facts from ../shared/ARDUPILOT.md (ArduCopter master of 2025-07-21 over pymavlink):
+Facts from docs/ardupilot.md (ArduCopter master of 2025-07-21 over pymavlink):
   * HEARTBEAT autopilot 3 (MAV_AUTOPILOT_ARDUPILOTMEGA), type 2; custom_mode is the
     ArduCopter mode number (STABILIZE 0, ALT_HOLD 2, GUIDED 4, LOITER 5, RTL 6, LAND 9,
     GUIDED_NOGPS 20); starts in STABILIZE.

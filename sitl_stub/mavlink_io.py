@@ -389,7 +389,7 @@ class Server:
             sim.imu_fields_pending = 0
             mag = s.mag
             if self.ardupilot and v.params.get("SIM_MAG_QUIRK", 0):
-                # ArduPilot's quirk: milligauss scaled by 1000 again (ARDUPILOT.md: ~2.2e5).
+                # ArduPilot's quirk: milligauss scaled by 1000 again (docs/ardupilot.md: ~2.2e5).
                 mag = (mag[0] * 1e6, mag[1] * 1e6, mag[2] * 1e6)
             args = (s.time_usec, s.acc[0], s.acc[1], s.acc[2], s.gyro[0], s.gyro[1], s.gyro[2],
                     mag[0], mag[1], mag[2], s.abs_pressure, s.diff_pressure, s.pressure_alt, s.temperature, fields, 0)
@@ -604,7 +604,7 @@ class Server:
         if cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = as_int(p[0], -1)
             if mid not in STREAMABLE:
-                # ArduCopter acknowledges every id (ARDUPILOT.md); PX4 refuses unknown streams.
+                # ArduCopter acknowledges every id (docs/ardupilot.md); PX4 refuses unknown streams.
                 return MAV_RESULT_ACCEPTED if self.ardupilot else MAV_RESULT_DENIED
             streams.set_interval_us(mid, p[1])
             return MAV_RESULT_ACCEPTED

@@ -12,7 +12,7 @@ PROTOTYPE_BAD = Gains(kp=4.0, kv=5.0, k1=5.0, gamma1=2.0, gamma2=0.5)
 
 
 def test_prototype_gain_set_fails_the_certificate():
-    # FRAMES.md: kp=4, kv=5 diverged with k1=5, gamma1=2, gamma2=0.5 in a prototype; here too
+    # docs/frames.md: kp=4, kv=5 diverged with k1=5, gamma1=2, gamma2=0.5 in a prototype; here too
     # (50 seeds, docs/gains.md: k1=5 26/50, k1=10 49/50, k1=20 50/50)
     cert = certify(PROTOTYPE_BAD, n=4, seed=0, duration=40.0)
     assert isinstance(cert, Certificate)
@@ -58,7 +58,7 @@ def test_campaign_on_a_dask_local_cluster():
 
 def test_prototype_gains_pass_with_k1_10():
     # same kp, kv, gamma1, gamma2 with k1 = 10: these 4 seeds pass (49/50 over seeds 0..49,
-    # seed 34 fails; k1 = 20: 50/50; docs/gains.md), so FRAMES.md's "k1 >= 10" mostly holds
+    # seed 34 fails; k1 = 20: 50/50; docs/gains.md), so docs/frames.md's "k1 >= 10" mostly holds
     cert = certify(replace(PROTOTYPE_BAD, k1=10.0), n=4, seed=0, duration=40.0)
     assert cert.passed, cert.summary()
 

@@ -47,6 +47,22 @@ def test_paper_rotation_maps_inertial_to_body():
     np.testing.assert_allclose(R @ [0.0, 0.0, 1.0], [0.0, 1.0, 0.0], atol=1e-12)
 
 
+def test_mavlink_rotation_is_pymavlink_quaternion_dcm():
+    # MAVLink's own reading of [w, x, y, z] (pymavlink's quaternion module: body to NED) is
+    # rotation_mavlink; the paper's R (inertial to body) is its transpose. Same four numbers.
+    from pymavlink.quaternion import QuaternionBase
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(20):
+        Q = random_unit_quat(rng)
+        mav = QuaternionBase(list(Q))
+        np.testing.assert_allclose(rotation_mavlink(Q), mav.dcm, atol=1e-12)
+        np.testing.assert_allclose(rotation_paper(Q[0], Q[1:]), mav.dcm.T, atol=1e-12)
+        # ZYX Euler angles (as ATTITUDE reports them) agree with pymavlink's, both ways
+        roll, pitch, yaw = mav.euler
+        assert abs(quat_from_euler(roll, pitch, yaw) @ Q) == pytest.approx(1.0, abs=1e-12)
+        assert abs(QuaternionBase([roll, pitch, yaw]).q @ Q) == pytest.approx(1.0, abs=1e-12)
+
+
 def test_accelerometer_reads_minus_g_level_at_hover():
     # (12): b2 = R (v_dot - g e3); level (R = I) hovering (v_dot = 0) gives (0, 0, -g).
     R = rotation_paper(1.0, (0.0, 0.0, 0.0))

@@ -305,3 +305,54 @@ def test_stranger_cannot_capture_or_disturb_the_link():
     assert d.link.peer[1] not in [c.port.getsockname()[1] for c in conns.values()]
     assert received == []
     assert d.link.stats["stranger_datagrams"] > 0
+
+
+# ---- units and freshness on the daemon's input path (docs/frames.md) -----------------------
+import io  # noqa: E402
+
+
+def _encoder():
+    return mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+
+def test_global_position_int_units_to_local_ned_about_home():
+    """GLOBAL_POSITION_INT: lat, lon in degE7, alt in mm (MSL), vx, vy, vz in cm/s NED. With
+    position.source = "global" the first message is home and later ones are NED metres about it."""
+    mav = _encoder()
+    cfg = Config().with_(position={"source": "global"}, magfield={"vector": (0.2, 0.0, 0.45)})
+    d = Daemon(cfg, "udpin:127.0.0.1:0", [], console=Console(stream=io.StringIO()))
+    lat0, lon0, alt0 = 47.397742, 8.545594, 488.0
+    d._on_global(mav.global_position_int_encode(1000, round(lat0 * 1e7), round(lon0 * 1e7),
+                                                round(alt0 * 1e3), 0, 0, 0, 0, 0))
+    assert d.home_geo == pytest.approx((lat0, lon0, alt0), abs=1e-7)
+    assert d.p == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+    # 1e-4 deg of latitude north (11.118 m at 47.4 deg), 5 m up (+5000 mm), 1.5 / -0.5 / 0.2 m/s
+    d._on_global(mav.global_position_int_encode(1100, round((lat0 + 1e-4) * 1e7), round(lon0 * 1e7),
+                                                round((alt0 + 5.0) * 1e3), 5000, 150, -50, 20, 0))
+    n, e, dn = d.p
+    assert n == pytest.approx(11.118, abs=0.01) and e == pytest.approx(0.0, abs=0.01)
+    assert dn == pytest.approx(-5.0, abs=0.01)            # up is negative down
+    assert d.v == pytest.approx((1.5, -0.5, 0.2))
+
+
+def test_stale_magnetometer_sample_is_not_a_new_b1():
+    """HIGHRES_IMU fields_updated: bits 0-2 accelerometer, 6-8 magnetometer. A sample without the
+    magnetometer bits keeps the last fresh b1; one without the accelerometer bits is ignored."""
+    from vtol_offboard.autopilot.px4 import PX4
+    from vtol_offboard.autopilot.sequence import Sequencer
+
+    mav = _encoder()
+    d = Daemon(Config(), "udpin:127.0.0.1:0", [], console=Console(stream=io.StringIO()))
+    d.seq = Sequencer(PX4(), d.cfg, [])
+
+    def imu(t_us, mag, fields):
+        return mav.highres_imu_encode(t_us, 0.0, 0.0, -9.81, 0, 0, 0, *mag, 0, 0, 0, 0, fields)
+
+    d._on_imu(imu(4000, (0.2, 0.0, 0.45), 0x1FF), 0)
+    assert d.b1 == pytest.approx((0.2, 0.0, 0.45))
+    d._on_imu(imu(8000, (9.0, 9.0, 9.0), 0x03F), 0)        # acc + gyro fresh, magnetometer stale
+    assert d.b1 == pytest.approx((0.2, 0.0, 0.45)) and d.last_imu_us == 8000
+    d._on_imu(imu(12000, (0.1, 0.1, 0.4), 0x1C0), 0)       # no fresh accelerometer: not a sample
+    assert d.b1 == pytest.approx((0.2, 0.0, 0.45)) and d.last_imu_us == 8000
+    d._on_imu(imu(16000, (0.1, 0.1, 0.4), 0x1FF), 0)
+    assert d.b1 == pytest.approx((0.1, 0.1, 0.4))

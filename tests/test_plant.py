@@ -228,6 +228,31 @@ def test_quaternion_kinematics_match_constant_rate_rotation():
     assert 2 * math.atan2(z, w) == pytest.approx(1.0, abs=1e-6)
 
 
+def test_attitude_follows_eq_6_with_the_body_rate_of_set_attitude_target():
+    """The plant's omega (FRD, rad/s: what SET_ATTITUDE_TARGET's body rates command) is the
+    paper's omega: R_paper = R_mav^T evolves as R_dot = -S(omega) R (eq. (6)), and a positive
+    roll rate from level puts the right wing (+y body) down."""
+    from vtol_offboard.geometry import skew
+    q0 = tuple(quat_from_euler(0.3, -0.5, 2.0))
+    plant = Plant(IRIS, state=PlantState(p=(0, 0, -1e6), quat=q0, omega=(0.7, -0.4, 1.1),
+                                         rotor_thrust=(0.0,) * 4))
+    plant.set_command((0.0, 0.0, 0.0), 0.0)
+    plant.rotor_efficiency[:] = [0.0] * 4      # torque-free: omega changes only by Euler's equations
+    plant.step_n(100)
+    R_before = rotation_mavlink(plant.quat).T
+    plant.step()
+    R_now, w = rotation_mavlink(plant.quat).T, np.array(plant.omega)
+    plant.step()
+    R_dot = (rotation_mavlink(plant.quat).T - R_before) / (2 * plant.dt)
+    np.testing.assert_allclose(R_dot, -skew(w) @ R_now, atol=2e-3)
+    level = Plant(IRIS, state=PlantState(p=(0, 0, -1e6), omega=(1.0, 0.0, 0.0), rotor_thrust=(0.0,) * 4))
+    level.set_command((0.0, 0.0, 0.0), 0.0)
+    level.rotor_efficiency[:] = [0.0] * 4
+    level.step_n(100)                            # 0.1 s at 1 rad/s about body x
+    right_wing_ned = rotation_mavlink(level.quat) @ np.array([0.0, 1.0, 0.0])
+    assert right_wing_ned[2] == pytest.approx(math.sin(0.1), abs=1e-6)   # +D: down
+
+
 def test_specific_force_is_R_times_vdot_minus_g_by_finite_difference():
     """b2 = R (v_dot - g e3) (eq. (12)) with R = R_mav^T, v_dot by finite difference of v."""
     q0 = tuple(quat_from_euler(0.4, -0.3, 1.0))

@@ -1,4 +1,4 @@
-"""sitl_stub --autopilot ardupilot: what the daemon's ArduPilot dialect relies on (ARDUPILOT.md)."""
+"""sitl_stub --autopilot ardupilot: what the daemon's ArduPilot dialect relies on (docs/ardupilot.md)."""
 from __future__ import annotations
 
 import time

@@ -112,3 +112,29 @@ def test_param_store():
     assert len(names) == len(set(names)) == len(p) and all(len(n) <= 16 for n in names)
     with pytest.raises(ValueError):
         ParamStore([ParamSpec("X" * 17, 0)])
+
+
+def test_type_mask_128_means_body_rates_and_thrust():
+    """The daemon's SET_ATTITUDE_TARGET (id 82) carries type_mask 128: bit 7 ATTITUDE_IGNORE set,
+    bits 0-2 (body-rate ignore) and 6 (thrust ignore) clear, so the body rates (FRD, rad/s) and
+    the normalised thrust are what is used; the stub reads it as PX4's mavlink_receiver does."""
+    import types
+
+    from vtol_offboard.link import Link
+
+    sent = []
+    fake_link = types.SimpleNamespace(mav=M.MAVLink(None, srcSystem=1, srcComponent=191),
+                                      target_system=1, target_component=1, send=sent.append)
+    Link.attitude_target(fake_link, 1234, (0.1, -0.2, 0.3), 0.55)
+    buf = sent[0].pack(fake_link.mav)
+    m = M.MAVLink(None).decode(bytearray(buf))
+    assert m.get_msgId() == M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET == 82
+    assert m.type_mask == M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE == 128
+    for bit in (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE, M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+                M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE, M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE):
+        assert not m.type_mask & bit
+    s, v = _armed_sim()
+    assert v.on_attitude_target(s.t, m.type_mask, tuple(m.q), (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate),
+                                m.thrust)
+    assert v.sp.kind == "rates"
+    assert v.sp.body_rate == pytest.approx((0.1, -0.2, 0.3)) and v.sp.thrust == pytest.approx(0.55)

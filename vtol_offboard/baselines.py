@@ -16,7 +16,7 @@ returns a ``BaselineCommand`` with ``.thrust`` (u_t = T/m_b, m/s^2) and ``.body_
    tilt limit and thrust prioritisation) and attitude controller (mc_att_control:
    quaternion P with yaw de-weighting) with PX4's default gains, fed by the Mahony estimate.
 
-Conventions (``../shared/FRAMES.md``): quaternions are the four numbers (eta, q1, q2, q3)
+Conventions (``docs/frames.md``): quaternions are the four numbers (eta, q1, q2, q3)
 = MAVLink [w, x, y, z]; read as MAVLink they rotate body (FRD) to NED, and the paper's
 R(eta, q) of eq. (3) is R_mav^T (inertial to body).  The paper's product (5) is the Hamilton
 product, so R_mav(A (.) B) = R_mav(A) R_mav(B).

@@ -1,7 +1,7 @@
 """A gain certificate by simulation: Theorem 1 asks k1, gamma1, gamma2 to be "large enough".
 
 The paper gives no usable bound (its constants depend on the initial condition), and kp + kv < g
-(27) alone does not make a gain set fly (``../shared/FRAMES.md``).  So a gain set is certified by
+(27) alone does not make a gain set fly (``docs/frames.md``).  So a gain set is certified by
 flying it in the closed-loop harness (``sitl_stub.closed_loop``: the plant with its PX4 rate
 loop, rotor lag, drag and the sensor suite with noise) from seeded random initial conditions:
 uniform random attitude (upside down included), position error uniform in a ball of

@@ -28,7 +28,7 @@ class Gains:
     clipped at the daemon's 6 rad/s): the procedure, the grids and the tables are in
     docs/gains.md.  kp=2, kv=3 keep the tilt demand of mu_d (26) moderate (|mu_d| < 5 m/s^2);
     k1=20 is the bandwidth of v_hat (36) (k1=10 lost seeds, k1=30 needs gamma2 <= 0.3);
-    gamma2 is two orders below what an idealised inner loop tolerates (FRAMES.md reports
+    gamma2 is two orders below what an idealised inner loop tolerates (docs/frames.md reports
     gamma2 = 2 there): in beta (35) it is multiplied by k1 |b2|^2 ~ 20 * 96, and k1 gamma2 = 30
     already flips the vehicle in a limit cycle on this plant (0/40 converged), so gamma2 = 0.3
     keeps a factor ~5 from that cliff.

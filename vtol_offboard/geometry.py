@@ -5,7 +5,7 @@ Q = (eta, q) describing the rotation from the inertial frame I to the body frame
 rotation matrix R(eta, q) of eq. (3) mapping *inertial to body*: x_B = R x_I.
 MAVLink, PX4 and ArduPilot store the same four numbers [w, x, y, z] but read them as the
 rotation *body to NED*: x_NED = R_mav x_FRD.  The one trap is therefore R_paper = R_mav^T
-(see ``../shared/FRAMES.md``); the frames themselves coincide (I = local NED, B = FRD).
+(see ``docs/frames.md``); the frames themselves coincide (I = local NED, B = FRD).
 
 Everything here is numpy and allocation-happy: it is the readable reference.  The controller's
 hot path (``controller.py``) re-states the same arithmetic in plain floats and is tested equal.

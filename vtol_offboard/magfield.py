@@ -1,7 +1,7 @@
 """The Earth's magnetic field r1 at the site, in NED, from the World Magnetic Model.
 
 The law (eq. (35)) needs r1, the inertial (local NED) field that the magnetometer measures in
-the body frame as b1 = R r1 (eq. (12) context, ``../shared/FRAMES.md``).  Only its direction
+the body frame as b1 = R r1 (eq. (12) context, ``docs/frames.md``).  Only its direction
 matters (the controller normalises it), but it is returned in gauss, the unit of MAVLink's
 HIGHRES_IMU ``xmag..zmag``, so a simulated magnetometer can use it as is.
 

@@ -1,4 +1,4 @@
-"""ArduCopter (../shared/ARDUPILOT.md): custom_mode is the flight-mode number.
+"""ArduCopter (docs/ardupilot.md): custom_mode is the flight-mode number.
 
 GUIDED (4) accepts SET_ATTITUDE_TARGET; with GUID_OPTIONS bit 3 (8) its ``thrust`` is thrust,
 not climb rate, so the parameter is set (OR-ed into the current value) and read back before
