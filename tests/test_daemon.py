@@ -356,3 +356,25 @@ def test_stale_magnetometer_sample_is_not_a_new_b1():
     assert d.b1 == pytest.approx((0.2, 0.0, 0.45)) and d.last_imu_us == 8000
     d._on_imu(imu(16000, (0.1, 0.1, 0.4), 0x1FF), 0)
     assert d.b1 == pytest.approx((0.1, 0.1, 0.4))
+
+
+def test_an_armed_vehicle_is_not_taken_over():
+    """ArduCopter (and PX4) start disarmed; a vehicle already armed when the daemon binds is
+    someone else's flight: exit 6, no arming, no mode change (docs/ardupilot.md)."""
+    import types
+
+    from vtol_offboard.autopilot.ardupilot import ArduPilot
+    from vtol_offboard.autopilot.sequence import Phase, Sequencer
+    from vtol_offboard.service import NullRecorder
+
+    mav = _encoder()
+    d = Daemon(Config(), "udpin:127.0.0.1:0", [], console=Console(stream=io.StringIO()))
+    d.rec = NullRecorder()
+    d.link = types.SimpleNamespace(bound=True, target_component=1, accept=lambda m: True,
+                                   statustext=lambda sev, text: True)
+    d.seq = Sequencer(ArduPilot(), d.cfg, [])
+    hb = mav.heartbeat_encode(2, 3, 128 | 1, 4, 4)            # armed, GUIDED
+    hb = mavutil.mavlink.MAVLink(None).decode(bytearray(hb.pack(mav)))
+    d._dispatch(hb, None, 0)
+    assert d.seq.phase is Phase.ERROR and d.seq.exit_code == 6
+    assert d.seq.tick(0.0).commands == []
