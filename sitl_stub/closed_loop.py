@@ -12,8 +12,10 @@ Timing (all simulated, no wall clock):
   (``position_source="truth"``), b1 = magnetometer, b2 = accelerometer;
 * the command is applied at once and held until the next sample (zero-order hold), as the
   flight stack holds the last SET_ATTITUDE_TARGET: u_t -> normalised thrust by
-  ``vtol_offboard.thrust.ThrustModel(hover_thrust=vehicle.hover_thrust)`` and the body rates
-  to ``plant.set_command``.
+  ``vtol_offboard.thrust.ThrustModel(hover_thrust=vehicle.hover_thrust)`` (the plant's true
+  map) and the body rates to ``plant.set_command``.  A controller that maps its thrust itself
+  (``vtol_offboard.control_step.StepController``: the product's per-sample path with its
+  learned thrust map) returns ``normalised_thrust``, which is sent as it is.
 
 Command limits (``Scenario.rate_limit``): PX4 and ArduPilot pass offboard/guided body-rate
 setpoints to the rate controller without clipping them (PX4's MC_*RATE_MAX applies to its own
@@ -298,6 +300,7 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
     diverged = False
     u_t, omega = thrust_map.acceleration(veh.hover_thrust), (0.0, 0.0, 0.0)  # trimmed hover
     t_prev = None
+    own = None
     k = 0
     settle_tol, settle_hold = stop_when_settled if stop_when_settled else (None, None)
     last_step_t = max([t for t, _ in sc.ref_steps], default=0.0)
@@ -324,6 +327,7 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
                 cmd = controller.update(dt, p, v, mag, imu.acc, p_ref)
             u_t = float(cmd.thrust)
             omega = tuple(float(c) for c in cmd.body_rate)
+            own = getattr(cmd, "normalised_thrust", None)
             q_est = getattr(cmd, "q_used", None)
             if q_est is not None:
                 d = abs(sum(a * b for a, b in zip(q_est, q_true)))
@@ -332,7 +336,7 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
             rejected += 1
         if lim is not None:
             omega = tuple(max(-lim, min(lim, c)) for c in omega)
-        thrust, _sat = thrust_map.normalised(u_t)
+        thrust = own if own is not None else thrust_map.normalised(u_t)[0]
         plant.set_command(omega, thrust)
         T[k] = t
         P[k] = plant.p

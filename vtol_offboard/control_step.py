@@ -205,3 +205,53 @@ class ControlStep:
         if r.state is LiftoffState.LIFTED and math.isfinite(r.k_seed):
             self.estimator.seed(r.k_seed, rel_std=0.05)
         return res
+
+
+@dataclass(frozen=True)
+class StepCommand:
+    """What ``StepController.update`` returns: the contract shape of ``sitl_stub.closed_loop``
+    (thrust = u_t in m/s^2, body_rate) plus the normalised thrust the product would send."""
+
+    thrust: float
+    body_rate: tuple
+    normalised_thrust: float
+    cmd: ControlCommand | None
+
+
+class StepController:
+    """``ControlStep`` in the controller contract of ``sitl_stub.closed_loop.simulate``, so the
+    campaigns fly the product's own per-sample path (learned thrust map from a prior, integral
+    gating, rate clip) and not the bare law with the plant's true thrust map.
+
+    The vehicle is in the air (campaigns start airborne) and the reference is the scenario's
+    p_ref, held constant between steps, or a ``reference(dt) -> Reference`` when given.
+    """
+
+    def __init__(self, gains, r1, thrust_prior: ThrustModel, *, learn_thrust: bool = True,
+                 integrate: bool = True, max_body_rate: float = 6.0, reference=None,
+                 integral_window_m: float = 1.0, **kw):
+        self.step = ControlStep(gains, thrust_prior, max_body_rate=max_body_rate,
+                                learn_thrust=learn_thrust, **kw)
+        self.r1 = r1
+        self.integrate = integrate
+        self.integral_window_m = integral_window_m
+        self.reference = reference
+        self._us = 0
+        self.step.start_controller(r1)
+
+    def reset(self, v_hat0=ZERO3) -> None:
+        self.step.start_controller(self.r1, v_hat0)
+
+    def update(self, dt, p, v, b1, b2, p_ref) -> StepCommand:
+        if self._us == 0:   # the first sample only starts the clock: give it a predecessor
+            self.step.sample(ImuReading(0, tuple(b2), tuple(b1)), mode="none")
+        self._us += max(1, int(round(dt * 1e6)))
+        ref_fn = self.reference or (lambda _dt: Reference(tuple(p_ref)))
+        integrate = self.integrate and math.dist(p, p_ref) < self.integral_window_m
+        r = self.step.sample(ImuReading(self._us, tuple(b2), tuple(b1)), mode="control", p=p, v=v,
+                             reference=ref_fn, airborne=True, integrate=integrate)
+        if r.kind == "rejected":
+            raise InvalidMeasurement(r.error)
+        if not r.send:
+            raise InvalidMeasurement(f"no command ({r.kind})")
+        return StepCommand(r.u_t, r.rates, r.thrust, r.cmd)

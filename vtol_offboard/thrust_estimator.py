@@ -44,7 +44,7 @@ class ThrustEstimatorConfig:
     process_noise: float = 1e-6       # (relative std of k)^2 per second of random walk: a
                                       # tracking time constant of ~3 s at hover
     meas_noise: float = 0.5           # m/s^2, std of the filtered -b2_z about k x
-    rate_limit: float = 0.15          # most |dk/dt| / k, 1/s
+    rate_limit: float = 0.4           # most |dk/dt| / k, 1/s
     hover_min: float = 0.05           # the learned hover throttle stays inside these
     hover_max: float = 0.95
     prior_rel_std: float = 0.25       # the prior's relative standard deviation
