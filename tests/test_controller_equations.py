@@ -322,6 +322,8 @@ def _random_extended(rng, gains):
     v_ref, a_ref, j_ref = rng.normal(size=3) * 3, rng.normal(size=3) * 0.4, rng.normal(size=3) * 2
     b1, b2, v_hat = rng.normal(size=3), rng.normal(size=3) * 8, rng.normal(size=3) * 2
     zeta = rng.normal(size=3) * rng.choice([0.1, 1.0, 5.0])
+    if rng.random() < 0.5:          # inside the integral's window too
+        p = p_ref + rng.normal(size=3) * 0.3
     return p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, v_hat, zeta
 
 
@@ -405,9 +407,12 @@ def test_integral_integrates_freezes_and_clamps():
 
     G = Gains(ki=0.6, ki_bound=1.5)
     ctrl = ObserverFreeController(G, r1=(0.2, 0, 0.45))
-    args = (0.01, (1.0, 0.0, 0.0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    far = (0.01, (2.0, 0.0, 0.0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    ctrl.update(*far)
+    assert ctrl.zeta == (0.0, 0.0, 0.0)                                            # outside the window
+    args = (0.01, (0.5, 0.0, 0.0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
     ctrl.update(*args)
-    np.testing.assert_allclose(ctrl.zeta, (0.01 * 0.6 / 1.5, 0, 0), rtol=1e-12)    # (ki/kI) e_p dt
+    np.testing.assert_allclose(ctrl.zeta, (0.01 * 0.6 / 1.5 * 0.5, 0, 0), rtol=1e-12)  # (ki/kI) e_p dt
     z = ctrl.zeta
     ctrl.update(*args, integrate=False)
     assert ctrl.zeta == z                                                          # frozen
@@ -415,7 +420,7 @@ def test_integral_integrates_freezes_and_clamps():
         cmd = ctrl.update(*args)
     assert np.linalg.norm(ctrl.zeta) == pytest.approx(ZETA_MAX)                    # clamped
     assert cmd.mu_i[0] == pytest.approx(-1.5 * ZETA_MAX / math.sqrt(1 + ZETA_MAX**2))  # |mu_i| < kI
-    back = ctrl.update(0.01, (-1.0, 0, 0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    back = ctrl.update(0.01, (-0.5, 0, 0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
     assert back.zeta[0] == pytest.approx(ZETA_MAX)
     assert ctrl.zeta[0] < ZETA_MAX                                                 # unwinds at once
 

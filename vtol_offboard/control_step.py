@@ -228,13 +228,11 @@ class StepController:
     """
 
     def __init__(self, gains, r1, thrust_prior: ThrustModel, *, learn_thrust: bool = True,
-                 integrate: bool = True, max_body_rate: float = 6.0, reference=None,
-                 integral_window_m: float = 1.0, **kw):
+                 integrate: bool = True, max_body_rate: float = 6.0, reference=None, **kw):
         self.step = ControlStep(gains, thrust_prior, max_body_rate=max_body_rate,
                                 learn_thrust=learn_thrust, **kw)
         self.r1 = r1
         self.integrate = integrate
-        self.integral_window_m = integral_window_m
         self.reference = reference
         self._us = 0
         self.step.start_controller(r1)
@@ -247,9 +245,8 @@ class StepController:
             self.step.sample(ImuReading(0, tuple(b2), tuple(b1)), mode="none")
         self._us += max(1, int(round(dt * 1e6)))
         ref_fn = self.reference or (lambda _dt: Reference(tuple(p_ref)))
-        integrate = self.integrate and math.dist(p, p_ref) < self.integral_window_m
         r = self.step.sample(ImuReading(self._us, tuple(b2), tuple(b1)), mode="control", p=p, v=v,
-                             reference=ref_fn, airborne=True, integrate=integrate)
+                             reference=ref_fn, airborne=True, integrate=self.integrate)
         if r.kind == "rejected":
             raise InvalidMeasurement(r.error)
         if not r.send:

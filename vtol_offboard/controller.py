@@ -10,8 +10,9 @@ has the derivation, what is proven and what is checked by campaign only):
 
 * trajectory feedforward: a reference (p_r, v_r, a_r, j_r) instead of a constant p_r,
   mu_d = a_r - kp h(e_p) - kv h(e_v) - kI h(zeta)   (26'),  e_p = p - p_r, e_v = v - v_r;
-* bounded integral action: zeta_dot = (ki / kI) e_p (frozen when the caller says so, and at
-  |zeta| = ZETA_MAX when growing), entering mu_d through kI h(zeta), |kI h(zeta)| < kI.
+* bounded integral action: zeta_dot = (ki / kI) e_p while |e_p| < ki_window_m (frozen when the
+  caller says so, and at |zeta| = ZETA_MAX when growing), entering mu_d through kI h(zeta),
+  |kI h(zeta)| < kI.
 f_mu_d (33) becomes (33'): j_r - kp phi(e_p) e_v - kv phi(e_v) (mu_d - a_r) - kI phi(zeta) zeta_dot,
 and omega (34') uses phi(e_v) in place of phi(v).  With v_r = a_r = j_r = 0 and ki = 0 this is
 (26), (33), (34) to the last bit (tests/test_controller_equations.py holds it so).
@@ -120,7 +121,7 @@ class ObserverFreeController:
     kp - kv - kI (a larger one is clipped, its jerk dropped).
     """
 
-    __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "_vh", "_z", "_k")
+    __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "_vh", "_z", "_k", "_w2")
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *, g: float = GRAVITY,
                  v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0):
@@ -138,6 +139,7 @@ class ObserverFreeController:
         self._z = ZERO3
         k = self.gains
         self._k = (k.kp, k.kv, k.k1, k.gamma1, k.gamma2, k.ki, k.integral_bound)
+        self._w2 = k.ki_window_m * k.ki_window_m
         if not (a_ref_max >= 0.0 and math.isfinite(a_ref_max)):
             raise ValueError(f"a_ref_max must be a finite number >= 0 m/s^2, got {a_ref_max!r}")
         self.a_ref_max = float(a_ref_max)
@@ -245,8 +247,9 @@ class ObserverFreeController:
         fx += kv * cv * (t2 * wx - uvx * vw)
         fy += kv * cv * (t2 * wy - uvy * vw)
         fz += kv * cv * (t2 * wz - uvz * vw)
-        # zeta_dot = (ki / kI) e_p, except frozen, or at the clamp and growing
-        if integrate and ki > 0.0 and not (nz2 >= ZETA_MAX * ZETA_MAX and zx * ex + zy * ey + zz * ez > 0.0):
+        # zeta_dot = (ki / kI) e_p inside the window, except frozen, or at the clamp and growing
+        if integrate and ki > 0.0 and ne2 < self._w2 and not (
+                nz2 >= ZETA_MAX * ZETA_MAX and zx * ex + zy * ey + zz * ez > 0.0):
             gi = ki / kI
             zdx, zdy, zdz = gi * ex, gi * ey, gi * ez
             cz = sz * sz * sz

@@ -123,8 +123,8 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     Returns (u_t, omega, v_hat_next).  v_hat is integrated with forward Euler here; the fast
     controller uses the exact zero-order-hold solution of the linear part, which agrees with
     this to O(dt^2).  With v_ref, a_ref, j_ref (NED) and the integral state zeta it is the
-    extended law (26'), (33'), (34'); zeta_dot = (ki / kI) e_p unless frozen (``integrate``
-    False) or at the clamp |zeta| = ZETA_MAX and growing.
+    extended law (26'), (33'), (34'); zeta_dot = (ki / kI) e_p inside |e_p| < ki_window_m,
+    unless frozen (``integrate`` False) or at the clamp |zeta| = ZETA_MAX and growing.
     """
     from .controller import ZETA_MAX
 
@@ -141,7 +141,8 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     e_v = np.asarray(v, float) - v_ref
     mu_d = desired_acceleration_tracking(e_p, e_v, zeta, a_ref, gains.kp, gains.kv, kI)
     growing = zeta @ zeta >= ZETA_MAX ** 2 and zeta @ e_p > 0
-    zeta_dot = gains.ki / kI * e_p if (integrate and gains.ki > 0 and not growing) else z3
+    inside = e_p @ e_p < gains.ki_window_m ** 2
+    zeta_dot = gains.ki / kI * e_p if (integrate and gains.ki > 0 and inside and not growing) else z3
     u_t = thrust_from_mu_d(mu_d, g)
     eta_d, q_d = desired_attitude(mu_d, g)
     R_d = rotation_paper(eta_d, q_d)

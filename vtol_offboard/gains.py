@@ -44,6 +44,9 @@ class Gains:
     # zero.  ki = 0 is the paper's law.
     ki: float = 0.0
     ki_bound: float = 1.5
+    # The integral only runs while |e_p| < ki_window_m [m]: far from the reference kp h(e_p)
+    # already saturates, and integrating there would only wind up (docs/tracking.md).
+    ki_window_m: float = 1.0
 
     _NON_NEGATIVE = ("ki", "ki_bound")
 
