@@ -15,6 +15,7 @@ import os
 from dataclasses import dataclass, field, fields, replace
 
 from .gains import GRAVITY, Gains
+from .takeoff import TakeoffConfig   # the [takeoff] section is the ramp's own dataclass
 
 
 class ConfigError(ValueError):
@@ -77,7 +78,11 @@ class ReferenceConfig:
     max_speed: float = 2.0        # m/s, horizontal
     max_vertical_speed: float = 1.0
     max_accel: float = 1.0        # m/s^2
+    max_jerk: float = 5.0         # m/s^3, of the jerk-limited trajectory
     arrive_radius_m: float = 0.2  # a waypoint's hold time starts within this distance
+    waypoint_timeout_s: float = 30.0   # after the reference reached a waypoint, the hold must be
+                                       # done within this; else the mission goes on (or lands)
+                                       # with a warning, and the exit code says so
     takeoff_altitude_m: float = 5.0
     land_speed: float = 0.5       # m/s, descent speed of the landing reference
 
@@ -110,8 +115,18 @@ class SigningConfig:
 
 @dataclass(frozen=True)
 class ThrustConfig:
-    hover_thrust: float = 0.5
-    model: str = "linear"
+    hover_thrust: float = 0.5     # the fallback prior: used when the autopilot does not say
+    model: str = "linear"         # "linear" | "quadratic" | "expo" (ArduPilot's curve shape)
+    expo: float = 0.0             # e of the "expo" curve (0..1)
+    prior: str = "autopilot"      # "autopilot": MPC_THR_HOVER / MOT_THST_HOVER read at start,
+                                  # this file as the fallback; "config": hover_thrust as it is
+    learn: bool = True            # learn the map in flight from the accelerometer
+    rotor_tau_s: float = 0.04     # command -> thrust lag the learning assumes
+    rate_limit: float = 0.4       # most relative change of the map per second
+    hover_min: float = 0.05       # the learned hover throttle stays inside these
+    hover_max: float = 0.95
+
+
 
 
 @dataclass(frozen=True)
@@ -123,6 +138,7 @@ class LimitsConfig:
 class Config:
     gains: Gains = field(default_factory=Gains)
     thrust: ThrustConfig = field(default_factory=ThrustConfig)
+    takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
     streams: StreamConfig = field(default_factory=StreamConfig)
     position: PositionConfig = field(default_factory=PositionConfig)
@@ -144,7 +160,7 @@ class Config:
 
 
 _SECTIONS = {
-    "gains": Gains, "thrust": ThrustConfig, "link": LinkConfig, "streams": StreamConfig,
+    "gains": Gains, "thrust": ThrustConfig, "takeoff": TakeoffConfig, "link": LinkConfig, "streams": StreamConfig,
     "position": PositionConfig, "geofence": GeofenceConfig, "magfield": MagConfig,
     "reference": ReferenceConfig, "failsafe": FailsafeConfig, "sequence": SequenceConfig,
     "signing": SigningConfig, "limits": LimitsConfig,
@@ -214,14 +230,28 @@ def _check_value(section, k, key, v):
     if s == "gains":
         if k in ("ki", "ki_bound"):
             return float(_num(key, v, lo=0.0))
+        if k == "ki_window_m":
+            return float(_num(key, v, lo=0.0, lo_open=True))
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "thrust":
-        if k == "hover_thrust":
+        if k in ("hover_thrust", "hover_min", "hover_max"):
             v = _num(key, v, lo=0.0, lo_open=True)
             if not v < 1.0:
                 raise ConfigError(key, "must be < 1 (normalised throttle that hovers)", v)
             return float(v)
-        return _choice(key, v, ("linear", "quadratic"))
+        if k == "expo":
+            return float(_num(key, v, lo=0.0, hi=1.0))
+        if k == "prior":
+            return _choice(key, v, ("autopilot", "config"))
+        if k == "learn":
+            return _bool(key, v)
+        if k in ("rotor_tau_s", "rate_limit"):
+            return float(_num(key, v, lo=0.0, lo_open=True, hi=10.0))
+        return _choice(key, v, ("linear", "quadratic", "expo"))
+    if s == "takeoff":
+        if k in ("start_fraction", "fast_fraction", "max_thrust"):
+            return float(_num(key, v, lo=0.0, lo_open=True, hi=1.0))
+        return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "link":
         if k in ("system_id",):
             return _num(key, v, lo=1, hi=255, integer=True)
@@ -319,6 +349,11 @@ def from_dict(d: dict, source: str = "", base_dir: str | None = None) -> Config:
         except (OSError, ValueError) as exc:
             raise ConfigError("signing.key_file", str(exc), cfg.signing.key_file, source) from None
         cfg = replace(cfg, signing=replace(cfg.signing, key_file=path))
+    th = cfg.thrust
+    if not th.hover_min < th.hover_max:
+        raise ConfigError("thrust.hover_min", "must be below thrust.hover_max", th.hover_min, source)
+    if not th.hover_min <= th.hover_thrust <= th.hover_max:
+        raise ConfigError("thrust.hover_thrust", "must be inside [hover_min, hover_max]", th.hover_thrust, source)
     if (cfg.magfield.home_lat_deg is None) != (cfg.magfield.home_lon_deg is None):
         raise ConfigError("magfield.home_lat_deg", "home_lat_deg and home_lon_deg go together",
                           None, source)
@@ -363,3 +398,20 @@ def check(path: str) -> list[str]:
     except ConfigError as exc:
         return [str(exc)]
     return []
+
+
+def thrust_prior(th: "ThrustConfig", hover: float | None = None):
+    """The ``ThrustModel`` the configuration describes (``hover`` replaces its hover_thrust)."""
+    from .thrust import ThrustModel
+
+    h = th.hover_thrust if hover is None else hover
+    return ThrustModel(h, model=th.model, expo=th.expo if th.model == "expo" else None)
+
+
+def estimator_config(th: "ThrustConfig"):
+    """``thrust_estimator.ThrustEstimatorConfig`` from the ``[thrust]`` keys."""
+    from .thrust_estimator import ThrustEstimatorConfig
+
+    return ThrustEstimatorConfig(rotor_tau_s=th.rotor_tau_s, rate_limit=th.rate_limit,
+                                 hover_min=th.hover_min, hover_max=th.hover_max)
+
