@@ -18,6 +18,7 @@ class Waypoint:
     e: float
     d: float
     hold_s: float = 0.0
+    speed: float | None = None   # m/s, cruise of the leg to this waypoint (None: the default)
 
     @property
     def p(self) -> tuple:
@@ -67,7 +68,8 @@ def parse_target(text: str) -> tuple:
 def load_mission(path: str) -> list[Waypoint]:
     """A TOML mission: ``[[waypoint]]`` tables with ``n``, ``e``, ``d`` [m] and ``hold`` [s].
 
-    ``d`` may be replaced by ``alt`` (metres above home, positive up).
+    ``d`` may be replaced by ``alt`` (metres above home, positive up); ``speed`` [m/s], the
+    cruise of the leg to the waypoint, is optional.
     """
     import tomllib
 
@@ -85,13 +87,13 @@ def mission_from_dict(data: dict, source: str = "mission") -> list[Waypoint]:
         where = f"{source}: waypoint[{i}]"
         if not isinstance(w, dict):
             raise ValueError(f"{where}: must be a table")
-        unknown = set(w) - {"n", "e", "d", "alt", "hold"}
+        unknown = set(w) - {"n", "e", "d", "alt", "hold", "speed"}
         if unknown:
-            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} (known: n, e, d, alt, hold)")
+            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} (known: n, e, d, alt, hold, speed)")
         if ("d" in w) == ("alt" in w):
             raise ValueError(f"{where}: give exactly one of d (down, m) or alt (up, m)")
         vals = {}
-        for k in ("n", "e", "d", "alt", "hold"):
+        for k in ("n", "e", "d", "alt", "hold", "speed"):
             if k in w:
                 v = w[k]
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -103,8 +105,11 @@ def mission_from_dict(data: dict, source: str = "mission") -> list[Waypoint]:
         hold = vals.get("hold", 0.0)
         if hold < 0:
             raise ValueError(f"{where}.hold: must be >= 0 s, got {hold}")
+        speed = vals.get("speed")
+        if speed is not None and speed <= 0:
+            raise ValueError(f"{where}.speed: must be a finite number > 0 (m/s), got {speed}")
         d = vals["d"] if "d" in vals else -vals["alt"]
-        out.append(Waypoint(vals["n"], vals["e"], d, hold))
+        out.append(Waypoint(vals["n"], vals["e"], d, hold, speed))
     return out
 
 
