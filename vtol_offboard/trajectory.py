@@ -332,7 +332,8 @@ def _eval(seg, tau) -> RefState:
 class Trajectory:
     """A planned reference: ``sample(t)`` (t in s from the plan's start) -> RefState.
 
-    Attributes: ``duration`` [s]; ``goal``; ``start`` (RefState at 0); ``max_speed``,
+    Attributes: ``duration`` [s]; ``goal``; ``start`` (RefState at 0); ``end`` (at rest at
+    the goal); ``breakpoints`` (segment start times); ``max_speed``,
     ``max_accel``, ``max_jerk`` actually reached; ``cruise_speed`` (planned speed along the
     final line, after the budget); ``limited`` (None, or why the budget slowed the leg:
     for the console); ``notes`` (all remarks, including legs too short to reach the cruise).
@@ -370,6 +371,11 @@ class Trajectory:
             notes.append(f"peak {along_peak:.2f} m/s below the cruise {leg.R:.2f} m/s: the leg is too short")
         self.limited = "; ".join(leg.reasons) or None
         self.notes = tuple(notes)
+
+    @property
+    def breakpoints(self) -> tuple:
+        """Start times of the constant-jerk segments, s (j jumps there; p, v, a do not)."""
+        return tuple(self._starts)
 
     @property
     def max_speed(self) -> float:
@@ -463,11 +469,9 @@ def plan(p0, v0, a0, goal, limits: TrajectoryLimits, *, speed: float | None = No
         if u is None or not off_line(u):
             break
         # braking moves p, hence u: a few rounds until the blend has room
-        na = _norm(a)
-        v_free = _add(v, _scale(a, na / (2.0 * leg.J)))       # v once a is ramped to 0
-        room = _blend_room(v_free, u, leg, S, Z)
-        brake = room < _norm(v_free) * (1.0 - 1e-9)
-        a_to = 0.0 if brake else UNLOAD_RATIO * leg.A
+        leg = _leg_limits(limits, speed, u, accel_budget, drag)
+        brake = _blend_parts(v, a, u, L, leg, S, Z).too_fast
+        na, a_to = _norm(a), (0.0 if brake else UNLOAD_RATIO * leg.A)
         if na > a_to:
             ua = _scale(a, 1.0 / na)
             T = (na - a_to) / leg.J
@@ -477,7 +481,8 @@ def plan(p0, v0, a0, goal, limits: TrajectoryLimits, *, speed: float | None = No
                 comps.append((_scale(rest, 1.0 / _norm(rest)), _Profile(0.0, _norm(rest), 0.0, [(T, 0.0)])))
             pieces.append((p, comps, T))
             p, v, a = _piece_end(p, comps, T)
-        if brake:
+        room = _blend_room(v, u, leg, S, Z)
+        if brake and room < _norm(v):
             nv = _norm(v)
             pr = _Profile(0.0, nv, 0.0, _vel_change(nv, 0.0, room, leg.A, leg.J))
             comps = [(_scale(v, 1.0 / nv), pr)]
@@ -491,8 +496,11 @@ def plan(p0, v0, a0, goal, limits: TrajectoryLimits, *, speed: float | None = No
         leg = _leg_limits(limits, speed, u, accel_budget, drag)
         comps, T = _blend(v, a, u, L, leg, S, Z)
         pieces.append((p, comps, T))
-        p, v, a = _piece_end(p, comps, T)
-        u, L = direction()
+        p = _piece_end(p, comps, T)[0]
+        # the blend ends on the same line: go on along u from the line component's own state
+        # (re-projecting onto a direction computed from p near the goal would be rounding noise)
+        x, vu, au, _ = comps[0][1].at(T)
+        L, v, a = L - x, _scale(u, vu), _scale(u, au)
 
     if u is None:
         return Trajectory(goal, pieces, leg, 0.0)
@@ -504,29 +512,47 @@ def plan(p0, v0, a0, goal, limits: TrajectoryLimits, *, speed: float | None = No
 
 
 def _blend_room(v, u, leg: _Leg, S, Z) -> float:
-    """The largest speed along v at which a blend towards u keeps |v| <= min(R, S) and
-    sum_k V_k |e_k,d| <= Z (section 4): faster starts are braked first."""
+    """The largest speed along v at which a blend towards u (a = 0) keeps |v| <= min(R, S)
+    and sum_k |v_k| |e_k,d| <= Z (section 4)."""
     nv = _norm(v)
     if nv <= RESIDUAL:
         return math.inf
+    vert = sum(abs(_dot(v, e)) * abs(e[2]) for e in (u, *_basis(u))) / nv
+    return min(leg.R, S, Z / vert if vert > _TINY else math.inf)
+
+
+class _BlendParts(NamedTuple):
+    comps: list      # (unit vector, target, v_k, a_k): the line first, then active off-line ones
+    shares: list     # w_k
+    jerks: list      # J_k
+    forced: list     # c_k, m/s
+    r_ball: float    # min(R, S), m/s
+    z: float         # Z, m/s
+
+    @property
+    def too_fast(self) -> bool:
+        """The start forces more speed than the blend may carry: brake first (piece 0b)."""
+        return (math.sqrt(sum(c * c for c in self.forced)) > self.r_ball * (1 + 1e-12)
+                or sum(c * abs(e[2]) for c, (e, *_) in zip(self.forced, self.comps)) > self.z * (1 + 1e-12))
+
+
+def _blend_parts(v, a, u, L, leg: _Leg, S, Z) -> _BlendParts:
     w1, w2 = _basis(u)
-    vert = sum(abs(_dot(v, e)) * abs(e[2]) for e in (u, w1, w2)) / nv
-    return min(min(leg.R, S), Z / vert if vert > _TINY else math.inf)
+    comps = [(u, L, _dot(v, u), _dot(a, u))]
+    comps += [(e, 0.0, _dot(v, e), _dot(a, e)) for e in (w1, w2)
+              if abs(_dot(v, e)) > 0.5 * RESIDUAL or abs(_dot(a, e)) > 0.5 * RESIDUAL]
+    n_off = max(len(comps) - 1, 1)
+    shares = [ALONG_SHARE] + [(1.0 - ALONG_SHARE) / n_off] * (len(comps) - 1)
+    jerks = [leg.J * math.sqrt(w) for w in shares]
+    # the speed a component cannot avoid: its start, or where its acceleration runs out
+    c = [max(abs(ve), abs(ve + ae * abs(ae) / (2.0 * jk))) for (_, _, ve, ae), jk in zip(comps, jerks)]
+    return _BlendParts(comps, shares, jerks, c, min(leg.R, S), Z)
 
 
 def _blend(v, a, u, L, leg: _Leg, S, Z) -> tuple:
     """Piece 1 (module docstring, section 4): components along (u, w1, w2), each a 1-D
     profile with its share of the limits; returns ([(unit vector, _Profile)], duration)."""
-    w1, w2 = _basis(u)
-    comps = [(u, L, _dot(v, u), _dot(a, u))]
-    comps += [(e, 0.0, _dot(v, e), _dot(a, e)) for e in (w1, w2)
-              if abs(_dot(v, e)) > RESIDUAL or abs(_dot(a, e)) > RESIDUAL]
-    n_off = len(comps) - 1
-    shares = [ALONG_SHARE] + [(1.0 - ALONG_SHARE) / n_off] * n_off
-    jerks = [leg.J * math.sqrt(w) for w in shares]
-    # the speed a component cannot avoid: its start, or where its acceleration runs out
-    c = [max(abs(ve), abs(ve + ae * abs(ae) / (2.0 * jk))) for (_, _, ve, ae), jk in zip(comps, jerks)]
-    r_ball = min(leg.R, S)
+    comps, shares, jerks, c, r_ball, _ = _blend_parts(v, a, u, L, leg, S, Z)
     v_slack = max(r_ball * r_ball - sum(x * x for x in c), 0.0)
     a_slack = max(leg.A * leg.A - _dot(a, a), 0.0)
     speeds = [math.sqrt(ck * ck + w * v_slack) for ck, w in zip(c, shares)]
