@@ -108,7 +108,8 @@ def test_short_leg_reaching_neither():
     check(tr, (0, -L, 0))
 
 
-@pytest.mark.parametrize("goal, cruise", [((0, 0, -20), 1.0), ((0, 40, 0), 5.0), ((30, 0, 10), 1.0 / math.sin(math.atan2(10, 30))),
+@pytest.mark.parametrize("goal, cruise", [((0, 0, -20), 1.0), ((0, 40, 0), 5.0),
+                                          ((30, 0, 10), 1.0 / math.sin(math.atan2(10, 30))),
                                           ((60, 0, -1), 5.0 / math.cos(math.atan2(1, 60)))])
 def test_the_speed_limit_of_a_direction(goal, cruise):
     """Vertical legs at vertical_speed, horizontal ones at speed, oblique ones at the tighter."""
@@ -166,6 +167,8 @@ def test_invalid_plan_arguments():
         plan(ZERO, (1, 2), ZERO, (1, 0, 0), LIM)
     with pytest.raises(ValueError, match="limits"):
         plan(ZERO, ZERO, ZERO, (1, 0, 0), {"speed": 1})
+    with pytest.raises(ValueError, match="NaN"):
+        plan(ZERO, ZERO, ZERO, (1, 0, 0), LIM).sample(math.nan)
     p = Planner(ZERO, LIM)
     with pytest.raises(ValueError, match=r"plan\.speed"):
         p.set_goal((1, 0, 0), speed=-2.0)
@@ -308,7 +311,7 @@ def test_planner_bookkeeping():
 # ------------------------------------------------------------------ budget, missions
 def test_accel_above_the_budget_is_limited_and_said():
     tr = plan(ZERO, ZERO, ZERO, (30, 0, 0), TrajectoryLimits(5, 1, 3.0, 6.0), accel_budget=2.0)
-    assert tr.max_accel == pytest.approx(2.0, rel=1e-12)
+    assert tr.max_accel == pytest.approx(2.0, rel=1e-12) and tr.accel_limit == 2.0
     assert tr.limited == "accel 3.00 m/s^2 limited to 2.00 m/s^2 by the accel budget"
     assert plan(ZERO, ZERO, ZERO, (30, 0, 0), LIM, accel_budget=5.0).limited is None
 

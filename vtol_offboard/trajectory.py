@@ -38,10 +38,11 @@ t1 = |P - a'|/J), holds P for t2, then P -> 0 (jerk -J, t3 = P/J):
 The peak velocity vp.  Let D(vp) be the distance covered by the two VCs.  The problem is
 mirrored (s -> -s) so that the goal lies at or beyond the point where the fastest stop
 VC(v0, a0 -> 0) ends: then 0 <= vp <= V.  If D(V) <= L the profile cruises at V for
-Tc = (L - D(V))/V; otherwise vp solves D(vp) = L (Tc = 0) by bisection: on
-[clamp(v_stop, 0, V), V] D is increasing; below, the largest bracketed root is taken (a
-re-plan while braking).  A start moving away from the goal, or too fast to stop before it,
-is a mirrored problem in which the profile stops and comes back (an overshoot).
+Tc = (L - D(V))/V; otherwise vp solves D(vp) = L (Tc = 0) by a bracketed root search
+(Illinois regula falsi, about ten evaluations of D): on [clamp(v_stop, 0, V), V] D is
+increasing; below it, the largest bracketed root is taken (a re-plan while braking).  A start
+moving away from the goal, or too fast to stop before it, is a mirrored problem in which
+the profile stops and comes back (an overshoot).
 
 Closed forms from rest (the tests hold the code against them), with t_j = A/J:
 
@@ -184,16 +185,30 @@ def _position_segments(L, v0, a0, V, A, J) -> list:
     def dist(vp):
         return _distance(v0, a0, _vel_change(v0, a0, vp, A, J)) + _distance(vp, 0.0, _vel_change(vp, 0.0, 0.0, A, J))
 
-    def root(lo, hi):  # dist(lo) <= L < dist(hi)
-        tol = 1e-14 * V
+    def root(lo, hi):
+        """vp in [lo, hi] with dist(vp) = L, given dist(lo) <= L < dist(hi): Illinois
+        (regula falsi that halves a stale end), bisection where it stalls."""
+        f_lo, f_hi, side = dist(lo) - L, dist(hi) - L, 0
+        x_tol, f_tol = 1e-14 * V, 1e-13 * max(1.0, abs(L))
         for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            if hi - lo <= tol or not lo < mid < hi:
+            if hi - lo <= x_tol:
                 break
-            if dist(mid) <= L:
-                lo = mid
+            x = (lo * f_hi - hi * f_lo) / (f_hi - f_lo) if f_hi > f_lo else 0.5 * (lo + hi)
+            if not lo < x < hi:
+                x = 0.5 * (lo + hi)
+            fx = dist(x) - L
+            if abs(fx) <= f_tol:
+                return x
+            if fx <= 0.0:
+                lo, f_lo = x, fx
+                if side < 0:
+                    f_hi *= 0.5
+                side = -1
             else:
-                hi = mid
+                hi, f_hi = x, fx
+                if side > 0:
+                    f_lo *= 0.5
+                side = 1
         return lo
 
     cruise = 0.0
@@ -287,9 +302,8 @@ def direction_speed(u, speed, vertical_speed) -> float:
 @dataclass(frozen=True)
 class _Leg:
     R: float           # speed along the line, m/s
-    A: float
-    J: float
-    v_cap: float       # |v| the budget allows in any direction (drag), m/s
+    A: float           # m/s^2, after the budget
+    J: float           # m/s^3
     reasons: tuple     # budget limitations, human-readable
 
 
@@ -300,22 +314,20 @@ def _leg_limits(limits: TrajectoryLimits, speed, u, budget, drag) -> _Leg:
     if budget is not None and A > budget:
         reasons.append(f"accel {A:.2f} m/s^2 limited to {budget:.2f} m/s^2 by the accel budget")
         A = budget
-    v_cap = math.inf
-    if budget is not None and drag > 0.0:
-        if A + drag * R * R > budget:
-            A2 = budget - drag * R * R
-            if A2 >= 0.5 * A:
-                reasons.append(f"accel {A:.2f} m/s^2 limited to {A2:.2f} m/s^2: drag at the cruise "
-                               f"{R:.1f} m/s takes {drag * R * R:.2f} of the accel budget {budget:.2f} m/s^2")
-                A = A2
-            else:
-                A = 0.5 * A
-                R2 = math.sqrt((budget - A) / drag)
-                reasons.append(f"cruise {R:.1f} m/s limited to {R2:.1f} m/s by the accel budget "
-                               f"{budget:.2f} m/s^2 (drag {drag * R2 * R2:.2f} + accel {A:.2f} m/s^2)")
-                R = R2
-        v_cap = math.sqrt((budget - A) / drag)
-    return _Leg(R, A, J, v_cap, tuple(reasons))
+    if budget is not None and drag > 0.0 and A + drag * R * R > budget:
+        # the law cancels drag c R^2 at the cruise too: A gives way first, to half, then R
+        A2 = budget - drag * R * R
+        if A2 >= 0.5 * A:
+            reasons.append(f"accel {A:.2f} m/s^2 limited to {A2:.2f} m/s^2: drag at the cruise "
+                           f"{R:.1f} m/s takes {drag * R * R:.2f} of the accel budget {budget:.2f} m/s^2")
+            A = A2
+        else:
+            A = 0.5 * A
+            R2 = math.sqrt((budget - A) / drag)
+            reasons.append(f"cruise {R:.1f} m/s limited to {R2:.1f} m/s by the accel budget "
+                           f"{budget:.2f} m/s^2 (drag {drag * R2 * R2:.2f} + accel {A:.2f} m/s^2)")
+            R = R2
+    return _Leg(R, A, J, tuple(reasons))
 
 
 # ------------------------------------------------------------------ trajectories
@@ -333,10 +345,11 @@ class Trajectory:
     """A planned reference: ``sample(t)`` (t in s from the plan's start) -> RefState.
 
     Attributes: ``duration`` [s]; ``goal``; ``start`` (RefState at 0); ``end`` (at rest at
-    the goal); ``breakpoints`` (segment start times); ``max_speed``,
-    ``max_accel``, ``max_jerk`` actually reached; ``cruise_speed`` (planned speed along the
-    final line, after the budget); ``limited`` (None, or why the budget slowed the leg:
-    for the console); ``notes`` (all remarks, including legs too short to reach the cruise).
+    the goal); ``breakpoints`` (segment start times); ``max_speed``, ``max_accel``,
+    ``max_jerk`` actually reached; ``cruise_speed``, ``accel_limit``, ``jerk_limit`` (what
+    the final line was planned with, after the budget); ``limited`` (None, or why the budget
+    slowed the leg: for the console); ``notes`` (all remarks, including legs too short to
+    reach the cruise).
     """
 
     def __init__(self, goal, pieces, leg: _Leg, along_peak: float):
@@ -364,8 +377,7 @@ class Trajectory:
         if not self._segs:
             self._starts, self._segs = [0.0], [(*goal, *[0.0] * 9)]
         self.start = _eval(self._segs[0], 0.0)
-        self.cruise_speed = leg.R
-        self.limits_used = leg
+        self.cruise_speed, self.accel_limit, self.jerk_limit = leg.R, leg.A, leg.J
         notes = list(leg.reasons)
         if self.duration > 0.0 and along_peak < leg.R * (1.0 - 1e-6):
             notes.append(f"peak {along_peak:.2f} m/s below the cruise {leg.R:.2f} m/s: the leg is too short")
@@ -411,6 +423,8 @@ class Trajectory:
         return vmax, amax, jmax
 
     def sample(self, t: float) -> RefState:
+        if t != t:
+            raise ValueError("Trajectory.sample: t is NaN")
         if t >= self.duration:
             return self.end
         i = bisect_right(self._starts, t) - 1
@@ -507,7 +521,7 @@ def plan(p0, v0, a0, goal, limits: TrajectoryLimits, *, speed: float | None = No
     leg = _leg_limits(limits, speed, u, accel_budget, drag)   # piece 2: the line, full limits
     pr = _Profile(0.0, _dot(v, u), _dot(a, u), _position_segments(L, _dot(v, u), _dot(a, u), leg.R, leg.A, leg.J))
     pieces.append((p, [(u, pr)], pr.duration))
-    peak = max([abs(st[1]) for st in pr.states] + [abs(pr.at(s)[1]) for s in pr.starts[1:]] + [0.0])
+    peak = max([abs(st[1]) for st in pr.states] + [0.0])   # |s'| peaks where a = 0: a segment start
     return Trajectory(goal, pieces, leg, peak)
 
 
