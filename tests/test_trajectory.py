@@ -222,9 +222,10 @@ def test_arbitrary_start_states(goal, v0, a0):
     tr = plan((1, -2, -5), v0, a0, goal, LIM)
     assert tr.start.p == pytest.approx((1, -2, -5), abs=1e-12)
     assert tr.start.v == pytest.approx(v0, abs=1e-9) and tr.start.a == pytest.approx(a0, abs=1e-9)
-    forced = _norm(v0) + 2 * _norm(a0) ** 2 / LIM.jerk
+    forced = _norm(v0) + 1.5 * _norm(a0) ** 2 / LIM.jerk
     check(tr, goal, vh=max(LIM.speed, forced), vz=max(LIM.vertical_speed, math.sqrt(3) * forced),
           accel=max(LIM.accel, _norm(a0)))
+    assert tr.max_speed <= max(math.hypot(LIM.speed, LIM.vertical_speed), forced) * (1 + 1e-6)
 
 
 # ------------------------------------------------------------------ the stepper

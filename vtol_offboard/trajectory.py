@@ -47,7 +47,8 @@ the profile stops and comes back (an overshoot).
 Closed forms from rest (the tests hold the code against them), with t_j = A/J:
 
     L >= V (V/A + A/J) and V >= A^2/J:   T = L/V + V/A + A/J              (all seven segments)
-    no cruise, A reached (L < ...):      vp = (A/2)(sqrt(A^2/J^2 + 4L/A) - A/J),  T = 2 (vp/A + A/J)
+    A reached, no cruise (2 A^3/J^2 <= L < V (V/A + A/J)):
+                                         vp = (A/2)(sqrt(A^2/J^2 + 4L/A) - A/J),  T = 2 (vp/A + A/J)
     neither (L < 2 A^3/J^2):             T = 4 (L/(2J))^(1/3)              (four jerk segments)
 
 2. Limits along a direction
@@ -90,21 +91,22 @@ state of the previous one:
 
   (c_k: the speed the component cannot avoid), then the V_k are drawn towards the c_k until
   sum_k V_k |e_k,d| <= max(Z, sum_k c_k |e_k,d|).  As each 1-D profile keeps |x_k'| <= V_k,
-  |a| <= A and |j| <= J hold exactly, |v_h| <= |v| <= max(min(R, S), sqrt(sum c^2)) and
+  |a| <= A (given |a| <= A at the start) and |j| <= J hold exactly, |v_h| <= |v| <= max(min(R, S), sqrt(sum c^2)) and
   |v_d| <= max(Z, sum c_k |e_k,d|).  The piece lasts until the off-line components are at rest
   on the line (the along-line component, if done earlier, waits at the goal);
 - piece 2: the 1-D profile along the line from piece 1's end state with the full limits.
 
 So from a state the planner produced itself the limits hold exactly through a re-plan (the
-tests check it on random re-plans); from an arbitrary state the speed exceeds the limits by at
-most what the start forces (|v0| and the a0|a0|/2J it still adds).  A 90-degree turn at full
+tests check it on random re-plans).  From an arbitrary state |a| <= max(A, |a0|) and |j| <= J
+still hold, and the speed exceeds the limits only by what the start forces:
+|v| <= max(limit, |v0| + 1.5 |a0|^2/J) (the unload's |a0|^2/2J, then a_k^2/2J_k with J_k >= J/2).  A 90-degree turn at full
 speed brakes the old motion, comes back to the line through the re-plan point, then flies the
 new leg: continuous and within the limits, not time-optimal.  An off-line part below 1e-9
 (m/s, m/s^2) is dropped.
 
 Numerics: invalid limits raise ValueError naming the limit; zero-length legs from rest give a
 zero-duration trajectory; ``sample(t)`` for t >= duration is exactly (goal, 0, 0, 0) (the last
-segment ends within ~1e-12 m of it).
+segment ends within ~1e-13 L of it: the root search's tolerance).
 """
 from __future__ import annotations
 
@@ -361,16 +363,8 @@ class Trajectory:
                 continue
             cuts = sorted({0.0, *(s for _, pr in comps for s in (*pr.starts, pr.duration) if s < T)})
             for c in cuts:
-                p, v, a, j = list(origin), [0.0] * 3, [0.0] * 3, [0.0] * 3
-                for e, pr in comps:
-                    x, xv, xa, xj = pr.at(c)
-                    for k in range(3):
-                        p[k] += x * e[k]
-                        v[k] += xv * e[k]
-                        a[k] += xa * e[k]
-                        j[k] += xj * e[k]
                 self._starts.append(t0 + c)
-                self._segs.append((*p, *v, *a, *j))
+                self._segs.append(tuple(x for vec in _compose(origin, comps, c) for x in vec))
             t0 += T
         self.duration = t0
         self.end = RefState(goal, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -593,15 +587,21 @@ def _blend(v, a, u, L, leg: _Leg, S, Z) -> tuple:
     return out, t_blend
 
 
-def _piece_end(origin, comps, T) -> tuple:
-    p, v, a = list(origin), [0.0] * 3, [0.0] * 3
+def _compose(origin, comps, t) -> tuple:
+    """(p, v, a, j) of a piece at t: origin + sum_k x_k(t) e_k (and the derivatives)."""
+    p, v, a, j = list(origin), [0.0] * 3, [0.0] * 3, [0.0] * 3
     for e, pr in comps:
-        x, xv, xa, _ = pr.at(T)
+        x, xv, xa, xj = pr.at(t)
         for k in range(3):
             p[k] += x * e[k]
             v[k] += xv * e[k]
             a[k] += xa * e[k]
-    return tuple(p), tuple(v), tuple(a)
+            j[k] += xj * e[k]
+    return tuple(p), tuple(v), tuple(a), tuple(j)
+
+
+def _piece_end(origin, comps, T) -> tuple:
+    return _compose(origin, comps, T)[:3]
 
 
 # ------------------------------------------------------------------ the stepper
@@ -626,39 +626,15 @@ class Planner:
         self.speed = None
         self._replan(RefState(p0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3))
 
-    # state
-    @property
-    def p(self) -> tuple:
-        return self._state.p
-
-    @property
-    def v(self) -> tuple:
-        return self._state.v
-
-    @property
-    def a(self) -> tuple:
-        return self._state.a
-
-    @property
-    def j(self) -> tuple:
-        return self._state.j
-
-    @property
-    def state(self) -> RefState:
-        return self._state
-
-    @property
-    def t(self) -> float:
-        """Time since the current plan started, s."""
-        return self._t
-
-    @property
-    def limited(self) -> str | None:
-        return self.trajectory.limited
-
-    @property
-    def notes(self) -> tuple:
-        return self.trajectory.notes
+    # the current reference (RefState fields), the plan's clock and its remarks
+    p = property(lambda self: self._state.p, doc="reference position, NED m")
+    v = property(lambda self: self._state.v, doc="reference velocity, NED m/s")
+    a = property(lambda self: self._state.a, doc="reference acceleration, NED m/s^2")
+    j = property(lambda self: self._state.j, doc="reference jerk, NED m/s^3")
+    state = property(lambda self: self._state, doc="RefState(p, v, a, j)")
+    t = property(lambda self: self._t, doc="time since the current plan started, s")
+    limited = property(lambda self: self.trajectory.limited, doc="why the budget slowed the leg, or None")
+    notes = property(lambda self: self.trajectory.notes, doc="all remarks on the current plan")
 
     @property
     def at_goal(self) -> bool:
