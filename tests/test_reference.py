@@ -60,3 +60,32 @@ def test_tracker_holds_then_advances():
         assert t < 10
     assert 2.0 <= t < 6.0
     assert len(tr.settle_times) == 2
+
+
+def test_a_hold_that_cannot_be_met_times_out_and_the_mission_goes_on():
+    # the vehicle hovers 0.3 m off the waypoint (a tolerance of 0.2 m is never met): after
+    # timeout_s past the reference's arrival, the tracker gives the waypoint up and says so
+    sh = ReferenceShaper((0, 0, -5))
+    tr = MissionTracker([Waypoint(0, 0, -5, 5.0), Waypoint(1, 0, -5, 0.0)], arrive_radius=0.2, timeout_s=10.0)
+    t, t_next = 0.0, None
+    while not tr.done and t < 30.0:
+        sh.step(0.1)
+        p = (0.0, 0.3, -5.0) if tr.index == 0 else (1.0, 0.0, -5.0)
+        tr.update(t, p, sh)
+        if tr.index == 1 and t_next is None:
+            t_next = t
+        t += 0.1
+    assert tr.done and len(tr.timeouts) == 1
+    idx, best, held = tr.timeouts[0]
+    assert idx == 0 and best == pytest.approx(0.3) and held == 0.0
+    assert 10.0 < t_next < 10.2                  # given up just after the timeout, not later
+    assert len(tr.settle_times) == 1             # only the waypoint that was really reached
+
+
+def test_without_timeout_a_hold_waits_for_ever():
+    sh = ReferenceShaper((0, 0, -5))
+    tr = MissionTracker([Waypoint(0, 0, -5, 5.0)], arrive_radius=0.2)
+    for i in range(3000):
+        sh.step(0.1)
+        tr.update(i * 0.1, (0.0, 0.3, -5.0), sh)
+    assert not tr.done and not tr.timeouts

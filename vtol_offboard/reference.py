@@ -179,44 +179,76 @@ class MissionTracker:
     """Which waypoint is active: the next one starts once the vehicle has been within
     ``arrive_radius`` of the current one (with the reference there) for its hold time.
 
-    ``update(t, p, shaper)`` (t: vehicle time, s) returns True once the last hold is over.
-    ``settle_time`` records, per waypoint, the time from its start until the vehicle first
-    stayed inside the radius.
+    ``update(t, p, planner)`` (t: vehicle time, s) returns True once the last hold is over.
+    The planner is anything with ``set_goal(goal[, speed])`` and ``distance_to_goal``
+    (``trajectory.Planner``, ``ReferenceShaper``).  ``settle_time`` records, per waypoint, the
+    time from its start until the vehicle first stayed inside the radius.
+
+    Holds that end: ``timeout_s`` after the reference reached a waypoint, a hold that has not
+    completed (the vehicle never stayed within the radius for the hold time) is given up: the
+    next waypoint starts and ``timeouts`` gets (index, best error [m], hold done [s]) so the
+    caller can warn and report it.  None: wait for ever (the old behaviour).
     """
 
-    def __init__(self, waypoints, arrive_radius=0.2):
+    def __init__(self, waypoints, arrive_radius=0.2, timeout_s: float | None = None):
         self.waypoints = list(waypoints)
         self.radius = float(arrive_radius)
+        self.timeout_s = timeout_s
         self.index = 0
         self._inside_since = None
         self._started = None
+        self._reached = None
+        self._best = math.inf
+        self._best_hold = 0.0
         self.settle_times: list[float] = []
+        self.timeouts: list[tuple] = []
         self.done = not self.waypoints
 
     @property
     def current(self) -> Waypoint | None:
         return self.waypoints[self.index] if self.index < len(self.waypoints) else None
 
-    def update(self, t: float, p, shaper: ReferenceShaper) -> bool:
+    def _next(self) -> None:
+        self.index += 1
+        self._inside_since = None
+        self._started = None
+        self._reached = None
+        self._best = math.inf
+        self._best_hold = 0.0
+        if self.index >= len(self.waypoints):
+            self.done = True
+
+    def update(self, t: float, p, planner) -> bool:
         if self.done:
             return True
         wp = self.current
         if self._started is None:
             self._started = t
-            shaper.set_goal(wp.p)
+            if getattr(wp, "speed", None) is not None:
+                planner.set_goal(wp.p, speed=wp.speed)
+            else:
+                planner.set_goal(wp.p)
         err = math.sqrt(sum((a - b) ** 2 for a, b in zip(p, wp.p)))
-        if err <= self.radius and shaper.distance_to_goal < 1e-3:
+        at_goal = planner.distance_to_goal < 1e-3
+        if at_goal:
+            if self._reached is None:
+                self._reached = t
+            self._best = min(self._best, err)
+        if err <= self.radius and at_goal:
             if self._inside_since is None:
                 self._inside_since = t
                 self.settle_times.append(t - self._started)
+            self._best_hold = max(self._best_hold, t - self._inside_since)
             if t - self._inside_since >= wp.hold_s:
-                self.index += 1
-                self._inside_since = None
-                self._started = None
-                if self.index >= len(self.waypoints):
-                    self.done = True
+                self._next()
+                return self.done
         elif self._inside_since is not None and err > 2.0 * self.radius:
             # left the tolerance well: the hold restarts (the hold is "within the radius")
             self._inside_since = None
             self.settle_times.pop()
+        if self.timeout_s is not None and self._reached is not None and t - self._reached > self.timeout_s:
+            self.timeouts.append((self.index, self._best, self._best_hold))
+            if self._inside_since is not None:
+                self.settle_times.pop()
+            self._next()
         return self.done
