@@ -244,6 +244,88 @@ def test_write_then_read_same_values_valid_schemas_and_both_times(tmp_path, link
     assert meta["recorder"]["dropped"] == "0"
 
 
+def test_log_clock_anchors_the_vehicle_clock_at_its_first_sample_and_never_goes_back():
+    from vtol_offboard.recording.clock import LogClock
+
+    c = LogClock()
+    # before any vehicle time: the wall clock (here stepping back 5 ms, as NTP may: clamped)
+    assert [c.log_ns(w, None) for w in (T0, T0 + 10_000_000, T0 + 5_000_000)] == [T0, T0 + 10_000_000, T0 + 10_000_000]
+    assert c.clamped == 1
+    # the first vehicle time fixes the anchor at its wall time; then only the vehicle clock counts,
+    # whatever the wall clock does (a lockstep flight: 1 s simulated in 0.1 s of wall time)
+    assert c.log_ns(T0 + 20_000_000, 100.0) == T0 + 20_000_000
+    assert c.anchor_ns == T0 + 20_000_000 and c.anchor_vehicle_s == 100.0
+    assert c.log_ns(T0 + 30_000_000, 100.5) == T0 + 20_000_000 + 500_000_000
+    assert c.log_ns(T0 + 120_000_000, 101.0) == T0 + 1_020_000_000
+    # an item without a vehicle time after the anchor: "now" as the vehicle clock last said
+    assert c.log_ns(T0 + 130_000_000, None) == T0 + 1_020_000_000
+    # real-time jitter: a vehicle time below the last log_time is raised to it, then it goes on
+    assert c.log_ns(T0 + 140_000_000, 100.998) == T0 + 1_020_000_000
+    assert c.log_ns(T0 + 150_000_000, 101.004) == T0 + 1_024_000_000
+    assert c.clamped == 2
+    assert c.log_ns(T0, float("nan")) == T0 + 1_024_000_000      # a broken time is no time
+
+
+def test_log_time_follows_the_vehicle_times_and_publish_time_the_wall_times(tmp_path, link):
+    """The daemon's calls, lockstep-like: the wall clock runs 10x faster than the vehicle's."""
+    from vtol_offboard.controller import ObserverFreeController
+
+    mav, parser = link
+    hb, imu = _sample_messages(mav, parser)[:2]
+    cc = common.MAVLink(None, 1, 191)
+    cmd = ObserverFreeController().update(0.004, (0, 0, -4), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -9.8), (1, 0, -5))
+    rec = FlightRecorder(tmp_path, name="clock")
+    rec.mavlink_in(hb, T0)                                 # the first heartbeat: no vehicle time yet
+    rec.event("info", "link bound", T0 + 1_000_000)
+    vt0, wall0 = 42.0, T0 + 2_000_000
+    for k in range(50):                                    # 250 Hz on the vehicle, 2500 Hz on the wall
+        vt, wall = vt0 + k * 0.004, wall0 + k * 400_000
+        out = cc.set_attitude_target_encode(k, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, 0.5)
+        out.pack(cc)
+        rec.control_step(imu, out, cmd, {"p": (0, 0, -4), "phase": "mission"}, wall, wall + 50_000, vt)
+        if k % 5 == 0:
+            rec.mavlink_in(hb, wall + 100_000, vt)
+    rec.phase("land", wall0 + 20_000_000, vt0 + 0.2)
+    rec.close()
+    _, records, meta = _read_all(rec.path)
+    by = {}
+    for _, ch, m in records:
+        by.setdefault(ch.topic, []).append(m)
+    anchor = wall0                                          # the wall time of the first vehicle-timed item
+    state = by["/controller/state"]
+    assert [m.log_time for m in state] == [anchor + k * 4_000_000 for k in range(50)]
+    assert [m.publish_time for m in state] == [wall0 + k * 400_000 for k in range(50)]
+    imus = by["/mavlink/in/HIGHRES_IMU"]
+    assert [m.log_time for m in imus] == [m.log_time for m in state]
+    outs = by["/mavlink/out/SET_ATTITUDE_TARGET"]
+    assert [m.log_time for m in outs] == [m.log_time for m in state]                 # sent in the step
+    assert [m.publish_time for m in outs] == [wall0 + k * 400_000 + 50_000 for k in range(50)]
+    hbs = by["/mavlink/in/HEARTBEAT"]
+    assert (hbs[0].log_time, hbs[0].publish_time) == (T0, T0)                   # before the anchor: wall
+    assert [m.log_time for m in hbs[1:]] == [anchor + k * 4_000_000 for k in range(0, 50, 5)]
+    logs = {json.loads(m.data)["message"]: m for m in by["/log"]}
+    assert logs["link bound"].log_time == T0 + 1_000_000
+    assert logs["phase: land"].log_time == anchor + 200_000_000
+    assert logs["phase: land"].publish_time == wall0 + 20_000_000
+    # the Foxglove timestamp inside the message is the log_time too (Foxglove plays by it)
+    st = json.loads(logs["phase: land"].data)["timestamp"]
+    assert st["sec"] * 10 ** 9 + st["nsec"] == anchor + 200_000_000
+    # file order is log_time order: what players and review.replay rely on
+    lt = [m.log_time for _, _, m in records]
+    assert lt == sorted(lt)
+    assert meta["recorder"]["log_time"] == "vehicle clock"
+    assert int(meta["recorder"]["log_time_anchor_ns"]) == anchor
+    assert float(meta["recorder"]["log_time_anchor_vehicle_s"]) == vt0
+    # the tlog's timestamps are the log_time as well
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(rec.tlog_path, dialect="common")
+    stamps = []
+    while (m := conn.recv_match(type="HIGHRES_IMU")) is not None:
+        stamps.append(m._timestamp)
+    assert stamps[-1] - stamps[0] == pytest.approx(49 * 0.004, abs=1e-6)
+
+
 def test_tlog_round_trips_through_pymavlink(tmp_path, link):
     from pymavlink import mavutil
 

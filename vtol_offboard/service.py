@@ -13,11 +13,19 @@ link is real time (``link.lockstep = false``) it also advances with the wall clo
 messages, so a silent stream is noticed; in lockstep only the simulated clock counts, so a
 slow machine never trips a watchdog.  Link loss is on the wall clock (no heartbeat for
 ``link.heartbeat_timeout_s``).
+
+The recorder gets both clocks for every item: the wall clock (``time.time_ns()``, the MCAP
+publish_time) and the vehicle clock ``now()`` (None before the first vehicle sample), from
+which it makes the log_time (``recording.clock``): a lockstep flight's log plays at the
+simulated pace.  Each control step also feeds ``settling.SettlingMeter`` with what it records,
+so the end-of-flight summary's settling times and final error are the ones ``review`` computes
+from the log.
 """
 from __future__ import annotations
 
 import asyncio
 import collections
+import dataclasses
 import math
 import signal
 import sys
@@ -31,6 +39,8 @@ from .controller import InvalidMeasurement, ObserverFreeController
 from .link import Link, RateMeter
 from .reference import Geofence
 from .safety import PositionConsistency, Reason, SafetyInputs, SafetyMonitor
+from .settling import SettlingMeter
+from .settling import summary as settling_summary
 from .thrust import ThrustModel
 
 SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
@@ -41,11 +51,11 @@ class NullRecorder:
     path = None
     dropped = 0
 
-    def mavlink_in(self, msg, t_ns=None): pass
-    def mavlink_out(self, msg, t_ns=None): pass
-    def controller_state(self, fields, t_ns=None): pass
-    def event(self, level, text, t_ns=None): pass
-    def phase(self, name, t_ns=None): pass
+    def mavlink_in(self, msg, t_ns=None, vehicle_s=None): pass
+    def mavlink_out(self, msg, t_ns=None, vehicle_s=None): pass
+    def controller_state(self, fields, t_ns=None, vehicle_s=None): pass
+    def event(self, level, text, t_ns=None, vehicle_s=None): pass
+    def phase(self, name, t_ns=None, vehicle_s=None): pass
     def metadata(self, name, data): pass
     def close(self, timeout=30.0): pass
 
@@ -122,6 +132,7 @@ class Daemon:
         # clocks
         self._vt = None          # vehicle time, s
         self._vt_wall = None     # wall time at the last vehicle-time update
+        self._vt_first = None    # vehicle time of the first sample (the flight's duration from it)
         self._offsets = {}       # source -> offset to the common vehicle clock
         self._failsafe_t = None
         self.failsafe_reaction = None   # (reason, vehicle-time delay from the last good sample)
@@ -132,6 +143,8 @@ class Daemon:
         self._capture = None            # sent messages held back for one control_step record
         self._imu_recorded = False
         self._step_api = False
+        # fed with every recorded control step; at the target: within the waypoint tolerance
+        self.settling = SettlingMeter(band_min=cfg.reference.arrive_radius_m)
         self.last_cmd = None
         self.last_thrust = 0.0
         self.saturations = 0
@@ -152,6 +165,8 @@ class Daemon:
             self._offsets[source] = off
         vt = t - off
         if self._vt is None or vt > self._vt:
+            if self._vt is None:
+                self._vt_first = vt
             self._vt = vt
             self._vt_wall = time.monotonic()
         return vt
@@ -162,6 +177,10 @@ class Daemon:
         if self.cfg.link.lockstep:
             return self._vt
         return self._vt + (time.monotonic() - self._vt_wall)
+
+    def _vnow(self):
+        """The vehicle clock for the recorder: ``now()``, or None before the first sample."""
+        return None if self._vt is None else self.now()
 
     # ---------------------------------------------------------------- main
     async def run(self) -> int:
@@ -174,7 +193,8 @@ class Daemon:
                          gcs_system_ids=cfg.link.gcs_system_ids)
         self._meta = {
             "config": repr(cfg), "url": self.url, "waypoints": [w.__dict__ for w in self.waypoints],
-            "land": self.land, "dry_run": self.dry_run, "gains": dict(cfg.gains.__dict__)}
+            "land": self.land, "dry_run": self.dry_run, "gains": dict(cfg.gains.__dict__),
+            "settling": {"band_frac": self.settling.band_frac, "band_min_m": self.settling.band_min}}
         if self.r1 is not None:
             self._meta["r1"] = list(self.r1)
             self._meta["r1_source"] = "config"
@@ -224,6 +244,7 @@ class Daemon:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
             self._finish_summary()
+            self._record_summary()
             self.console.flush()
             self.rec.close()
             self.link.close()
@@ -233,7 +254,7 @@ class Daemon:
         if self._capture is not None:
             self._capture.append(m)     # recorded with its control step (FlightRecorder.control_step)
         else:
-            self.rec.mavlink_out(m, time.time_ns())
+            self.rec.mavlink_out(m, time.time_ns(), self._vnow())
 
     def request_stop(self, sig=None):
         name = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}.get(sig, "stop")
@@ -253,7 +274,8 @@ class Daemon:
     # ---------------------------------------------------------------- console / GCS
     def _say(self, severity, text, gcs=False):
         self.console.put(text)
-        self.rec.event(SEVERITY_LEVEL.get(severity, "info"), text, time.time_ns()) if hasattr(self, "rec") else None
+        self.rec.event(SEVERITY_LEVEL.get(severity, "info"), text, time.time_ns(), self._vnow()) \
+            if hasattr(self, "rec") else None
         if gcs and self.link is not None and self.link.bound:
             self.link.statustext(severity, text)
 
@@ -275,14 +297,18 @@ class Daemon:
                         self.console.put(line)
 
     def status_line(self) -> str:
+        """One line for the operator: ``ref`` is the shaped reference p_ref the law tracks,
+        ``e_ref`` = |p - ref| (the tracking error), ``e_goal`` = |p - goal| (the distance still to
+        go to the target; large during a transit, by design)."""
         s = self.seq
         p = self.p or (math.nan,) * 3
         ref = tuple(s.shaper.p) if s else (math.nan,) * 3
-        err = math.dist(p, s.goal) if (s and self.p) else math.nan
+        e_ref = math.dist(p, ref) if (s and self.p) else math.nan
+        e_goal = math.dist(p, s.goal) if (s and self.p) else math.nan
         ir = self.imu_rate.rate
         pr = self.pos_rate.rate
         return (f"{s.phase.value:<14} t={self.now():7.2f}s pos N{p[0]:6.2f} E{p[1]:6.2f} D{p[2]:6.2f} "
-                f"ref N{ref[0]:6.2f} E{ref[1]:6.2f} D{ref[2]:6.2f} |e|={err:5.2f}m "
+                f"ref N{ref[0]:6.2f} E{ref[1]:6.2f} D{ref[2]:6.2f} e_ref={e_ref:4.2f} e_goal={e_goal:5.2f}m "
                 f"thr={self.last_thrust:.2f} imu={ir or 0:.0f}Hz pos={pr or 0:.0f}Hz "
                 f"sat={self.saturations} rec_drop={getattr(self.rec, 'dropped', 0)}")
 
@@ -389,7 +415,7 @@ class Daemon:
         for sev, text in out.notes:
             self._say(sev, text, gcs=True)
             if text.startswith("phase "):
-                self.rec.phase(text[6:], time.time_ns())
+                self.rec.phase(text[6:], time.time_ns(), self._vnow())
         for c in out.commands:
             if c.kind == "command":
                 self.link.command_long(c.command, c.params)
@@ -475,9 +501,9 @@ class Daemon:
                 self._on_imu(msg, t_ns)
             finally:
                 if not self._imu_recorded:
-                    self.rec.mavlink_in(msg, t_ns)
+                    self.rec.mavlink_in(msg, t_ns, self._vnow())
             return
-        self.rec.mavlink_in(msg, t_ns)
+        self.rec.mavlink_in(msg, t_ns, self._vnow())
         if typ == "LOCAL_POSITION_NED":
             if self.cfg.position.source == "local":
                 self._on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
@@ -684,28 +710,34 @@ class Daemon:
         self.last_thrust = thrust
         self.last_cmd = cmd
         self.steps += 1
+        goal, phase, t_v = self.seq.goal, self.seq.phase.value, self.last_imu_t
         extra = {"p": self.p, "v": self.v, "b1": self.b1, "b2": acc,
-                 "p_ref": p_ref, "target": self.seq.goal, "thrust": thrust,
+                 "p_ref": p_ref, "target": goal, "thrust": thrust,
                  "sat_thrust": sat, "sat_rate": sat_rate, "imu_time_usec": tus,
-                 "latency": (t_out - t_ns) * 1e-9, "phase": self.seq.phase.value}
+                 "latency": (t_out - t_ns) * 1e-9, "phase": phase}
+        self.settling.update(t_v, self.p, goal, phase)   # what /controller/state records
         if self._step_api:
             # one enqueue for the IMU sample, the setpoint and the controller state
-            self.rec.control_step(msg, sent[0] if sent else None, cmd, extra, t_ns, t_out)
+            self.rec.control_step(msg, sent[0] if sent else None, cmd, extra, t_ns, t_out, t_v)
             self._imu_recorded = True
         else:
             extra["cmd"] = cmd
-            self.rec.controller_state(extra, t_ns)
+            self.rec.controller_state(extra, t_ns, t_v)
 
     # ---------------------------------------------------------------- end
     def _finish_summary(self):
         s = self.seq
+        windows = self.settling.windows()
+        settled = settling_summary(windows)   # the definition review uses (settling.py)
         self.summary = {
             "exit_code": self.exit_code,
             "phase": s.phase.value if s else "no autopilot",
             "reason": s.reason if s else "",
-            "settle_times_s": list(s.settle_times) if s else [],
+            "duration_s": None if self._vt_first is None else self.now() - self._vt_first,
+            "settle_times_s": settled["settle_times_s"],
             "final_position": self.p,
-            "final_error_m": s.hold_error if s else None,
+            "final_error_m": settled["final_error_m"],
+            "targets": [dataclasses.asdict(w) for w in windows],
             "log": getattr(self.rec, "path", None),
             "steps": self.steps,
             "thrust_saturations": self.saturations,
@@ -719,6 +751,17 @@ class Daemon:
         if s is not None:
             msg = f"end: {s.phase.value}" + (f" ({s.reason})" if s.reason else "") + f", exit {self.exit_code}"
             self.console.put(msg)
+
+
+    def _record_summary(self):
+        """The end-of-flight summary into the log (metadata "summary"), so a review can show
+        (and tests check) that it computes the same settling and final error from the log."""
+        keys = ("exit_code", "phase", "reason", "duration_s", "settle_times_s", "final_error_m",
+                "steps", "recorder_dropped")
+        try:
+            self.rec.metadata("summary", {k: self.summary.get(k) for k in keys})
+        except Exception:  # noqa: BLE001 - the summary in the log is a nicety; never fail the exit
+            pass
 
 
 def run_daemon(cfg, url, waypoints, **kwargs) -> tuple[int, dict]:

@@ -112,9 +112,7 @@ class Sequencer:
         r = cfg.reference
         self.shaper = ReferenceShaper((0, 0, 0), v_max=r.max_speed, vz_max=r.max_vertical_speed,
                                       a_max=r.max_accel)
-        self.tracker: MissionTracker | None = None
-        self.settle_times: list = []
-        self.hold_error = None
+        self.tracker: MissionTracker | None = None   # settling / final error: settling.py, not here
         self.extra_wait = ""        # something else the service still waits for (e.g. home for WMM)
 
     # ---------------------------------------------------------------- inputs
@@ -386,6 +384,7 @@ class Sequencer:
         h = self.home
         goal = self.fence.clamp((h[0], h[1], h[2] - self.cfg.reference.takeoff_altitude_m))
         self.tracker = MissionTracker([Waypoint(*goal, 0.0)], arrive_radius=max(0.5, self.cfg.reference.arrive_radius_m))
+        self.shaper.set_goal(goal)   # from the first step (the tracker sets it at its first update)
         self._reset = True
         self._enter(Phase.TAKEOFF, t)
 
@@ -406,13 +405,9 @@ class Sequencer:
         elif ph is Phase.MISSION:
             i = self.tracker.index
             done = self.tracker.update(t, self.p, self.shaper)
-            if self.tracker.settle_times and len(self.tracker.settle_times) > len(self.settle_times):
-                self.settle_times = list(self.tracker.settle_times)
             if self.tracker.index != i or done:
                 self._note(6, f"waypoint {i + 1}/{len(self.waypoints)} done")
             if done:
-                if self.waypoints:
-                    self.hold_error = math.dist(self.p, self.waypoints[-1].p)
                 if self.land:
                     self._start_land(t)
                 else:

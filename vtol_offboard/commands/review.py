@@ -18,6 +18,20 @@ examples:
   vtol-offboard review A.mcap B.mcap                 # side by side
   vtol-offboard review --recover LOG.mcap            # after a crash: rebuild the index
 
+Times are the vehicle's clock (the MCAP log_time; the simulated clock of a lockstep flight), so
+a lockstep and a real-time flight of the same mission review the same; the wall-clock span is
+printed beside the duration, and the step latency is wall clock.
+
+Reference steps, settling and final error (the definition the daemon's end-of-flight summary
+uses too, vtol_offboard/settling.py, docs/metrics.md): a step is a run of control steps with the
+same target (take-off point, waypoint, GCS target, landing point), labelled with the phase it
+began in.  Its settling time runs from its first control step to the first one after which
+|p - target| stays within the band up to its last; "not settled" when outside at its end.  The
+band is max(2 % of the step size, the flight's waypoint tolerance reference.arrive_radius_m,
+0.2 m by default; recorded in the log).  The final error is |p - target| at the last control
+step of the last mission/hold step (the end of the last hold, before landing).  Logs without a
+recorded target: steps inferred from p_ref, same settling rule.
+
 A recording killed mid-flight (SIGKILL, power loss) has no index; --recover writes
 LOG.recovered.mcap from every complete chunk (the recorder closes one every 0.5 s) and says
 how many messages it kept.  Try it all on the sample: logs/samples/*.mcap.
@@ -37,9 +51,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--recover", action="store_true",
                         help="rebuild an indexed file from a recording cut short by a crash")
     parser.add_argument("-o", "--output", metavar="FILE", help="with --recover: the output file")
-    parser.add_argument("--band", type=float, default=0.1, metavar="M",
-                        help="minimum settling band in metres (default 0.1; the band is "
-                             "max(2%% of the step, this))")
+    parser.add_argument("--band", type=float, default=None, metavar="M",
+                        help="minimum settling band in metres (default: the flight's "
+                             "reference.arrive_radius_m, 0.2; the band is max(2%% of the step, this); "
+                             "another value no longer matches the daemon's summary)")
 
 
 def main(args) -> int:

@@ -65,8 +65,12 @@ def print_summary(summary, out=None):
     st = summary.get("settle_times_s") or []
     print(f"summary: {summary.get('phase')} {('(' + summary['reason'] + ')') if summary.get('reason') else ''}",
           file=out)
-    print(f"  final error at the last hold: {'n/a' if fe is None else f'{fe:.3f} m'}", file=out)
-    print(f"  time to settle per waypoint: {', '.join(f'{x:.1f} s' for x in st) or 'n/a'}", file=out)
+    dur = summary.get("duration_s")
+    # settling and final error as `vtol-offboard review` computes them (vtol_offboard/settling.py)
+    print(f"  flight time on the vehicle clock: {'n/a' if dur is None else f'{dur:.1f} s'}", file=out)
+    print(f"  final error at the end of the last hold: {'n/a' if fe is None else f'{fe:.3f} m'}", file=out)
+    print(f"  settling time per waypoint: "
+          f"{', '.join('not settled' if x is None else f'{x:.2f} s' for x in st) or 'n/a'}", file=out)
     print(f"  controller steps: {summary.get('steps')}, thrust saturations: "
           f"{summary.get('thrust_saturations')}, recorder drops: {summary.get('recorder_dropped')}", file=out)
     print(f"  log: {summary.get('log') or '(none)'}", file=out)

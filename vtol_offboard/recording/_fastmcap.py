@@ -55,8 +55,8 @@ def _make_fast(writer):
         if buf.tell() > chunk_size:
             finalize()
 
-    def add_record(channel_id: int, t: int, data) -> None:
-        """``add_message(channel_id, t, data, t, n)``, n = the channel's count after it (1, 2, ...)."""
+    def add_record(channel_id: int, t: int, pub: int, data) -> None:
+        """``add_message(channel_id, t, data, pub, n)``, n = the channel's count after it (1, 2, ...)."""
         n = counts[channel_id] + 1
         counts[channel_id] = n
         if stats.message_count:
@@ -80,7 +80,7 @@ def _make_fast(writer):
         if index is None:
             index = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
         index.records.append((t, buf.tell()))
-        buf.write(pack(_OPCODE_MESSAGE, 22 + len(data), channel_id, n & 0xFFFFFFFF, t, t))
+        buf.write(pack(_OPCODE_MESSAGE, 22 + len(data), channel_id, n & 0xFFFFFFFF, t, pub))
         buf.write(data)
         if buf.tell() > chunk_size:
             finalize()
@@ -93,9 +93,9 @@ def _public_add_record(writer):
     seq: dict = {}
     add = writer.add_message
 
-    def add_record(channel_id: int, t: int, data) -> None:
+    def add_record(channel_id: int, t: int, pub: int, data) -> None:
         n = seq[channel_id] = seq.get(channel_id, 0) + 1
-        add(channel_id, t, data, t, n & 0xFFFFFFFF)
+        add(channel_id, t, data, pub, n & 0xFFFFFFFF)
 
     return add_record
 
@@ -113,7 +113,7 @@ def _self_test() -> bool:
         if records:
             rec = _make_fast(w).add_record if fast else _public_add_record(w)
             for i, (cid, t) in enumerate([(b, 60), (a, 10), (a, 70), (b, 5), (b, 90)] * 5):
-                rec(cid, t + i, b'{"j":%d}' % i)
+                rec(cid, t + i, t + 2 * i + 3, b'{"j":%d}' % i)
         else:
             add = _make_fast(w) if fast else w.add_message
             for i, (cid, t) in enumerate([(a, 50), (b, 10), (a, 70), (b, 5), (a, 90)] * 5):
@@ -128,9 +128,9 @@ _OK: bool | None = None
 
 
 def fast_add_record(writer):
-    """``add_record(channel_id, t, data)``: a message with log_time = publish_time = t and the
-    channel's own sequence number 1, 2, ...; the fast path when it proved itself, else the
-    public ``add_message``."""
+    """``add_record(channel_id, log_time, publish_time, data)``: a message with the channel's own
+    sequence number 1, 2, ...; the fast path when it proved itself, else the public
+    ``add_message``."""
     add = fast_add_message(writer)
     return getattr(add, "add_record", None) or _public_add_record(writer)
 

@@ -4,23 +4,37 @@ The contract (``docs/interfaces.md``, section Recorder)::
 
     rec = FlightRecorder(log_dir, metadata={...})   # <log_dir>/flight-<stamp>.mcap and .tlog
     rec.path                                        # the .mcap path
-    rec.mavlink_in(msg, t_ns) / rec.mavlink_out(msg, t_ns)   # pymavlink messages, raw bytes kept
-    rec.controller_state(fields: dict, t_ns)
-    rec.event(level: str, text: str, t_ns)          # foxglove.Log
+    rec.mavlink_in(msg, t_ns, vehicle_s) / rec.mavlink_out(msg, t_ns, vehicle_s)
+                                                    # pymavlink messages, raw bytes kept
+    rec.controller_state(fields: dict, t_ns, vehicle_s)
+    rec.control_step(imu_msg, out_msg, cmd, extra_fields, t_ns, t_out_ns, vehicle_s)
+    rec.event(level: str, text: str, t_ns, vehicle_s)   # foxglove.Log
     rec.dropped                                     # messages dropped by the bounded queue
     rec.close()                                     # idempotent; file complete afterwards
 
-The caller side does one thing: append ``(kind, object, t_ns)`` to a bounded deque (a few
-hundred ns, no lock, no syscall).  A full queue drops the item and counts it in ``dropped``;
+The caller side does one thing: append ``(kind, object, t_ns, vehicle_s)`` to a bounded deque (a
+few hundred ns, no lock, no syscall).  A full queue drops the item and counts it in ``dropped``;
 nothing ever waits.  A writer thread serialises (JSON, schemas, raw bytes, derived Foxglove
 messages), writes the MCAP and the tlog, and closes a chunk at least every ``flush_interval``
 seconds (default 0.5 s), so a crash loses at most that much; ``vtol-offboard review --recover``
 rebuilds the index of a file that lost its summary.  The objects handed over (messages, the
 fields dict) must not be mutated afterwards: they are read later, by the writer thread.
 
-``t_ns``: nanoseconds since the Unix epoch (``time.time_ns()``) at which the message was
-received / sent / the step ran; it is written as both log_time and publish_time (the vehicle's
-own clocks are in the message fields: time_usec, time_boot_ms).  Omitted, it is taken at the call.
+Two times per item:
+
+- ``t_ns``: the wall clock, ns since the Unix epoch (``time.time_ns()``), when the message was
+  received / sent or the step ran.  Written as the MCAP **publish_time**.  Omitted, it is taken
+  at the call.
+- ``vehicle_s``: the vehicle's clock at that moment, in seconds (any origin, monotone; the
+  daemon passes ``Daemon.now()``, the sensor clock aligned across streams: in lockstep the
+  simulated clock), or None when the caller has no vehicle time yet.  The MCAP **log_time** is
+  this clock as an epoch (``clock.LogClock``, applied by the writer thread in record order):
+  the wall time of the first item that carried a vehicle time, plus the vehicle seconds since
+  that item.  Before that first vehicle time, log_time is the wall time; log_time never
+  decreases.  A caller that never passes ``vehicle_s`` gets log_time = publish_time = ``t_ns``.
+  So a lockstep flight plays (Foxglove, PlotJuggler, ``review``) at the vehicle's pace, not at
+  the machine's; the tlog's timestamps and the Foxglove messages' own timestamps are the
+  log_time too.  The vehicle's raw clocks stay in the message fields (time_usec, time_boot_ms).
 
 Channels written (all JSON with a JSON Schema, except the raw ones):
 
@@ -55,10 +69,12 @@ import weakref
 
 from . import foxglove as fx
 from ._fastmcap import fast_add_record
+from .clock import LogClock
 from .schemas import controller_state_schema, encode_json, encode_state, mavlink_encoder, mavlink_schema
 from .tlog import TlogWriter
 
 _IN, _OUT, _STATE, _EVENT, _META, _SYNC, _STEP = range(7)
+_TIMED = (True, True, True, True, False, False, True)   # kinds that get a log_time
 _DIRECTIONS = ("in", "out")
 # received messages from which the writer derives more (Foxglove pose, fix, vehicle identity)
 _DERIVED_IN = frozenset({"ATTITUDE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION",
@@ -166,6 +182,7 @@ class FlightRecorder:
         self._last_world_tf_ns = -10 ** 18
         self._vehicle: dict | None = None
         self._state_cid: int | None = None
+        self.clock = LogClock()   # log_time from (wall, vehicle) times; the writer thread's only
 
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
@@ -174,31 +191,31 @@ class FlightRecorder:
 
     # ---- caller side: append and return ------------------------------------------------------
 
-    def mavlink_in(self, msg, t_ns: int | None = None) -> None:
+    def mavlink_in(self, msg, t_ns: int | None = None, vehicle_s: float | None = None) -> None:
         """A message received from the link (a pymavlink message; its raw bytes are kept)."""
         if len(self._q) < self._cap:
-            self._q.append((_IN, msg, time.time_ns() if t_ns is None else t_ns))
+            self._q.append((_IN, msg, time.time_ns() if t_ns is None else t_ns, vehicle_s))
         else:
             self.dropped += 1
 
-    def mavlink_out(self, msg, t_ns: int | None = None) -> None:
+    def mavlink_out(self, msg, t_ns: int | None = None, vehicle_s: float | None = None) -> None:
         """A message sent on the link (pack it before, e.g. ``mav.send(msg)``, to keep its bytes)."""
         if len(self._q) < self._cap:
-            self._q.append((_OUT, msg, time.time_ns() if t_ns is None else t_ns))
+            self._q.append((_OUT, msg, time.time_ns() if t_ns is None else t_ns, vehicle_s))
         else:
             self.dropped += 1
 
-    def controller_state(self, fields: dict, t_ns: int | None = None) -> None:
+    def controller_state(self, fields: dict, t_ns: int | None = None, vehicle_s: float | None = None) -> None:
         """One controller step.  Keys: see ``schemas.CONTROLLER_STATE_FIELDS``; a ControlCommand
         under key ``"cmd"`` is expanded by the writer thread (mu_d, u_t, omega, q_d, v_hat,
         v_tilde, beta, e_p, dt), so the caller passes objects, not lists."""
         if len(self._q) < self._cap:
-            self._q.append((_STATE, fields, time.time_ns() if t_ns is None else t_ns))
+            self._q.append((_STATE, fields, time.time_ns() if t_ns is None else t_ns, vehicle_s))
         else:
             self.dropped += 1
 
     def control_step(self, imu_msg, out_msg, cmd, extra_fields: dict | None, t_ns: int | None = None,
-                     t_out_ns: int | None = None) -> None:
+                     t_out_ns: int | None = None, vehicle_s: float | None = None) -> None:
         """One control step in one call: the HIGHRES_IMU that drove it, the SET_ATTITUDE_TARGET
         that answered it and the controller's state, enqueued as one item (about a third of
         ``mavlink_in`` + ``mavlink_out`` + ``controller_state``).  The writer expands it into
@@ -208,30 +225,32 @@ class FlightRecorder:
         ``controller_state``; ``extra_fields`` the other keys).  ``imu_msg`` / ``out_msg`` may be
         None (already recorded, or nothing sent); don't pass a message here and also to
         ``mavlink_in`` / ``mavlink_out``, or it is recorded twice.  ``t_ns``: the step (and the
-        IMU's reception) time; ``t_out_ns``: when the command was sent (default ``t_ns``)."""
+        IMU's reception) wall time; ``t_out_ns``: when the command was sent (default ``t_ns``),
+        the setpoint's publish_time; ``vehicle_s``: the vehicle time of the step (the IMU
+        sample's), the log_time of all three records."""
         q = self._q
         if len(q) < self._cap:
-            q.append((_STEP, (imu_msg, out_msg, cmd, extra_fields, t_out_ns), t_ns or time.time_ns()))
+            q.append((_STEP, (imu_msg, out_msg, cmd, extra_fields, t_out_ns), t_ns or time.time_ns(), vehicle_s))
         else:
             self.dropped += 1
 
-    def event(self, level: str, text: str, t_ns: int | None = None) -> None:
+    def event(self, level: str, text: str, t_ns: int | None = None, vehicle_s: float | None = None) -> None:
         """A daemon event to ``/log`` (foxglove.Log); level: debug, info, warning, error, fatal."""
         if len(self._q) < self._cap:
-            self._q.append((_EVENT, (level, text), time.time_ns() if t_ns is None else t_ns))
+            self._q.append((_EVENT, (level, text), time.time_ns() if t_ns is None else t_ns, vehicle_s))
         else:
             self.dropped += 1
 
-    def phase(self, name: str, t_ns: int | None = None) -> None:
+    def phase(self, name: str, t_ns: int | None = None, vehicle_s: float | None = None) -> None:
         """Mark the start of a flight phase (an info event ``"phase: <name>"``)."""
-        self.event("info", f"phase: {name}", t_ns)
+        self.event("info", f"phase: {name}", t_ns, vehicle_s)
 
     def metadata(self, name: str, data: dict) -> None:
         """Add a metadata record later in the flight (e.g. the vehicle's parameters)."""
         if self._closing:
             self.dropped += 1
             return
-        self._q.append((_META, (name, dict(data)), 0))
+        self._q.append((_META, (name, dict(data)), 0, None))
 
     @property
     def queued(self) -> int:
@@ -247,7 +266,7 @@ class FlightRecorder:
         if self._closing:
             return not self._thread.is_alive()
         done = threading.Event()
-        self._q.append((_SYNC, done, 0))
+        self._q.append((_SYNC, done, 0, None))
         return done.wait(timeout)
 
     def close(self, timeout: float = 30.0) -> None:
@@ -276,13 +295,15 @@ class FlightRecorder:
         last_flush = time.monotonic()
         handlers = (self._on_in, self._on_out, self._on_state, self._on_event, self._on_meta,
                     self._on_sync, self._on_step)
+        log_ns = self.clock.log_ns
+        timed = _TIMED
         while True:
             n = 0
             try:
                 while n < 256:  # short batches: the control thread waits for the GIL at most one
-                    kind, obj, t_ns = popleft()
+                    kind, obj, t_ns, vs = popleft()
                     try:
-                        handlers[kind](obj, t_ns)
+                        handlers[kind](obj, log_ns(t_ns, vs) if timed[kind] else 0, t_ns)
                     except Exception as exc:  # noqa: BLE001 - one bad message must not stop the log
                         self.errors += 1
                         self.last_error = f"{type(exc).__name__}: {exc}"
@@ -319,7 +340,13 @@ class FlightRecorder:
             counts = {topics[cid]: n for cid, n in self._json_counts.items()}
             stats = {"written": str(self.written), "dropped": str(self.dropped),
                      "errors": str(self.errors), "last_error": self.last_error or "",
-                     "stream_counts": json.dumps(counts)}
+                     "stream_counts": json.dumps(counts),
+                     # log_time: the vehicle clock from this wall time on (clock.LogClock)
+                     "log_time": "vehicle clock" if self.clock.anchor_ns is not None else "wall clock",
+                     "log_time_anchor_ns": str(self.clock.anchor_ns or ""),
+                     "log_time_anchor_vehicle_s": "" if self.clock.anchor_vehicle_s is None
+                     else repr(self.clock.anchor_vehicle_s),
+                     "log_time_clamped": str(self.clock.clamped)}
             self._w.add_metadata("recorder", stats)
             self._w.finish()
             self.flushed = self.written
@@ -351,8 +378,8 @@ class FlightRecorder:
             self._channels[topic] = cid
         return cid
 
-    def _add(self, cid: int, data: bytes, t_ns: int) -> None:
-        self._add_record(cid, t_ns, data)
+    def _add(self, cid: int, data: bytes, t_ns: int, pub: int) -> None:
+        self._add_record(cid, t_ns, pub, data)
         self.written += 1
 
     def _json_channel(self, topic: str, schema_name: str, schema_fn) -> int:
@@ -390,34 +417,35 @@ class FlightRecorder:
         entry = self._mav_cache[d][cls] = (raw_cid, cid, enc, special)
         return entry
 
-    def _mavlink(self, msg, t_ns: int, d: int):
-        """Raw + tlog + JSON records of one message; returns its name when more derives from it."""
+    def _mavlink(self, msg, t_ns: int, pub: int, d: int):
+        """Raw + tlog + JSON records of one message (log_time ``t_ns``, publish_time ``pub``);
+        returns its name when more derives from it."""
         entry = self._mav_cache[d].get(msg.__class__)
         if entry is None:
             entry = self._mav_entry(msg, d)
         raw_cid, cid, enc, special = entry
         buf = msg.get_msgbuf()
         if buf:
-            self._add_record(raw_cid, t_ns, buf)
+            self._add_record(raw_cid, t_ns, pub, buf)
             if self._tlog_write is not None:
                 self._tlog_write(t_ns // 1000, buf)
             self.written += 1
         if cid:
-            self._add_record(cid, t_ns, enc(msg))
+            self._add_record(cid, t_ns, pub, enc(msg))
             self._json_counts[cid] += 1
             self.written += 1
         if special == "STATUSTEXT":
             src = "autopilot" if d == 0 else "vtol-offboard"
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
-            self._log(t_ns, fx.severity_level(msg.severity), text.rstrip("\x00"), src)
+            self._log(t_ns, pub, fx.severity_level(msg.severity), text.rstrip("\x00"), src)
         return special
 
-    def _log(self, t_ns: int, level, text: str, name: str) -> None:
+    def _log(self, t_ns: int, pub: int, level, text: str, name: str) -> None:
         cid = self._json_channel("/log", "foxglove.Log", fx.log_schema)
-        self._add(cid, encode_json(fx.log_message(t_ns, level, text, name=name)), t_ns)
+        self._add(cid, encode_json(fx.log_message(t_ns, level, text, name=name)), t_ns, pub)
 
-    def _on_in(self, msg, t_ns: int) -> None:
-        name = self._mavlink(msg, t_ns, 0)
+    def _on_in(self, msg, t_ns: int, pub: int) -> None:
+        name = self._mavlink(msg, t_ns, pub, 0)
         if name is None:
             return
         if name == "ATTITUDE_QUATERNION":
@@ -427,21 +455,21 @@ class FlightRecorder:
         elif name == "LOCAL_POSITION_NED":
             p = (msg.x, msg.y, msg.z)
             cid = self._json_channel("/vehicle/pose", "foxglove.PoseInFrame", fx.pose_in_frame_schema)
-            self._add(cid, encode_json(fx.pose_in_frame(t_ns, p, self._att)), t_ns)
-            self._tf(t_ns, p, self._att)
+            self._add(cid, encode_json(fx.pose_in_frame(t_ns, p, self._att)), t_ns, pub)
+            self._tf(t_ns, pub, p, self._att)
         elif name == "HIL_STATE_QUATERNION":
             self._truth_att = tuple(msg.attitude_quaternion)
         elif name == "GLOBAL_POSITION_INT":
             cid = self._json_channel("/vehicle/fix", "foxglove.LocationFix", fx.location_fix_schema)
             self._add(cid, encode_json(fx.location_fix(t_ns, msg.lat * 1e-7, msg.lon * 1e-7,
-                                                       msg.alt * 1e-3, frame_id="vehicle")), t_ns)
+                                                       msg.alt * 1e-3, frame_id="vehicle")), t_ns, pub)
         elif name == "GPS_RAW_INT":
             h = getattr(msg, "h_acc", 0) or 0
             v = getattr(msg, "v_acc", 0) or 0
             cid = self._json_channel("/vehicle/gps", "foxglove.LocationFix", fx.location_fix_schema)
             self._add(cid, encode_json(fx.location_fix(
                 t_ns, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
-                h * 1e-3 if h else None, v * 1e-3 if v else None)), t_ns)
+                h * 1e-3 if h else None, v * 1e-3 if v else None)), t_ns, pub)
         elif name == "HEARTBEAT" and self._vehicle is None:
             if msg.autopilot != _MAV_AUTOPILOT_INVALID and msg.type not in _NON_VEHICLE_TYPES:
                 self._vehicle = {"sysid": str(msg.get_srcSystem()), "compid": str(msg.get_srcComponent()),
@@ -459,30 +487,30 @@ class FlightRecorder:
             d = {k: str(v) for k, v in msg.to_dict().items() if k != "mavpackettype"}
             self._w.add_metadata("autopilot_version", d)
 
-    def _tf(self, t_ns: int, p, att) -> None:
+    def _tf(self, t_ns: int, pub: int, p, att) -> None:
         cid = self._json_channel("/tf", "foxglove.FrameTransform", fx.frame_transform_schema)
         if t_ns - self._last_world_tf_ns >= 1_000_000_000:
             self._last_world_tf_ns = t_ns
             self._add(cid, encode_json(fx.frame_transform(t_ns, "world", "ned", (0, 0, 0),
-                                                          fx.WORLD_TO_NED_WXYZ)), t_ns)
-        self._add(cid, encode_json(fx.frame_transform(t_ns, "ned", "base_link", p, att)), t_ns)
+                                                          fx.WORLD_TO_NED_WXYZ)), t_ns, pub)
+        self._add(cid, encode_json(fx.frame_transform(t_ns, "ned", "base_link", p, att)), t_ns, pub)
 
-    def _on_out(self, msg, t_ns: int) -> None:
-        self._mavlink(msg, t_ns, 1)
+    def _on_out(self, msg, t_ns: int, pub: int) -> None:
+        self._mavlink(msg, t_ns, pub, 1)
 
-    def _on_step(self, obj, t_ns: int) -> None:
+    def _on_step(self, obj, t_ns: int, pub: int) -> None:
         imu, out, cmd, extra, t_out = obj
         if imu is not None:
-            self._on_in(imu, t_ns)
-        if out is not None:
-            self._mavlink(out, t_ns if t_out is None else t_out, 1)
-        self._state(dict(extra) if extra else {}, cmd, t_ns)
+            self._on_in(imu, t_ns, pub)
+        if out is not None:   # sent in the same step: the step's log_time, its own send time
+            self._mavlink(out, t_ns, pub if t_out is None else t_out, 1)
+        self._state(dict(extra) if extra else {}, cmd, t_ns, pub)
 
-    def _on_state(self, fields: dict, t_ns: int) -> None:
+    def _on_state(self, fields: dict, t_ns: int, pub: int) -> None:
         d = dict(fields)
-        self._state(d, d.pop("cmd", None), t_ns)
+        self._state(d, d.pop("cmd", None), t_ns, pub)
 
-    def _state(self, d: dict, cmd, t_ns: int) -> None:
+    def _state(self, d: dict, cmd, t_ns: int, pub: int) -> None:
         if cmd is not None:
             for key, attr in _CMD_FIELDS:
                 if key not in d:
@@ -497,22 +525,22 @@ class FlightRecorder:
         if cid is None:
             cid = self._state_cid = self._json_channel("/controller/state", "vtol_offboard.ControllerState",
                                                        controller_state_schema)
-        self._add(cid, encode_state(d), t_ns)
+        self._add(cid, encode_state(d), t_ns, pub)
         if "p_ref" in d and t_ns - self._last_ref_pose_ns >= 50_000_000:
             self._last_ref_pose_ns = t_ns
             cid = self._json_channel("/vehicle/reference", "foxglove.PoseInFrame",
                                      fx.pose_in_frame_schema)
             self._add(cid, encode_json(fx.pose_in_frame(t_ns, d["p_ref"], d.get("q_d", (1, 0, 0, 0)))),
-                      t_ns)
+                      t_ns, pub)
 
-    def _on_event(self, obj, t_ns: int) -> None:
+    def _on_event(self, obj, t_ns: int, pub: int) -> None:
         level, text = obj
-        self._log(t_ns, level, text, "vtol-offboard")
+        self._log(t_ns, pub, level, text, "vtol-offboard")
 
-    def _on_sync(self, done, t_ns: int) -> None:
+    def _on_sync(self, done, t_ns: int, pub: int) -> None:
         self._flush()
         done.set()
 
-    def _on_meta(self, obj, t_ns: int) -> None:
+    def _on_meta(self, obj, t_ns: int, pub: int) -> None:
         name, data = obj
         self._w.add_metadata(name, {k: _meta_str(v) for k, v in data.items()})

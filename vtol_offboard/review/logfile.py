@@ -1,7 +1,13 @@
 """Reading a recorded flight: one MCAP file into per-topic messages and numpy columns.
 
 ``FlightLog.open(path)`` reads everything once, in file (= arrival) order (JSON channels decoded, raw channels kept as
-bytes); the review, the plots, the CSV export and the replay all work from it.  Errors name the
+bytes); the review, the plots, the CSV export and the replay all work from it.
+
+Times: ``t(topic)`` and ``duration_s`` are on the log_time, which the recorder puts on the
+vehicle's clock (the simulated clock of a lockstep flight; docs/interfaces.md, Recorder), so
+a lockstep flight and a real-time flight of the same mission read the same.  publish_time is
+the wall clock (``publish_times``, ``wall_duration_s``).  ``order`` is each message's index in
+the file, for merging topics in the order they were recorded.  Errors name the
 problem: a missing file, a file that is not an MCAP, a recording cut short (with the command
 that repairs it), a topic that is not in the log (with the ones that are).
 """
@@ -33,9 +39,10 @@ class FlightLog:
     path: str
     topics: dict[str, TopicInfo]
     times: dict[str, np.ndarray]           # log_time in ns, per topic
-    publish_times: dict[str, np.ndarray]
+    publish_times: dict[str, np.ndarray]   # wall clock, ns
     messages: dict[str, list]              # decoded JSON dicts, or bytes for non-JSON channels
     metadata: dict[str, dict] = field(default_factory=dict)
+    order: dict[str, np.ndarray] = field(default_factory=dict)  # index of each message in the file
 
     # ---- opening ------------------------------------------------------------------------------
     @classmethod
@@ -60,6 +67,7 @@ class FlightLog:
         times: dict[str, list] = {}
         pubs: dict[str, list] = {}
         msgs: dict[str, list] = {}
+        order: dict[str, list] = {}
         metadata: dict[str, dict] = {}
         try:
             with open(path, "rb") as f:
@@ -69,6 +77,7 @@ class FlightLog:
                     raise LogError(
                         f"{path} has no summary: the recording was cut short (crash or kill). "
                         f"Repair it with: vtol-offboard review --recover {path}")
+                n_read = 0
                 for schema, channel, message in reader.iter_messages(log_time_order=False):
                     topic = channel.topic
                     info = topics.get(topic)
@@ -82,7 +91,9 @@ class FlightLog:
                         info = topics[topic] = TopicInfo(
                             topic, channel.message_encoding, schema.name if schema else "",
                             schema.encoding if schema else "", sch)
-                        times[topic], pubs[topic], msgs[topic] = [], [], []
+                        times[topic], pubs[topic], msgs[topic], order[topic] = [], [], [], []
+                    order[topic].append(n_read)
+                    n_read += 1
                     info.count += 1
                     times[topic].append(message.log_time)
                     pubs[topic].append(message.publish_time)
@@ -100,7 +111,7 @@ class FlightLog:
         return cls(path, topics,
                    {k: np.asarray(v, dtype=np.int64) for k, v in times.items()},
                    {k: np.asarray(v, dtype=np.int64) for k, v in pubs.items()},
-                   msgs, metadata)
+                   msgs, metadata, {k: np.asarray(v, dtype=np.int64) for k, v in order.items()})
 
     # ---- access -------------------------------------------------------------------------------
     @property
@@ -115,7 +126,16 @@ class FlightLog:
 
     @property
     def duration_s(self) -> float:
+        """From the first to the last message, on the log_time (the vehicle clock)."""
         return (self.t_end_ns - self.t0_ns) * 1e-9
+
+    @property
+    def wall_duration_s(self) -> float:
+        """From the first to the last message on the wall clock (publish_time): shorter than
+        ``duration_s`` for a lockstep flight flown faster than real time."""
+        firsts = [int(t.min()) for t in self.publish_times.values() if len(t)]
+        lasts = [int(t.max()) for t in self.publish_times.values() if len(t)]
+        return (max(lasts) - min(firsts)) * 1e-9 if firsts else 0.0
 
     def has(self, topic: str) -> bool:
         return topic in self.topics and self.topics[topic].count > 0

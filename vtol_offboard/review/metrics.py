@@ -4,12 +4,18 @@ No I/O and no knowledge of the log format here, so each function is tested again
 known in closed form (``tests/test_review_metrics.py``).  Times are seconds, positions metres.
 
 Definitions
-- A reference *step* starts when the reference p_ref leaves a value it held, and ends when the
-  next one starts (or at the end of the flight); its target is where p_ref comes to rest.  A
-  jump and a shaped ramp are both steps; movements smaller than ``min_step`` are not.
+- Settling time and final error are ``vtol_offboard.settling``'s (one definition for the
+  daemon's summary and the review): a step is a *target window* (consecutive control steps
+  with the same phase and target, as the daemon recorded them in /controller/state);
+  ``window_metrics`` adds the tracking metrics below to each.
+- For a log whose state has no target, a reference *step* starts when the reference p_ref
+  leaves a value it held, and ends when the next one starts (or at the end of the flight); its
+  target is where p_ref comes to rest.  A jump and a shaped ramp are both steps; movements
+  smaller than ``min_step`` are not.  Its settling time is the same fold
+  (``settling.Settling``): from the step's start to the first time after which |p - target|
+  stays within the band max(band_frac * |step|, band_min) until the step ends; None if it never
+  does.
 - Position RMS / max error: of |p - p_ref| over the step (the tracking error of the law).
-- Settling time: from the step's start to the first time after which |p - target| stays within
-  the band max(band_frac * |step|, band_min) until the step ends; None if it never does.
 - Overshoot: the largest excursion of p beyond the target along the step's direction, in m and
   in % of the step size (0 when p never passes the target).
 - Tilt: the angle between the body z axis and the NED down axis, acos(1 - 2 (x^2 + y^2)) for
@@ -24,6 +30,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..settling import BAND_FRAC, BAND_MIN_M, Settling, band_for
 
 
 @dataclass(frozen=True)
@@ -51,6 +59,8 @@ class StepMetrics:
     overshoot_m: float
     overshoot_pct: float
     band_m: float
+    final_error_m: float = float("nan")   # |p - target| at the step's last sample
+    phase: str | None = None
 
 
 @dataclass(frozen=True)
@@ -114,21 +124,27 @@ def reference_steps(t, p_ref, *, min_step: float = 0.2, still_speed: float = 1e-
 
 
 def settling_time(t, err, band: float, t_start: float) -> float | None:
-    """Time from ``t_start`` until ``err`` enters ``band`` for good; None if it never does."""
-    t = np.asarray(t, dtype=float)
-    e = np.asarray(err, dtype=float)
-    if not len(t):
-        return None
-    outside = ~(e <= band)  # nan counts as outside
-    if outside[-1]:
-        return None
-    idx = np.flatnonzero(outside)
-    if not len(idx):
-        return max(float(t[0]) - t_start, 0.0)
-    return float(t[idx[-1] + 1]) - t_start
+    """Time from ``t_start`` until ``err`` enters ``band`` for good; None if it never does
+    (``settling.Settling`` over the samples: the daemon's definition)."""
+    s = Settling(t_start, band)
+    for ti, ei in zip(np.asarray(t, dtype=float).tolist(), np.asarray(err, dtype=float).tolist()):
+        s.update(ti, ei)
+    return s.time_s
 
 
-def step_metrics(t, p, p_ref, step: Step, *, band_frac: float = 0.02, band_min: float = 0.1) -> StepMetrics:
+def _tracking(ps, rs, target, start, size):
+    """RMS / max of |p - p_ref|, overshoot beyond the target along the step's direction."""
+    e_track = np.linalg.norm(ps - rs, axis=1) if len(ps) else np.array([])
+    direction = (target - np.asarray(start, dtype=float)) / size if size > 0 else np.zeros(3)
+    beyond = (ps - target) @ direction if len(ps) else np.array([0.0])
+    over = float(max(np.nanmax(beyond), 0.0)) if len(beyond) and np.isfinite(beyond).any() else 0.0
+    finite = e_track[np.isfinite(e_track)]
+    return rms(e_track), float(finite.max()) if finite.size else float("nan"), over
+
+
+def step_metrics(t, p, p_ref, step: Step, *, band_frac: float = BAND_FRAC,
+                 band_min: float = BAND_MIN_M) -> StepMetrics:
+    """A reference step inferred from p_ref (logs without a recorded target)."""
     t = np.asarray(t, dtype=float)
     p = np.asarray(p, dtype=float)
     p_ref = np.asarray(p_ref, dtype=float)
@@ -136,17 +152,24 @@ def step_metrics(t, p, p_ref, step: Step, *, band_frac: float = 0.02, band_min: 
     ts, ps, rs = t[sel], p[sel], p_ref[sel]
     target = np.asarray(step.target)
     size = step.size
-    band = max(band_frac * size, band_min)
-    e_track = np.linalg.norm(ps - rs, axis=1) if len(ps) else np.array([])
+    band = band_for(size, band_frac, band_min)
     e_target = np.linalg.norm(ps - target, axis=1) if len(ps) else np.array([])
-    direction = (target - np.asarray(step.start)) / size if size > 0 else np.zeros(3)
-    beyond = (ps - target) @ direction if len(ps) else np.array([0.0])
-    over = float(max(np.nanmax(beyond), 0.0)) if len(beyond) else 0.0
-    finite = e_track[np.isfinite(e_track)]
-    return StepMetrics(step.t_start, step.t_end, step.start, step.target, size, rms(e_track),
-                       float(finite.max()) if finite.size else float("nan"),
+    rms_e, max_e, over = _tracking(ps, rs, target, step.start, size)
+    return StepMetrics(step.t_start, step.t_end, step.start, step.target, size, rms_e, max_e,
                        settling_time(ts, e_target, band, step.t_start), over,
-                       100.0 * over / size if size > 0 else 0.0, band)
+                       100.0 * over / size if size > 0 else 0.0, band,
+                       float(e_target[-1]) if len(e_target) else float("nan"))
+
+
+def window_metrics(p, p_ref, w) -> StepMetrics:
+    """A ``settling.TargetWindow`` (its settling time, band and final error as the daemon's
+    definition has them) with the tracking metrics over its samples ``p``, ``p_ref`` (n, 3)."""
+    ps, rs = np.asarray(p, dtype=float).reshape(-1, 3), np.asarray(p_ref, dtype=float).reshape(-1, 3)
+    size = w.size_m
+    rms_e, max_e, over = _tracking(ps, rs, np.asarray(w.target, dtype=float), w.start, size)
+    return StepMetrics(w.t_start, w.t_end, tuple(w.start), tuple(w.target), size, rms_e, max_e,
+                       w.settling_time_s, over, 100.0 * over / size if size > 0 else 0.0, w.band_m,
+                       w.final_error_m, w.phase)
 
 
 def tilt_rad(q_wxyz) -> np.ndarray:

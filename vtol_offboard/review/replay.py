@@ -1,6 +1,6 @@
 """Re-run ``ObserverFreeController`` on a recorded flight and compare with what was commanded.
 
-Inputs, per recorded HIGHRES_IMU sample (in arrival order; float fields restored to the exact
+Inputs, per recorded HIGHRES_IMU sample (in arrival order = file order; float fields restored to the exact
 float32 the message carried): b2 = (xacc, yacc, zacc), b1 =
 (xmag, ymag, zmag); p, v = the latest LOCAL_POSITION_NED received before it; but where the
 daemon's recorded step holds p, v, b1, b2 (what it really fed the law, after its own source
@@ -137,11 +137,15 @@ def replay(log, gains: Gains | None = None, r1=None) -> ReplayResult:
                 rec_steps[int(key)] = row
             state_order.append((int(t), row))
 
-    # merge IMU and position streams in arrival (file) order: the recorder keeps that order per
-    # topic, and log_time orders the two (ties: position first, as it was stored earlier).
-    events = [(int(t), 0, m) for t, m in zip(log.times[POS], log.messages[POS])]
-    events += [(int(t), 1, m) for t, m in zip(log.times[IMU], log.messages[IMU])]
-    events.sort(key=lambda e: (e[0], e[1]))
+    # merge IMU and position streams in arrival order: the order they were recorded in, which
+    # is the file's (log_time is the vehicle clock: equal for messages of one simulated step)
+    def merged(topic, kind):
+        order = log.order.get(topic)
+        if order is None or len(order) != len(log.messages[topic]):   # a FlightLog built by hand
+            order = log.times[topic]
+        return [(int(o), kind, int(t), m) for o, t, m in zip(order, log.times[topic], log.messages[topic])]
+
+    events = sorted(merged(POS, 0) + merged(IMU, 1), key=lambda e: (e[0], e[1]))
     p = v = None
     last_us = None
     p_ref = None
@@ -149,7 +153,7 @@ def replay(log, gains: Gains | None = None, r1=None) -> ReplayResult:
     out_t, ur, uu, wr, ww = [], [], [], [], []
     steps = rejected = 0
     t0 = log.t0_ns
-    for t_ns, kind, m in events:
+    for _, kind, t_ns, m in events:
         if kind == 0:
             p = _f32(m["x"], m["y"], m["z"])
             v = _f32(m["vx"], m["vy"], m["vz"])

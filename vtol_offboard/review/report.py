@@ -3,6 +3,11 @@
 ``flight_data(log)`` pulls the arrays the metrics need out of the log; ``build_report`` runs
 the pure metrics over them; ``format_table`` prints what a person reads in ten seconds;
 ``format_comparison`` sets two reports side by side.
+
+Every time is on the log's log_time, the vehicle clock (``FlightLog``); only the step latency
+(measured by the daemon, in the state's ``latency``) and ``wall_duration_s`` are wall clock.
+Settling times and the final error are ``vtol_offboard.settling``'s, fed with the recorded
+control steps as the daemon fed it in flight, so they equal the daemon's summary.
 """
 from __future__ import annotations
 
@@ -14,6 +19,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from .. import settling as S
 from . import metrics as M
 from .logfile import FlightLog
 
@@ -41,6 +47,8 @@ class FlightData:
     tilt: np.ndarray = field(default_factory=lambda: np.zeros(0))
     t_gyro: np.ndarray = field(default_factory=lambda: np.zeros(0))
     gyro: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    target: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # nan where not recorded
+    phase: list = field(default_factory=list)                             # None where not recorded
     t_pos: np.ndarray = field(default_factory=lambda: np.zeros(0))
     pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     streams: dict = field(default_factory=dict)   # topic -> times (s)
@@ -66,6 +74,8 @@ def flight_data(log: FlightLog) -> FlightData:
         fd.dt = log.field(STATE, "dt", 0)
         fd.q_d = log.field(STATE, "q_d", 4)
         fd.eta_e = log.field(STATE, "eta_e", 0)
+        fd.target = log.field(STATE, "target", 3)
+        fd.phase = [r.get("phase") for r in log.messages[STATE]]
     for topic in ("/mavlink/in/ATTITUDE_QUATERNION", "/mavlink/in/ATTITUDE"):
         if log.has(topic):
             fd.t_att = log.t(topic)
@@ -170,19 +180,53 @@ def _link_loss(log: FlightLog) -> dict:
     return out
 
 
-def build_report(log: FlightLog, *, band_frac: float = 0.02, band_min: float = 0.1,
+def recorded_band(log: FlightLog) -> tuple[float, float]:
+    """(band_frac, band_min) the daemon measured settling with (its metadata), else the defaults."""
+    band = log.metadata_json("vtol-offboard", "settling", {}) or {}
+    try:
+        return float(band.get("band_frac", S.BAND_FRAC)), float(band.get("band_min_m", S.BAND_MIN_M))
+    except (AttributeError, TypeError, ValueError):
+        return S.BAND_FRAC, S.BAND_MIN_M
+
+
+def target_windows(fd: FlightData, *, band_frac: float = S.BAND_FRAC,
+                   band_min: float = S.BAND_MIN_M) -> list[tuple]:
+    """(window, first row, row after the last) for the state rows that carry a target, fed to
+    ``settling.SettlingMeter`` as the daemon fed it."""
+    meter = S.SettlingMeter(band_frac, band_min)
+    rows = []
+    for i in range(len(fd.t_state)):
+        target = fd.target[i]
+        if not np.all(np.isfinite(target)):
+            continue
+        meter.update(float(fd.t_state[i]), fd.p[i].tolist(), target.tolist(), fd.phase[i])
+        rows.append(i)
+    out, k = [], 0
+    for w in meter.windows():
+        out.append((w, rows[k], rows[k + w.steps - 1] + 1))
+        k += w.steps
+    return out
+
+
+def build_report(log: FlightLog, *, band_frac: float | None = None, band_min: float | None = None,
                  min_step: float = 0.2) -> dict:
+    """The report; ``band_frac`` / ``band_min`` default to what the flight's daemon used."""
     fd = flight_data(log)
+    rf, rm = recorded_band(log)
+    band_frac = rf if band_frac is None else band_frac
+    band_min = rm if band_min is None else band_min
     dur = log.duration_s
     entries = log_entries(log)
     rep: dict = {
         "file": log.path,
         "duration_s": dur,
+        "wall_duration_s": log.wall_duration_s,
         "start_time_utc": log.metadata.get("vtol-offboard", {}).get("start_time_utc"),
         "vehicle": log.metadata.get("vehicle", {}),
         "messages": int(sum(i.count for i in log.topics.values())),
         "recorder": log.metadata.get("recorder", {}),
         "recovered": "recovery" in log.metadata,
+        "daemon_summary": {k: log.metadata_json("summary", k) for k in log.metadata.get("summary", {})},
         "modes": modes(log),
         "phases": phases(entries, dur),
         "failsafes": failsafes(entries),
@@ -191,10 +235,20 @@ def build_report(log: FlightLog, *, band_frac: float = 0.02, band_min: float = 0
         "streams": {},
         "link_loss": _link_loss(log),
     }
-    if len(fd.t_state) >= 2 and np.isfinite(fd.p_ref).any():
+    windows = target_windows(fd, band_frac=band_frac, band_min=band_min) if len(fd.t_state) else []
+    if windows:   # the daemon's target windows: settling as its summary has it
+        for w, i0, i1 in windows:
+            rep["steps"].append(asdict(M.window_metrics(fd.p[i0:i1], fd.p_ref[i0:i1], w)))
+        rep["settling"] = S.summary([w for w, _, _ in windows])
+    elif len(fd.t_state) >= 2 and np.isfinite(fd.p_ref).any():   # no target recorded: p_ref steps
         for st in M.reference_steps(fd.t_state, fd.p_ref, min_step=min_step):
             rep["steps"].append(asdict(M.step_metrics(fd.t_state, fd.p, fd.p_ref, st,
                                                       band_frac=band_frac, band_min=band_min)))
+        rep["settling"] = {"settle_times_s": [s["settling_time_s"] for s in rep["steps"]],
+                           "final_error_m": rep["steps"][-1]["final_error_m"] if rep["steps"] else None}
+    if "settling" in rep:
+        rep["settling"].update(band_frac=band_frac, band_min_m=band_min,
+                               windows="target" if windows else "reference steps")
     c = rep["control"]
     c["steps"] = int(len(fd.t_state))
     if len(fd.tilt):
@@ -213,9 +267,9 @@ def build_report(log: FlightLog, *, band_frac: float = 0.02, band_min: float = 0
         if np.isfinite(fd.eta_e).any():
             c["min_abs_eta_e"] = float(np.nanmin(np.abs(fd.eta_e)))
             c["final_abs_eta_e"] = float(np.abs(fd.eta_e[np.isfinite(fd.eta_e)][-1]))
-        fin = np.all(np.isfinite(fd.p - fd.p_ref), axis=1)
-        if fin.any():
-            c["final_error_m"] = float(np.linalg.norm((fd.p - fd.p_ref)[fin][-1]))
+        fe = rep.get("settling", {}).get("final_error_m")
+        if fe is not None:
+            c["final_error_m"] = fe   # settling.final_error: |p - target| at the end of the last hold
     if len(fd.t_gyro):
         c["max_abs_body_rate_meas_dps"] = [math.degrees(x) for x in M.abs_extremes(fd.gyro)]
     for topic, t in sorted(fd.streams.items()):
@@ -267,7 +321,9 @@ def format_table(rep: dict) -> str:
     rec = rep.get("recorder") or {}
     drops = rec.get("dropped", "?") if rec else "? (no recorder record)"
     out.append(f"Flight {rep['file']}")
-    out.append(f"  duration {rep['duration_s']:.1f} s, {rep['messages']} messages, {who.strip()}, "
+    wall = rep.get("wall_duration_s")
+    out.append(f"  duration {rep['duration_s']:.1f} s (vehicle clock; recorded in {_f(wall, '{:.1f}')} s wall), "
+               f"{rep['messages']} messages, {who.strip()}, "
                f"recorder drops {drops}" + (", RECOVERED after a crash" if rep.get("recovered") else ""))
     c = rep["control"]
     verdict = []
@@ -275,11 +331,21 @@ def format_table(rep: dict) -> str:
         settled = sum(1 for s in rep["steps"] if s["settling_time_s"] is not None)
         verdict.append(f"{settled}/{len(rep['steps'])} steps settled")
     if "final_error_m" in c:
-        verdict.append(f"final error {c['final_error_m']:.2f} m")
+        verdict.append(f"final error {c['final_error_m']:.3f} m")
     verdict.append(f"{len(rep['failsafes'])} failsafe events")
     if c.get("thrust_saturation_s"):
         verdict.append(f"thrust saturated {c['thrust_saturation_s']:.2f} s")
     out.append("  verdict: " + ", ".join(verdict))
+    ds = rep.get("daemon_summary") or {}
+    if ds.get("settle_times_s") is not None or ds.get("final_error_m") is not None:
+        st = ", ".join("not settled" if x is None else f"{x:.2f}" for x in ds.get("settle_times_s") or []) or "-"
+        mine = rep.get("settling") or {}
+        same = (mine.get("settle_times_s") is not None
+                and _close(mine.get("settle_times_s"), ds.get("settle_times_s"), 1e-3)
+                and _close([mine.get("final_error_m")], [ds.get("final_error_m")], 1e-3))
+        out.append(f"  daemon's summary: settling per waypoint {st} s, final error "
+                   f"{_f(ds.get('final_error_m'), '{:.3f}')} m, flight {_f(ds.get('duration_s'), '{:.1f}')} s"
+                   + (" (the same as here)" if same else " (differs from the steps below)"))
     if rep["phases"]:
         out.append("\nPhases\n" + _table([[_f(p["t_start_s"], "{:.1f}"), _f(p["duration_s"], "{:.1f}"),
                                              p["phase"]] for p in rep["phases"]], ["t [s]", "for [s]", "phase"]))
@@ -293,13 +359,19 @@ def format_table(rep: dict) -> str:
     if rep["steps"]:
         rows = []
         for i, s in enumerate(rep["steps"], 1):
-            rows.append([str(i), _f(s["t_start"], "{:.1f}"), f"{_vec(s['start'])} -> {_vec(s['target'])}",
+            rows.append([str(i), s.get("phase") or "-", _f(s["t_start"], "{:.1f}"),
+                         f"{_vec(s['start'])} -> {_vec(s['target'])}",
                          _f(s["size_m"], "{:.1f}"), _f(s["rms_error_m"], "{:.3f}"), _f(s["max_error_m"], "{:.2f}"),
-                         _f(s["settling_time_s"], "{:.2f}", "not settled"),
+                         _f(s["settling_time_s"], "{:.2f}", "not settled"), _f(s.get("final_error_m"), "{:.3f}"),
                          f"{_f(s['overshoot_m'], '{:.2f}')} ({_f(s['overshoot_pct'], '{:.0f}')} %)"])
-        band = rep["steps"][0]["band_m"]
-        out.append(f"\nReference steps (settled: within max(2 % of step, {band:.2f} m) of the target)\n" + _table(
-            rows, ["#", "t [s]", "from -> to (NED m)", "size", "RMS err", "max err", "settle [s]", "overshoot [m]"]))
+        st = rep.get("settling") or {}
+        frac, bmin = st.get("band_frac", 0.02), st.get("band_min_m", rep["steps"][0]["band_m"])
+        what = "one per target, labelled with the phase it began in" if st.get("windows") == "target" \
+            else "inferred from p_ref (no target in the log)"
+        out.append(f"\nReference steps ({what})\n  settled: from the step's start until |p - target| "
+                   f"stays within max({100 * frac:g} % of the step, {bmin:.2f} m) to its end\n" + _table(
+                       rows, ["#", "phase", "t [s]", "from -> to (NED m)", "size", "RMS err", "max err",
+                              "settle [s]", "final err", "overshoot [m]"]))
     if c.get("steps"):
         lat = c.get("latency_us", {})
         rows = [
@@ -330,6 +402,14 @@ def format_table(rep: dict) -> str:
     return "\n".join(out)
 
 
+def _close(a, b, tol) -> bool:
+    a, b = list(a or []), list(b or [])
+    if len(a) != len(b):
+        return False
+    return all((x is None and y is None) or (x is not None and y is not None and abs(x - y) <= tol)
+               for x, y in zip(a, b))
+
+
 def format_comparison(a: dict, b: dict) -> str:
     def row(name, fa, fb):
         return [name, fa, fb]
@@ -337,7 +417,7 @@ def format_comparison(a: dict, b: dict) -> str:
     ca, cb = a["control"], b["control"]
     rows = [
         row("file", a["file"], b["file"]),
-        row("duration [s]", _f(a["duration_s"], "{:.1f}"), _f(b["duration_s"], "{:.1f}")),
+        row("duration [s] (vehicle)", _f(a["duration_s"], "{:.1f}"), _f(b["duration_s"], "{:.1f}")),
         row("failsafe events", str(len(a["failsafes"])), str(len(b["failsafes"]))),
         row("final error [m]", _f(ca.get("final_error_m"), "{:.3f}"), _f(cb.get("final_error_m"), "{:.3f}")),
         row("max tilt [deg]", _f(ca.get("max_tilt_deg"), "{:.1f}"), _f(cb.get("max_tilt_deg"), "{:.1f}")),
@@ -349,7 +429,7 @@ def format_comparison(a: dict, b: dict) -> str:
         sa = a["steps"][i] if i < len(a["steps"]) else None
         sb = b["steps"][i] if i < len(b["steps"]) else None
         fmt = lambda s: "-" if s is None else (  # noqa: E731
-            f"{_f(s['size_m'], '{:.1f}')} m: rms {_f(s['rms_error_m'], '{:.2f}')}, settle "
+            f"{s.get('phase') or 'step'} {_f(s['size_m'], '{:.1f}')} m: rms {_f(s['rms_error_m'], '{:.2f}')}, settle "
             f"{_f(s['settling_time_s'], '{:.1f}', 'never')}, os {_f(s['overshoot_pct'], '{:.0f}')} %")
         rows.append(row(f"step {i + 1}", fmt(sa), fmt(sb)))
     return "Comparison\n" + _table(rows, ["", "A", "B"])

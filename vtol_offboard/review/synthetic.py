@@ -8,8 +8,10 @@ and so the tests have a flight whose recorded commands the replay must reproduce
 The law sees what the daemon would: float32 sensor values, the position held between
 LOCAL_POSITION_NED samples (50 Hz).  The log holds what a real one holds: HEARTBEAT (PX4 custom modes, armed flag), HIGHRES_IMU,
 LOCAL_POSITION_NED, ATTITUDE_QUATERNION, HIL_STATE_QUATERNION (truth), GLOBAL_POSITION_INT,
-STATUSTEXT in; HEARTBEAT and SET_ATTITUDE_TARGET out; /controller/state per step; phase events.
-Its metadata says ``"synthetic": "true"``.
+STATUSTEXT in; HEARTBEAT and SET_ATTITUDE_TARGET out; /controller/state per step (its target
+the waypoint the reference is heading for); phase events.  Times as the daemon gives them: the
+vehicle time (the flight's t) for the log_time, a wall clock t0_ns + t (+ 60 us for what the
+step sends) for the publish_time.  Its metadata says ``"synthetic": "true"``.
 """
 from __future__ import annotations
 
@@ -46,6 +48,16 @@ def _rotate_inv(q, v):
 def _f32(v) -> tuple:
     """The values as a receiver decodes them from MAVLink's float32 fields."""
     return struct.unpack(f"<{len(v)}f", struct.pack(f"<{len(v)}f", *v))
+
+
+def current_target(waypoints, t: float) -> tuple:
+    """The waypoint the reference is heading for (or resting on) at t."""
+    target = waypoints[0][1]
+    for t_start, wp in waypoints[1:]:
+        if t < t_start:
+            break
+        target = wp
+    return tuple(target)
 
 
 def shaped_reference(waypoints, t: float, speed: float = 2.0):
@@ -95,15 +107,17 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
     n1 = math.sqrt(sum(c * c for c in r1))
     r1n = tuple(c / n1 for c in r1)
 
+    vt = None   # the vehicle time of the current step (None before the first sample)
+
     def rx(msg, t_ns):  # a message from the autopilot, as received: decoded from its bytes
         buf = msg.pack(ap)
         ap.seq = (ap.seq + 1) % 256  # as MAVLink.send would
-        rec.mavlink_in(parser.decode(bytearray(buf)), t_ns)
+        rec.mavlink_in(parser.decode(bytearray(buf)), t_ns, vt)
 
     def tx(msg, t_ns):
         msg.pack(cc)
         cc.seq = (cc.seq + 1) % 256
-        rec.mavlink_out(msg, t_ns)
+        rec.mavlink_out(msg, t_ns, vt)
 
     dt = 1.0 / imu_hz
     p, v, q = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], (1.0, 0.0, 0.0, 0.0)
@@ -115,15 +129,15 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
     mode = PX4_POSCTL
     rx(ap.statustext_encode(6, b"synthetic vehicle ready"), t0_ns)
     for k in range(steps + 1):
-        t = k * dt
+        t = vt = k * dt
         t_ns = t0_ns + int(round(t * 1e9))
         new_phase = "takeoff" if t < waypoints[2][0] else "mission" if t < waypoints[-1][0] else "hold"
         if t >= 0.5 and mode != PX4_OFFBOARD:
             mode = PX4_OFFBOARD
-            rec.event("info", "OFFBOARD accepted", t_ns)
+            rec.event("info", "OFFBOARD accepted", t_ns, vt)
         if new_phase != phase:
             phase = new_phase
-            rec.phase(phase, t_ns)
+            rec.phase(phase, t_ns, vt)
         if k % imu_hz == 0:
             rx(ap.heartbeat_encode(2, 12, 128 | 1 | 8 | 16, mode, 4), t_ns)  # QUADROTOR, PX4, armed
             tx(cc.heartbeat_encode(18, 8, 0, 0, 4), t_ns)
@@ -151,17 +165,17 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
         try:
             cmd = ctrl.update(dt_step, p_meas, v_meas, b1, b2, p_ref)
         except InvalidMeasurement as exc:
-            rec.event("error", f"sample rejected: {exc}", t_ns)
+            rec.event("error", f"sample rejected: {exc}", t_ns, vt)
             continue
         thrust, sat = tm.normalised(cmd.thrust)
         rates = tuple(min(max(w, -4.0), 4.0) for w in cmd.body_rate)
         tx(cc.set_attitude_target_encode(time_usec // 1000, 1, 1, 128, [1.0, 0.0, 0.0, 0.0],
                                          *rates, thrust), t_ns + 60_000)
         rec.controller_state({"cmd": cmd, "p": p_meas, "v": v_meas, "b1": b1, "b2": b2,
-                              "p_ref": p_ref, "target": waypoints[-1][1], "thrust": thrust,
+                              "p_ref": p_ref, "target": current_target(waypoints, t), "thrust": thrust,
                               "sat_thrust": sat, "sat_rate": rates != tuple(cmd.body_rate),
                               "imu_time_usec": time_usec, "latency": 60e-6 + 20e-6 * rnd.random(),
-                              "phase": phase}, t_ns + 60_000)
+                              "phase": phase}, t_ns + 60_000, vt)
         # the ideal vehicle follows the command exactly over the next interval
         u_t = tm.acceleration(thrust)
         wx, wy, wz = gyro = rates
@@ -176,6 +190,7 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
         for i in range(3):
             p[i] += v[i] * dt + 0.5 * acc[i] * dt * dt
             v[i] += acc[i] * dt
+    vt = duration
     rx(ap.statustext_encode(6, b"synthetic flight complete"), t0_ns + int(duration * 1e9))
     rec.close()
     return rec.path
