@@ -43,7 +43,7 @@ def throughput(n: int, msgs) -> tuple[float, float, float]:
         k = len(msgs)
         t0 = time.perf_counter()
         for i in range(n):
-            rec.mavlink_in(msgs[i % k], 1_700_000_000_000_000_000 + i * 4_000_000)
+            rec.mavlink_in(msgs[i % k], 1_700_000_000_000_000_000 + i * 4_000_000, i * 0.004)
         t_enq = time.perf_counter() - t0
         rec.sync(120)
         dt = time.perf_counter() - t0
@@ -80,18 +80,19 @@ def control_overhead(steps: int, msgs) -> dict:
                 next_t = time.perf_counter()
                 for i in range(steps):
                     t_ns = 1_700_000_000_000_000_000 + i * 4_000_000
+                    vt = i * 0.004   # the vehicle time, as the daemon passes it (log_time)
                     t0 = clock()
                     cmd = ctrl.update(0.004, p, v, b1, b2, r)
                     t1 = clock()
                     if label == "step":
                         rec.control_step(msgs[i % len(msgs)], cmd_msgs[i % 200], cmd,
                                          {"p": p, "v": v, "p_ref": r, "thrust": 0.5, "sat_thrust": False,
-                                          "latency": 1e-4}, t_ns)
+                                          "latency": 1e-4}, t_ns, None, vt)
                     elif label == "three":
-                        rec.mavlink_in(msgs[i % len(msgs)], t_ns)
-                        rec.mavlink_out(cmd_msgs[i % 200], t_ns)
+                        rec.mavlink_in(msgs[i % len(msgs)], t_ns, vt)
+                        rec.mavlink_out(cmd_msgs[i % 200], t_ns, vt)
                         rec.controller_state({"cmd": cmd, "p": p, "v": v, "p_ref": r, "thrust": 0.5,
-                                              "sat_thrust": False, "latency": 1e-4}, t_ns)
+                                              "sat_thrust": False, "latency": 1e-4}, t_ns, vt)
                     t2 = clock()
                     lat.append((t2 - t0) / 1e3)
                     enq.append((t2 - t1) / 1e3)

@@ -40,6 +40,24 @@ def test_sample_json_has_the_metrics(capsys):
     assert rep["recorder"]["dropped"] in (0, "0")
 
 
+def test_sample_real_time_flight_reviews_as_its_daemon_summary_says(capsys):
+    """A real-time flight: log_time (the vehicle clock) and publish_time (the wall clock) run at
+    the same pace, and review's settling and final error are the daemon's (its summary is in
+    the log's metadata): the same samples through vtol_offboard.settling."""
+    from vtol_offboard.review import FlightLog, build_report
+
+    log = FlightLog.open(SAMPLE)
+    rep = build_report(log)
+    summary = {k: log.metadata_json("summary", k) for k in log.metadata["summary"]}
+    assert log.metadata["recorder"]["log_time"] == "vehicle clock"
+    assert rep["duration_s"] == pytest.approx(summary["duration_s"], rel=0.05)
+    assert rep["wall_duration_s"] == pytest.approx(rep["duration_s"], rel=0.02)
+    assert rep["streams"]["/mavlink/in/HIGHRES_IMU"]["rate_hz"] == pytest.approx(250.0, rel=0.01)
+    assert len(summary["settle_times_s"]) == 1 and summary["settle_times_s"][0] is not None
+    assert rep["settling"]["settle_times_s"] == pytest.approx(summary["settle_times_s"], abs=1e-6)
+    assert rep["control"]["final_error_m"] == pytest.approx(summary["final_error_m"], abs=1e-6)
+
+
 def test_sample_plots_and_replay(tmp_path, capsys):
     from vtol_offboard.cli import main
 

@@ -133,6 +133,7 @@ class Daemon:
         self._vt = None          # vehicle time, s
         self._vt_wall = None     # wall time at the last vehicle-time update
         self._vt_first = None    # vehicle time of the first sample (the flight's duration from it)
+        self._vt_rec = -math.inf  # the last vehicle time given to the recorder (_vnow)
         self._offsets = {}       # source -> offset to the common vehicle clock
         self._failsafe_t = None
         self.failsafe_reaction = None   # (reason, vehicle-time delay from the last good sample)
@@ -179,8 +180,16 @@ class Daemon:
         return self._vt + (time.monotonic() - self._vt_wall)
 
     def _vnow(self):
-        """The vehicle clock for the recorder: ``now()``, or None before the first sample."""
-        return None if self._vt is None else self.now()
+        """The vehicle clock for the recorder and the settling meter: ``now()``, never below the
+        last value it gave (in real time ``now()`` steps back by the sample jitter when a sample
+        comes late), None before the first sample."""
+        if self._vt is None:
+            return None
+        t = self.now()
+        if t < self._vt_rec:
+            return self._vt_rec
+        self._vt_rec = t
+        return t
 
     # ---------------------------------------------------------------- main
     async def run(self) -> int:
@@ -710,7 +719,7 @@ class Daemon:
         self.last_thrust = thrust
         self.last_cmd = cmd
         self.steps += 1
-        goal, phase, t_v = self.seq.goal, self.seq.phase.value, self.last_imu_t
+        goal, phase, t_v = self.seq.goal, self.seq.phase.value, self._vnow()
         extra = {"p": self.p, "v": self.v, "b1": self.b1, "b2": acc,
                  "p_ref": p_ref, "target": goal, "thrust": thrust,
                  "sat_thrust": sat, "sat_rate": sat_rate, "imu_time_usec": tus,

@@ -76,7 +76,7 @@ def main() -> int:
     args = ap.parse_args()
 
     from vtol_offboard import config as config_mod
-    from vtol_offboard.commands.demo import free_udp_port
+    from sitl_stub.ports import free_udp_port
     from vtol_offboard.reference import Waypoint
     from vtol_offboard.service import run_daemon
 
