@@ -143,6 +143,9 @@ def episode(seed_stream, budget: int, per_tick: int):
         for _ in range(3000):                       # to take-off on the synthetic clock (~ 3 s)
             ap.streams()
             step(d, ap)
+            if d.seq is not None and d.seq.phase is Phase.LIFTOFF:
+                # the scripted autopilot does not fly: skip its lift-off ramp (tests/test_takeoff.py)
+                d.seq.on_liftoff(d.now(), d.p, d.v)
             if d.seq is not None and d.seq.phase is Phase.TAKEOFF and d.steps > 50:
                 break
         assert d.seq is not None and d.seq.phase is Phase.TAKEOFF, d.console.q
@@ -230,6 +233,9 @@ def test_mutated_autopilot_imu_through_the_controller_stays_finite_and_bounded()
         for _ in range(3000):
             ap.streams()
             step(d, ap)
+            if d.seq is not None and d.seq.phase is Phase.LIFTOFF:
+                # the scripted autopilot does not fly: skip its lift-off ramp (tests/test_takeoff.py)
+                d.seq.on_liftoff(d.now(), d.p, d.v)
             if d.seq is not None and d.seq.phase is Phase.TAKEOFF and d.steps > 50:
                 break
         assert d.seq.phase is Phase.TAKEOFF

@@ -78,7 +78,7 @@ def test_a_hold_that_cannot_be_met_times_out_and_the_mission_goes_on():
     assert tr.done and len(tr.timeouts) == 1
     idx, best, held = tr.timeouts[0]
     assert idx == 0 and best == pytest.approx(0.3) and held == 0.0
-    assert 10.0 < t_next < 10.2                  # given up just after the timeout, not later
+    assert 15.0 < t_next < 15.2                  # given up just after timeout + hold, not later
     assert len(tr.settle_times) == 1             # only the waypoint that was really reached
 
 

@@ -81,7 +81,7 @@ class ReferenceConfig:
     max_jerk: float = 5.0         # m/s^3, of the jerk-limited trajectory
     arrive_radius_m: float = 0.2  # a waypoint's hold time starts within this distance
     waypoint_timeout_s: float = 30.0   # after the reference reached a waypoint, the hold must be
-                                       # done within this; else the mission goes on (or lands)
+                                       # done within its hold time + this; else the mission goes on (or lands)
                                        # with a warning, and the exit code says so
     takeoff_altitude_m: float = 5.0
     land_speed: float = 0.5       # m/s, descent speed of the landing reference
@@ -105,6 +105,7 @@ class SequenceConfig:
     arm_retry_s: float = 2.5
     estimate_timeout_s: float = 120.0   # waiting for a position estimate (ArduPilot: tens of s)
     touchdown_s: float = 0.5
+    param_timeout_s: float = 3.0        # waiting for the autopilot's hover parameters
 
 
 @dataclass(frozen=True)

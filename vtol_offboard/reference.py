@@ -184,8 +184,9 @@ class MissionTracker:
     (``trajectory.Planner``, ``ReferenceShaper``).  ``settle_time`` records, per waypoint, the
     time from its start until the vehicle first stayed inside the radius.
 
-    Holds that end: ``timeout_s`` after the reference reached a waypoint, a hold that has not
-    completed (the vehicle never stayed within the radius for the hold time) is given up: the
+    Holds that end: ``timeout_s`` (plus the hold time) after the reference reached a waypoint, a
+    hold that has not completed (the vehicle never stayed within the radius for the hold time)
+    is given up: the
     next waypoint starts and ``timeouts`` gets (index, best error [m], hold done [s]) so the
     caller can warn and report it.  None: wait for ever (the old behaviour).
     """
@@ -246,7 +247,7 @@ class MissionTracker:
             # left the tolerance well: the hold restarts (the hold is "within the radius")
             self._inside_since = None
             self.settle_times.pop()
-        if self.timeout_s is not None and self._reached is not None and t - self._reached > self.timeout_s:
+        if self.timeout_s is not None and self._reached is not None and t - self._reached > self.timeout_s + wp.hold_s:
             self.timeouts.append((self.index, self._best, self._best_hold))
             if self._inside_since is not None:
                 self.settle_times.pop()

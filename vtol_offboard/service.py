@@ -35,16 +35,18 @@ from . import safety as safety_mod
 from .autopilot import dialect_for
 from .autopilot.sequence import Phase, Sequencer
 from .config import Config, load_signing_key
-from .controller import InvalidMeasurement, ObserverFreeController
+from . import config as config_mod
+from .control_step import ControlStep, ImuReading
 from .link import Link, RateMeter
 from .reference import Geofence
 from .safety import PositionConsistency, Reason, SafetyInputs, SafetyMonitor
 from .settling import SettlingMeter
 from .settling import summary as settling_summary
-from .thrust import ThrustModel
+from .takeoff import LiftoffState
 
 SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
 ACC_BITS, MAG_BITS = 0x7, 0x1C0
+EXIT_INTERNAL_ERROR = 70   # EX_SOFTWARE: a bug; the log and the console have the traceback's place
 
 
 class NullRecorder:
@@ -102,20 +104,20 @@ class Daemon:
         self.console = console or Console()
         self._recorder_arg = recorder
         self.status_period_s = status_period_s
-        self.thrust_model = ThrustModel(cfg.thrust.hover_thrust, model=cfg.thrust.model)
+        self.step = ControlStep(cfg.gains, config_mod.thrust_prior(cfg.thrust),
+                                max_body_rate=cfg.limits.max_body_rate, learn_thrust=cfg.thrust.learn,
+                                estimator_cfg=config_mod.estimator_config(cfg.thrust),
+                                takeoff_cfg=cfg.takeoff, prior_source="the configuration")
         self.fence = Geofence.from_config(cfg.geofence)
         self.safety = SafetyMonitor.from_config(cfg, self.fence)
         self.seq: Sequencer | None = None
         self.dialect = None
-        self.ctrl: ObserverFreeController | None = None
         self.r1 = tuple(cfg.magfield.vector) if cfg.magfield.vector else None
         self.home_geo = None if cfg.magfield.home_lat_deg is None else (
             cfg.magfield.home_lat_deg, cfg.magfield.home_lon_deg, cfg.magfield.home_alt_m)
         # measurements
         self.p = None
         self.v = None
-        self.b1 = None
-        self.last_imu_us = None
         self.last_imu_t = None
         self.last_pos_t = None
         self.last_hb_wall = None
@@ -148,13 +150,15 @@ class Daemon:
         self.settling = SettlingMeter(band_min=cfg.reference.arrive_radius_m)
         self.last_cmd = None
         self.last_thrust = 0.0
-        self.saturations = 0
-        self.rate_clips = 0
-        self.steps = 0
         self.exit_code = None
         self._stop = None
         self.summary = {}
         self.link: Link | None = None
+
+    # the per-sample state lives in the control step; these read it for the console and tests
+    b1 = property(lambda self: self.step.b1, doc="the latest fresh magnetometer sample (FRD)")
+    last_imu_us = property(lambda self: self.step.last_us, doc="time_usec of the last IMU sample")
+    steps = property(lambda self: self.step.steps, doc="control steps run")
 
     # ---------------------------------------------------------------- clocks
     def _vehicle_time(self, source, t):
@@ -311,7 +315,7 @@ class Daemon:
         go to the target; large during a transit, by design)."""
         s = self.seq
         p = self.p or (math.nan,) * 3
-        ref = tuple(s.shaper.p) if s else (math.nan,) * 3
+        ref = tuple(s.planner.p) if s else (math.nan,) * 3
         e_ref = math.dist(p, ref) if (s and self.p) else math.nan
         e_goal = math.dist(p, s.goal) if (s and self.p) else math.nan
         ir = self.imu_rate.rate
@@ -319,7 +323,7 @@ class Daemon:
         return (f"{s.phase.value:<14} t={self.now():7.2f}s pos N{p[0]:6.2f} E{p[1]:6.2f} D{p[2]:6.2f} "
                 f"ref N{ref[0]:6.2f} E{ref[1]:6.2f} D{ref[2]:6.2f} e_ref={e_ref:4.2f} e_goal={e_goal:5.2f}m "
                 f"thr={self.last_thrust:.2f} imu={ir or 0:.0f}Hz pos={pr or 0:.0f}Hz "
-                f"sat={self.saturations} rec_drop={getattr(self.rec, 'dropped', 0)}")
+                f"sat={self.step.saturations} rec_drop={getattr(self.rec, 'dropped', 0)}")
 
     # ---------------------------------------------------------------- periodic
     async def _heartbeat_task(self):
@@ -330,16 +334,29 @@ class Daemon:
             await asyncio.sleep(period)
 
     async def _supervisor_task(self):
+        errors = 0
         while True:
             await asyncio.sleep(0.01)
             try:
                 self._supervise()
-            except Exception as exc:  # noqa: BLE001 - report, fail safe, never die silently
-                self._say(2, f"internal error: {exc!r}")
+                errors = 0
+            except Exception as exc:  # noqa: BLE001 - report, fail safe, never hang silently
+                errors += 1
+                import traceback
+                where = traceback.extract_tb(exc.__traceback__)[-1]
+                self._say(2, f"internal error: {exc!r} at {where.filename.rsplit('/', 1)[-1]}:{where.lineno}")
                 if self.seq is not None and self.seq.commanding:
                     self.seq.failsafe(self.now(), safety_mod.Decision(Reason.NON_FINITE, self.safety.action,
                                                                       f"internal error {exc!r}"))
-                raise
+                    try:
+                        self._apply(self.seq.tick(self.now()))   # the hold/land command goes out
+                    except Exception:  # noqa: BLE001
+                        pass
+                if errors >= 3 or self.seq is None or not self.seq.commanding:
+                    # nothing sensible is left to supervise: end, with the error as the reason
+                    self.exit_code = EXIT_INTERNAL_ERROR
+                    self._stop.set()
+                    return
 
     def _supervise(self):
         if self.seq is None:
@@ -438,7 +455,10 @@ class Daemon:
     def _make_controller(self):
         if self.r1 is None:
             self.r1 = self._resolve_r1()
-        self.ctrl = ObserverFreeController(self.cfg.gains, self.r1, v_hat0=self.v or (0, 0, 0))
+        seq = self.seq
+        if seq is not None and seq.hover_prior is not None and seq.hover_source != self.step.estimator.prior_source:
+            self.step.set_prior(config_mod.thrust_prior(self.cfg.thrust, seq.hover_prior), seq.hover_source)
+        self.step.start_controller(self.r1, self.v or (0.0, 0.0, 0.0))
         self._record_r1()
 
     def _record_r1(self):
@@ -635,6 +655,7 @@ class Daemon:
             self.seq.on_position(t, p, v)
 
     def _on_imu(self, msg, t_ns):
+        """The shell around ``ControlStep.sample``: decode, check, step, send, record."""
         fu = msg.fields_updated
         if not fu & ACC_BITS:
             return
@@ -646,84 +667,74 @@ class Daemon:
                 self.non_finite = "IMU"
             self.counters["nonfinite_imu"] += 1
             return
-        prev = self.last_imu_us
-        if prev is not None and tus <= prev:
+        seq = self.seq
+        prev = self.step.last_us
+        mode = seq.setpoints
+        r = self.step.sample(ImuReading(tus, acc, mag if fu & MAG_BITS else None), mode=mode,
+                             p=self.p, v=self.v, reference=seq.step_reference,
+                             airborne=seq.airborne, integrate=seq.integrating)
+        kind = r.kind
+        if kind in ("repeat", "reboot"):
             self.counters["imu_backwards"] += 1
             if self.counters["imu_backwards"] <= 5:
                 self._say(4, f"IMU time_usec went backwards or repeated ({prev} -> {tus}): sample skipped")
-            if prev - tus > 1_000_000:  # a reboot: restart the sample clock
-                self.last_imu_us = tus
+            if kind == "reboot":   # the autopilot restarted: restart the vehicle clock too
                 self._offsets.pop("imu", None)
                 self._offsets.pop("pos", None)
                 self.pos_check.reset()
-                if self.seq.commanding:
+                if seq.commanding:
                     self.rebooted = True
                     self._check_safety()
             return
-        self.last_imu_us = tus
         self._vehicle_time("imu", tus * 1e-6)
         self.imu_rate.add(tus * 1e-6)
         if self._stream_started_t is None:
             self._stream_started_t = self.now()
         self.last_imu_t = self.now()
-        if fu & MAG_BITS and any(mag):
-            self.b1 = mag
-        self.seq.on_imu(self.last_imu_t)
-        if prev is None:
-            return
-        dt = (tus - prev) * 1e-6
-        if dt > 0.1:
+        seq.on_imu(self.last_imu_t)
+        for sev, text in r.notes:
+            self._say(sev, text, gcs=True)
+        if kind == "gap":
             self.counters["imu_gaps"] += 1
-            self._say(4, f"IMU gap of {dt * 1e3:.0f} ms: no step over it")
+            self._say(4, f"IMU gap of {r.dt * 1e3:.0f} ms: no step over it")
             return
-        mode = self.seq.setpoints
-        if mode == "none":
-            return
-        tb_ms = tus // 1000
-        if mode == "idle" or self.ctrl is None or self.p is None or self.b1 is None:
-            if not self._superseded:
-                self.link.attitude_target(tb_ms, (0.0, 0.0, 0.0), 0.0)
-            self.last_thrust = 0.0
-            return
-        p_ref = self.seq.step_reference(dt)
-        try:
-            cmd = self.ctrl.update(dt, self.p, self.v, self.b1, acc, p_ref)
-        except InvalidMeasurement as exc:
+        if kind == "rejected":
             self.bad_samples += 1
             self.counters["rejected_samples"] += 1
             if self.bad_samples <= 3:
-                self._say(4, f"sample rejected: {exc}")
+                self._say(4, f"sample rejected: {r.error}")
             return
-        self.bad_samples = 0
-        thrust, sat = self.thrust_model.normalised(cmd.thrust)
-        lim = self.cfg.limits.max_body_rate
-        rates = tuple(min(max(w, -lim), lim) for w in cmd.body_rate)
-        sat_rate = rates != tuple(cmd.body_rate)
-        if sat:
-            self.saturations += 1
-        if sat_rate:
-            self.rate_clips += 1
-        if not safety_mod.finite_command(rates, thrust):
+        if kind == "nonfinite_command":
             self.non_finite = "command"
             return
+        if kind == "liftoff":
+            self._liftoff_progress()
+        if not r.send:
+            return
+        tb_ms = tus // 1000
         sent = []
         if self._superseded:
             self.counters["superseded_setpoints"] += 1
         else:
-            self._capture = sent if self._step_api else None
+            self._capture = sent if (self._step_api and r.cmd is not None) else None
             try:
-                self.link.attitude_target(tb_ms, rates, thrust)
+                self.link.attitude_target(tb_ms, r.rates, r.thrust)
             finally:
                 self._capture = None
+        self.last_thrust = r.thrust
+        if r.cmd is None:
+            return
         t_out = time.time_ns()
-        self.last_thrust = thrust
+        self.bad_samples = 0
+        cmd, ref = r.cmd, r.ref
         self.last_cmd = cmd
-        self.steps += 1
-        goal, phase, t_v = self.seq.goal, self.seq.phase.value, self._vnow()
-        extra = {"p": self.p, "v": self.v, "b1": self.b1, "b2": acc,
-                 "p_ref": p_ref, "target": goal, "thrust": thrust,
-                 "sat_thrust": sat, "sat_rate": sat_rate, "imu_time_usec": tus,
-                 "latency": (t_out - t_ns) * 1e-9, "phase": phase}
+        est = self.step.estimator
+        goal, phase, t_v = seq.goal, seq.phase.value, self._vnow()
+        extra = {"p": self.p, "v": self.v, "b1": self.step.b1, "b2": acc,
+                 "p_ref": ref.p, "v_ref": ref.v, "j_ref": ref.j, "target": goal, "thrust": r.thrust,
+                 "sat_thrust": r.sat_thrust, "sat_rate": r.sat_rate, "imu_time_usec": tus,
+                 "latency": (t_out - t_ns) * 1e-9, "phase": phase, "integrate": seq.integrating,
+                 "hover_thrust": est.hover_thrust, "thrust_map_rel_std": est.rel_std}
         self.settling.update(t_v, self.p, goal, phase)   # what /controller/state records
         if self._step_api:
             # one enqueue for the IMU sample, the setpoint and the controller state
@@ -732,6 +743,20 @@ class Daemon:
         else:
             extra["cmd"] = cmd
             self.rec.controller_state(extra, t_ns, t_v)
+
+    def _liftoff_progress(self):
+        ramp = self.step.ramp
+        if ramp is None or self.seq.phase is not Phase.LIFTOFF:
+            return
+        if ramp.state is LiftoffState.LIFTED:
+            est = self.step.estimator
+            self._say(6, f"lift-off seen at thrust {ramp.liftoff_thrust:.2f} after {ramp.t:.1f} s: "
+                         f"hover about {est.hover_thrust:.2f} (prior {ramp.hover_prior:.2f})", gcs=True)
+            self.seq.on_liftoff(self.now(), self.p, self.v)
+            self._apply(self.seq.tick(self.now()))
+        elif ramp.state is LiftoffState.FAILED:
+            self.seq.on_liftoff_failed(self.now(), ramp.reason)
+            self._apply(self.seq.tick(self.now()))
 
     # ---------------------------------------------------------------- end
     def _finish_summary(self):
@@ -748,9 +773,14 @@ class Daemon:
             "final_error_m": settled["final_error_m"],
             "targets": [dataclasses.asdict(w) for w in windows],
             "log": getattr(self.rec, "path", None),
-            "steps": self.steps,
-            "thrust_saturations": self.saturations,
-            "rate_clips": self.rate_clips,
+            "steps": self.step.steps,
+            "thrust_saturations": self.step.saturations,
+            "rate_clips": self.step.rate_clips,
+            "warnings": list(s.warnings) if s else [],
+            "hover_thrust": {"prior": self.step.estimator.prior.hover_thrust,
+                             "prior_source": self.step.estimator.prior_source,
+                             "learned": self.step.estimator.hover_thrust if self.cfg.thrust.learn else None,
+                             "converged": self.step.estimator.converged},
             "failsafe": self.failsafe_reaction,
             "failsafe_t": self.failsafe_t,
             "link": dict(self.link.stats) if self.link else {},

@@ -26,6 +26,18 @@ class ArduPilot(Dialect):
     arm_before_mode: bool = False
     arm_retries_forever: bool = True
     params_to_set: dict = field(default_factory=lambda: {"GUID_OPTIONS": GUID_OPTIONS_THRUST})
+    hover_params: tuple = ("MOT_THST_HOVER", "MOT_THST_EXPO")
+
+    def hover_prior(self, params: dict) -> tuple:
+        """MOT_THST_HOVER: ArduCopter's hover throttle in its linearised thrust space (the motor
+        library applies the MOT_THST_EXPO curve after it), which is where SET_ATTITUDE_TARGET's
+        thrust lands with GUID_OPTIONS bit 3: so the map stays linear (docs/ardupilot.md)."""
+        h = params.get("MOT_THST_HOVER")
+        if h is not None and 0.05 < h < 0.95:
+            e = params.get("MOT_THST_EXPO")
+            extra = "" if e is None else f", MOT_THST_EXPO = {e:.2f} applied by ArduPilot"
+            return float(h), f"MOT_THST_HOVER = {h:.3f}{extra}"
+        return None, ""
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         return MODES.get(int(custom_mode), f"MODE{int(custom_mode)}")

@@ -51,6 +51,11 @@ class Dialect:
     arm_before_mode: bool = True       # PX4: arm, then OFFBOARD; ArduPilot: GUIDED, then arm
     arm_retries_forever: bool = False  # ArduPilot: keep retrying while the estimator settles
     params_to_set: dict = field(default_factory=dict)   # name -> bits that must be set
+    hover_params: tuple = ()           # parameters that give the thrust map's prior (read at start)
+
+    def hover_prior(self, params: dict) -> tuple:
+        """(hover throttle or None, where it came from) from the parameters read."""
+        return None, ""
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -1,9 +1,9 @@
 """PX4: custom_mode packs main mode in byte 2 and sub mode in byte 3 (px4_custom_mode.h).
 
 OFFBOARD is main mode 6; hold is AUTO (4) / LOITER (3); land is AUTO (4) / LAND (6).  Modes are
-selected with MAV_CMD_DO_SET_MODE(base_mode = 1 (custom), main, sub).  Offboard needs a setpoint
-stream for ~1 s before the switch (COM_OF_LOSS_T), and PX4 leaves OFFBOARD by itself when the
-stream stops: the sequence streams idle setpoints first.
+selected with MAV_CMD_DO_SET_MODE(base_mode = 1 (custom), main, sub).  OFFBOARD is granted once
+a setpoint arrived within COM_OF_LOSS_T (offboardCheck.cpp), and PX4 leaves OFFBOARD by itself
+when the stream stops: the sequence streams idle setpoints first.
 """
 from __future__ import annotations
 
@@ -27,6 +27,15 @@ class PX4(Dialect):
     name: str = "px4"
     control_mode: str = "OFFBOARD"
     arm_before_mode: bool = True
+    hover_params: tuple = ("MPC_THR_HOVER",)
+
+    def hover_prior(self, params: dict) -> tuple:
+        """MPC_THR_HOVER: PX4's hover throttle (its own hover-thrust estimator updates it when
+        MPC_USE_HTE is on); SET_ATTITUDE_TARGET's thrust is the same normalised collective."""
+        h = params.get("MPC_THR_HOVER")
+        if h is not None and 0.05 < h < 0.95:
+            return float(h), f"MPC_THR_HOVER = {h:.3f}"
+        return None, ""
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         if not int(base_mode) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:

@@ -1,10 +1,16 @@
 """The flight sequence as a pure state machine: messages and times in, commands and a setpoint
 mode out.  No sockets, no clock: the service feeds it and applies ``Out``.
 
-PX4:       wait estimate -> idle setpoints (>= 1 s) -> arm -> OFFBOARD -> take-off -> mission
-           -> hold -> land -> touchdown -> disarm -> done
-ArduPilot: wait estimate -> GUID_OPTIONS bit 3 (read back) -> idle setpoints -> GUIDED -> arm
-           (retried every 2.5 s) -> the same flight.
+PX4:       wait estimate -> hover parameter read -> idle setpoints (>= 1 s) -> arm -> OFFBOARD
+           -> lift-off ramp -> take-off -> mission -> hold -> land -> touchdown -> disarm -> done
+ArduPilot: wait estimate -> GUID_OPTIONS bit 3 (read back), hover parameters read -> idle
+           setpoints -> GUIDED -> arm (retried every 2.5 s) -> the same flight.
+The lift-off ramp (``takeoff.LiftoffRamp``, run by the control step) raises thrust until lift-off
+is seen; a vehicle that does not lift off is disarmed and the flight ends with exit code 7.
+The reference is the jerk-limited ``trajectory.Planner``; a waypoint whose hold cannot be met
+is given up ``reference.waypoint_timeout_s`` (plus its hold time) after the reference reached it,
+with a warning, and
+a flight that landed after such a timeout ends with exit code 8.
 Every command is confirmed by COMMAND_ACK *and* by the heartbeat (armed flag, mode), with a
 timeout and a bounded number of retries.  A failsafe (``failsafe(decision)``) is latched: the
 control stops and the autopilot is asked to hold or land; a pilot takeover stops at once.
@@ -15,8 +21,9 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from ..reference import Geofence, MissionTracker, ReferenceShaper, Waypoint
+from ..reference import Geofence, MissionTracker, Waypoint
 from ..safety import Action, Decision, Reason
+from ..trajectory import Planner, TrajectoryLimits
 from .base import Command, Dialect
 
 MAV_RESULT = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported",
@@ -32,6 +39,7 @@ class Phase(str, Enum):
     IDLE = "idle_setpoints"
     ARMING = "arming"
     MODE = "mode"
+    LIFTOFF = "liftoff"
     TAKEOFF = "takeoff"
     MISSION = "mission"
     HOLD = "hold"
@@ -45,7 +53,10 @@ class Phase(str, Enum):
     ERROR = "error"
 
 
-CONTROL_PHASES = {Phase.TAKEOFF, Phase.MISSION, Phase.HOLD, Phase.LAND}
+CONTROL_PHASES = {Phase.LIFTOFF, Phase.TAKEOFF, Phase.MISSION, Phase.HOLD, Phase.LAND}
+AIRBORNE_PHASES = {Phase.TAKEOFF, Phase.MISSION, Phase.HOLD, Phase.LAND}
+EXIT_TAKEOFF_FAILED = 7
+EXIT_WAYPOINT_TIMEOUT = 8
 IDLE_PHASES = {Phase.IDLE, Phase.ARMING, Phase.MODE, Phase.DISARM}
 TERMINAL = {Phase.DONE, Phase.STOPPED, Phase.ERROR}
 
@@ -63,7 +74,8 @@ class Sequencer:
     ``t`` is the watchdog clock in seconds (vehicle time in lockstep).
     """
 
-    def __init__(self, dialect: Dialect, cfg, waypoints, *, land: bool = True, dry_run: bool = False):
+    def __init__(self, dialect: Dialect, cfg, waypoints, *, land: bool = True, dry_run: bool = False,
+                 accel_budget: float | None = None):
         self.d = dialect
         self.cfg = cfg
         self.fence = Geofence.from_config(cfg.geofence)
@@ -110,8 +122,16 @@ class Sequencer:
         self._reset = False
         # reference
         r = cfg.reference
-        self.shaper = ReferenceShaper((0, 0, 0), v_max=r.max_speed, vz_max=r.max_vertical_speed,
-                                      a_max=r.max_accel)
+        self.limits = TrajectoryLimits(speed=r.max_speed, vertical_speed=r.max_vertical_speed,
+                                       accel=r.max_accel, jerk=r.max_jerk)
+        self.planner = Planner((0.0, 0.0, 0.0), self.limits, accel_budget=accel_budget)
+        self.warnings: list = []    # holds given up (exit code 8): for the summary
+        self.notices: list = []     # the planner slowed a leg down (said once each)
+        self._abort = None          # (exit code, reason) once disarmed after a failed take-off
+        self._hover_read_since = None
+        self._hover_sent = -math.inf
+        self.hover_prior = None       # the thrust map's prior hover throttle, once decided
+        self.hover_source = ""
         self.tracker: MissionTracker | None = None   # settling / final error: settling.py, not here
         self.extra_wait = ""        # something else the service still waits for (e.g. home for WMM)
 
@@ -161,7 +181,7 @@ class Sequencer:
         """A live target (GCS SET_POSITION_TARGET_LOCAL_NED): clamped, then held."""
         c = self.fence.clamp(p)
         if self.phase in (Phase.MISSION, Phase.HOLD):
-            self.shaper.set_goal(c)
+            self.planner.set_goal(c)         # re-planned from the reference's own state
             self.tracker = None
             if self.phase is not Phase.HOLD:
                 self._enter(Phase.HOLD, self.t)
@@ -208,6 +228,8 @@ class Sequencer:
     @property
     def setpoints(self) -> str:
         """'control' (run the law), 'idle' (zero rates, zero thrust) or 'none' (send nothing)."""
+        if self.phase is Phase.LIFTOFF:
+            return "liftoff"
         if self.phase in CONTROL_PHASES:
             return "control"
         if self.phase in IDLE_PHASES:
@@ -222,12 +244,44 @@ class Sequencer:
     def finished(self) -> bool:
         return self.phase in TERMINAL
 
-    def step_reference(self, dt) -> tuple:
-        return self.shaper.step(dt)
+    def step_reference(self, dt):
+        """The reference at this IMU sample: ``trajectory.RefState`` (p, v, a, j), NED."""
+        return self.planner.step(dt)
 
     @property
     def goal(self) -> tuple:
-        return tuple(self.shaper.goal)
+        return tuple(self.planner.goal)
+
+    @property
+    def airborne(self) -> bool:
+        """The vehicle flies (not on the ground, not in the lift-off ramp): the thrust map may
+        learn and the integral may run.  Landing is airborne until the vehicle is near the ground."""
+        if self.phase is Phase.LAND:
+            return self.p is not None and self.home is not None and self.p[2] < self.home[2] - 0.5
+        return self.phase in AIRBORNE_PHASES
+
+    @property
+    def integrating(self) -> bool:
+        """The law's integral may advance (mission and hold; frozen for take-off and landing)."""
+        return self.phase in (Phase.MISSION, Phase.HOLD)
+
+    def on_liftoff(self, t, p, v) -> None:
+        """The control step saw lift-off: the law takes over, its reference starting at the
+        vehicle's own state (continuous hand-over) and heading for the take-off altitude."""
+        if self.phase is not Phase.LIFTOFF:
+            return
+        self._note(6, f"lift-off at D {p[2]:.2f} (climbing {-v[2]:.2f} m/s)")
+        self.planner.set_goal(self.tracker.current.p, state=(tuple(p), tuple(v), (0.0, 0.0, 0.0)))
+        self._enter(Phase.TAKEOFF, t)
+
+    def on_liftoff_failed(self, t, reason) -> None:
+        """The ramp gave up: disarm, then end with exit code 7 and the reason."""
+        if self.phase is not Phase.LIFTOFF:
+            return
+        self._note(2, f"TAKE-OFF FAILED: {reason}")
+        self._abort = (EXIT_TAKEOFF_FAILED, f"take-off failed: {reason}")
+        self.reason = self._abort[1]
+        self._enter(Phase.DISARM, t)
 
     # ---------------------------------------------------------------- machine
     def _note(self, sev, text):
@@ -275,7 +329,7 @@ class Sequencer:
             if self.p is not None and self.imu_seen and not self.extra_wait:
                 self.home = self.p
                 self._note(6, f"position estimate OK at N {self.p[0]:.2f} E {self.p[1]:.2f} D {self.p[2]:.2f}")
-                if self.d.params_to_set:
+                if self.d.params_to_set or self._hover_params():
                     self._enter(Phase.CONFIGURE, t)
                 elif self.dry_run:
                     self._enter(Phase.DRY_RUN, t)
@@ -294,7 +348,8 @@ class Sequencer:
             self._streams(out, t)
             todo = [(n, bits) for n, bits in self.d.params_to_set.items() if n not in self._param_verified]
             if not todo:
-                self._enter(Phase.DRY_RUN if self.dry_run else Phase.IDLE, t)
+                if self._read_hover_params(out, t):
+                    self._enter(Phase.DRY_RUN if self.dry_run else Phase.IDLE, t)
             else:
                 name, bits = todo[0]
                 cur = self.params.get(name)
@@ -350,7 +405,13 @@ class Sequencer:
             self._fly(out, t)
         elif ph is Phase.DISARM:
             if not self.armed:
-                self._finish(Phase.DONE, 0, "landed and disarmed")
+                if self._abort is not None:
+                    self._finish(Phase.ERROR, *self._abort)
+                elif self.warnings:
+                    self._finish(Phase.DONE, EXIT_WAYPOINT_TIMEOUT,
+                                 f"landed and disarmed, with {len(self.warnings)} warning(s): {self.warnings[0]}")
+                else:
+                    self._finish(Phase.DONE, 0, "landed and disarmed")
             elif self.landed_state not in (0, MAV_LANDED_STATE_ON_GROUND) and t - self.phase_since < 3.0:
                 pass  # zero thrust now: let the autopilot's land detector agree before asking
             else:
@@ -374,19 +435,44 @@ class Sequencer:
         out.reset_controller, self._reset = self._reset, False
         return out
 
+    def _hover_params(self) -> tuple:
+        return tuple(self.d.hover_params) if self.cfg.thrust.prior == "autopilot" else ()
+
+    def _read_hover_params(self, out, t) -> bool:
+        """Ask for the autopilot's hover parameters (the thrust map's prior); True once they
+        are known or ``sequence.param_timeout_s`` has passed (then the configuration's)."""
+        names = self._hover_params()
+        missing = [n for n in names if n not in self.params]
+        if self._hover_read_since is None:
+            self._hover_read_since = t
+            self._hover_sent = -math.inf
+        waited = t - self._hover_read_since
+        if missing and waited < self.cfg.sequence.param_timeout_s:
+            if t - self._hover_sent >= 1.0:
+                self._hover_sent = t
+                out.commands.extend(Command("param_read", name=n) for n in missing)
+            return False
+        self.hover_prior, self.hover_source = self.d.hover_prior(self.params)
+        if self.hover_prior is None:
+            self.hover_prior = self.cfg.thrust.hover_thrust
+            self.hover_source = "the configuration" + (
+                f" ({', '.join(missing)} not answered in {waited:.0f} s)" if names else "")
+        self._note(6, f"thrust map prior: hover {self.hover_prior:.3f} from {self.hover_source}"
+                      + (" (learned in flight)" if self.cfg.thrust.learn else ""))
+        return True
+
     def _streams(self, out, t):
         pass  # stream requests are the link's (service.request_streams); kept for symmetry
 
     def _start_flight(self, out, t):
         self.home = self.home or self.p
-        n, e, d = self.p
-        self.shaper.reset(self.p)
         h = self.home
         goal = self.fence.clamp((h[0], h[1], h[2] - self.cfg.reference.takeoff_altitude_m))
         self.tracker = MissionTracker([Waypoint(*goal, 0.0)], arrive_radius=max(0.5, self.cfg.reference.arrive_radius_m))
-        self.shaper.set_goal(goal)   # from the first step (the tracker sets it at its first update)
+        self.planner.reset(self.p)
+        self.planner.set_goal(self.p)   # at rest where it stands until lift-off
         self._reset = True
-        self._enter(Phase.TAKEOFF, t)
+        self._enter(Phase.LIFTOFF, t)
 
     def _fly(self, out, t):
         ph = self.phase
@@ -397,14 +483,28 @@ class Sequencer:
             else:
                 self._finish(Phase.ERROR, 2, "disarmed in flight")
             return
-        if ph is Phase.TAKEOFF:
-            if self.tracker.update(t, self.p, self.shaper):
+        if ph is Phase.LIFTOFF:
+            pass    # the control step's ramp decides: on_liftoff / on_liftoff_failed
+        elif ph is Phase.TAKEOFF:
+            if self.tracker.update(t, self.p, self.planner):
                 self._note(6, f"take-off done at D {self.p[2]:.2f}")
-                self.tracker = MissionTracker(self.waypoints, self.cfg.reference.arrive_radius_m)
+                self.tracker = MissionTracker(self.waypoints, self.cfg.reference.arrive_radius_m,
+                                              timeout_s=self.cfg.reference.waypoint_timeout_s)
                 self._enter(Phase.MISSION, t)
         elif ph is Phase.MISSION:
             i = self.tracker.index
-            done = self.tracker.update(t, self.p, self.shaper)
+            n_timeouts = len(self.tracker.timeouts)
+            done = self.tracker.update(t, self.p, self.planner)
+            if len(self.tracker.timeouts) > n_timeouts:
+                k, best, held = self.tracker.timeouts[-1]
+                w = (f"waypoint {k + 1}/{len(self.waypoints)}: hold not met within "
+                     f"{self.cfg.reference.arrive_radius_m:.2f} m after {self.cfg.reference.waypoint_timeout_s:.0f} s "
+                     f"(best {best:.2f} m, held {held:.1f} s of {self.waypoints[k].hold_s:.1f} s); going on")
+                self.warnings.append(w)
+                self._note(4, w)
+            if self.planner.limited and self.planner.limited not in self.notices:
+                self.notices.append(self.planner.limited)
+                self._note(5, f"planner: {self.planner.limited}")
             if self.tracker.index != i or done:
                 self._note(6, f"waypoint {i + 1}/{len(self.waypoints)} done")
             if done:
@@ -446,8 +546,10 @@ class Sequencer:
                 self._detector_since = None
 
     def _start_land(self, t):
-        g = self.shaper.goal
-        self.shaper.vz_max = min(self.shaper.vz_max, self.cfg.reference.land_speed)
-        self.shaper.set_goal((g[0], g[1], self.home[2] + 0.3))
+        g = self.planner.goal
+        lim = self.limits
+        self.planner.set_limits(TrajectoryLimits(speed=lim.speed, vertical_speed=min(
+            lim.vertical_speed, self.cfg.reference.land_speed), accel=lim.accel, jerk=lim.jerk))
+        self.planner.set_goal((g[0], g[1], self.home[2] + 0.3))
         self._touch_since = None
         self._enter(Phase.LAND, t)

@@ -11,7 +11,10 @@ tcp:HOST:PORT, /dev/ttyACM0,921600.  With --land: exit 0 after landing and disar
 on any failsafe or error.  Without --land: hold at the target until Ctrl-C / SIGTERM, then hand
 the vehicle to the autopilot's hold mode.  --dry-run connects, streams and records, never arms.
 Exit codes: 0 ok, 1 stopped before landing with --land, 2 failsafe, 3 link lost, 4 sequence
-error (refused/timeout), 5 no autopilot, 6 vehicle already armed, 64 bad arguments/config."""
+error (refused/timeout), 5 no autopilot, 6 vehicle already armed, 7 take-off failed (no
+lift-off within [takeoff] max_thrust / timeout_s: disarmed), 8 landed, but a waypoint's hold was
+given up after reference.waypoint_timeout_s (the summary's warnings say which), 64 bad
+arguments/config, 70 internal error."""
 
 
 def add_arguments(p):
