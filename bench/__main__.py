@@ -19,7 +19,7 @@ import traceback
 from importlib import metadata
 from pathlib import Path
 
-ORDER = ["controller", "physics", "sitl", "lockstep", "recording", "latency", "control"]
+ORDER = ["controller", "physics", "sitl", "lockstep", "recording", "latency", "control", "real"]
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -1,0 +1,471 @@
+"""The real stacks' own position controllers as the anchor for the daemon (issue 11, item 3).
+
+    python -m bench real            # PX4 SIH and ArduCopter SITL, ~8 min
+    python -m bench.bench_real --kinds px4 --json out.json
+
+For each stack that is installed (``bench/real_stacks.py``), in one run and each on a fresh
+instance 0 (the daemon's default configuration targets system 1 at 14540 / 5760):
+1. **native**: the stack's own position controller flies the mission: take off to 5 m, fly to
+   the goal (10, 5, -8), hold, land.  PX4: SET_POSITION_TARGET_LOCAL_NED (position only,
+   type_mask 0x0FF8) streamed at 20 Hz, OFFBOARD by MAV_CMD_DO_SET_MODE(1, 6), arm; landing by
+   AUTO.LAND.  ArduCopter: GUIDED (DO_SET_MODE(1, 4)), arm (retried while its estimator
+   settles), MAV_CMD_NAV_TAKEOFF to 5 m, then the same position target at 20 Hz; LAND.
+2. **daemon**: ``vtol-offboard run --connect URL --target 10,5,-8 --hold 20 --land`` with the
+   default configuration, as a subprocess; its MCAP is read with ``vtol_offboard/review``.
+   ``--hold 20`` (not 5) so that, once it has arrived, it is still holding through the same
+   window as the native flight; it is stopped (SIGTERM: it hands over to the autopilot's hold)
+   if it has not exited by the deadline.
+
+All metrics (``bench/real_metrics.py``) are on the stack's clock (time_boot_ms / time_usec) over
+the same window for everyone: 15 s to 30 s after the goal was commanded.  The native
+controllers' body rates are the rate setpoint they echo in ATTITUDE_TARGET; the measured body
+rate (ATTITUDE rollspeed, pitchspeed, yawspeed) is given for both.  The native results are also
+written to ``bench/real_anchor.json``: the acceptance flights (``tests/test_real_sitl.py``) hold
+the daemon's hold error to 1.1x of them.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench import real_metrics as RM
+from bench.real_stacks import RealStack, unavailable_reason
+
+ROOT = Path(__file__).resolve().parent.parent
+ANCHOR = ROOT / "bench" / "real_anchor.json"
+GOAL = (10.0, 5.0, -8.0)
+TAKEOFF_ALT = 5.0
+KINDS = ("px4", "arducopter")
+MASK_POSITION_ONLY = 0x0FF8     # ignore velocity, acceleration, yaw, yaw rate (bits 3..11)
+DAEMON_DEADLINE_S = {"px4": 150.0, "arducopter": 210.0}   # wall, from the daemon's start
+STREAMS = ((32, 50.0), (30, 50.0), (83, 50.0), (245, 5.0))   # LOCAL_POSITION_NED, ATTITUDE,
+                                                              # ATTITUDE_TARGET, EXTENDED_SYS_STATE
+
+
+def _progress(text: str) -> None:
+    print(f"[bench real] {text}", file=sys.stderr, flush=True)
+
+
+# ------------------------------------------------------------------ native flight (shell)
+class _Recorder:
+    """Reads the stack's messages into arrays on its own clock; remembers the newest stamp."""
+
+    def __init__(self, conn, sysid):
+        self.conn, self.sysid = conn, sysid
+        self.t_vehicle = None
+        self.pos, self.att, self.tgt = [], [], []
+        self.armed = None
+        self.mode = None
+        self.landed_state = None
+        self.texts = []
+
+    def pump(self, timeout=0.02):
+        m = self.conn.recv_match(blocking=True, timeout=timeout)
+        while m is not None:
+            self._one(m)
+            m = self.conn.recv_match(blocking=False)
+
+    def _one(self, m):
+        if m.get_srcSystem() != self.sysid:
+            return
+        typ = m.get_type()
+        if typ == "LOCAL_POSITION_NED":
+            t = m.time_boot_ms * 1e-3
+            self.t_vehicle = t if self.t_vehicle is None else max(self.t_vehicle, t)
+            self.pos.append((t, m.x, m.y, m.z))
+        elif typ == "ATTITUDE":
+            t = m.time_boot_ms * 1e-3
+            self.t_vehicle = t if self.t_vehicle is None else max(self.t_vehicle, t)
+            self.att.append((t, m.roll, m.pitch, m.rollspeed, m.pitchspeed, m.yawspeed))
+        elif typ == "ATTITUDE_TARGET":
+            self.tgt.append((m.time_boot_ms * 1e-3, m.body_roll_rate, m.body_pitch_rate,
+                             m.body_yaw_rate, m.thrust))
+        elif typ == "HEARTBEAT" and m.get_srcComponent() == 1:
+            self.armed = bool(m.base_mode & 128)
+            self.mode = m.custom_mode
+        elif typ == "EXTENDED_SYS_STATE":
+            self.landed_state = m.landed_state
+        elif typ == "STATUSTEXT":
+            self.texts.append(m.text)
+
+    @property
+    def p(self):
+        return np.array(self.pos[-1][1:]) if self.pos else None
+
+    def arrays(self, t_goal) -> RM.FlightArrays:
+        fa = RM.FlightArrays(goal=GOAL, t_goal=t_goal)
+        if self.pos:
+            a = np.array(self.pos)
+            fa.t_pos, fa.pos = a[:, 0], a[:, 1:4]
+        if self.att:
+            a = np.array(self.att)
+            fa.t_att, fa.roll, fa.pitch = a[:, 0], a[:, 1], a[:, 2]
+        if self.tgt:
+            a = np.array(self.tgt)
+            fa.t_rate, fa.rate, fa.t_thrust, fa.thrust = a[:, 0], a[:, 1:4], a[:, 0], a[:, 4]
+            fa.rate_source = "ATTITUDE_TARGET echo"
+        return fa
+
+    def measured_rates(self):
+        a = np.array(self.att) if self.att else np.zeros((0, 6))
+        return a[:, 0], a[:, 3:6]
+
+
+def _until(rec, cond, deadline_s, what, tick=None):
+    """Pump messages (calling ``tick`` between reads) until ``cond()`` or the wall deadline."""
+    end = time.monotonic() + deadline_s
+    while not cond():
+        if time.monotonic() > end:
+            raise TimeoutError(f"{what} not within {deadline_s:.0f} s")
+        rec.pump()
+        if tick:
+            tick()
+
+
+def fly_native(kind: str, instance: int = 0) -> dict:
+    """Fly the mission with the stack's own position controller; metrics and what happened."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    _progress(f"{kind} native: starting instance {instance}")
+    st = RealStack.start(kind, instance=instance)
+    info = {"controller": f"{kind} native", "events": []}
+    try:
+        conn = mavutil.mavlink_connection(st.url, source_system=255, source_component=190, dialect="common")
+        rec = _Recorder(conn, st.sysid)
+        hb = conn.wait_heartbeat(timeout=30)
+        if hb is None:
+            raise RuntimeError(f"no heartbeat from {st.url}")
+        sysid, comp = st.sysid, 1
+        last = {"hb": 0.0, "sp": 0.0, "req": 0.0}
+        sp = {"p": None}
+
+        def cmd(command, *params):
+            p = list(params) + [0.0] * (7 - len(params))
+            conn.mav.command_long_send(sysid, comp, command, 0, *p)
+
+        def tick():
+            now = time.monotonic()
+            if now - last["hb"] >= 1.0:
+                conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                last["hb"] = now
+            if sp["p"] is not None and now - last["sp"] >= 0.05:
+                x, y, z = sp["p"]
+                conn.mav.set_position_target_local_ned_send(int((rec.t_vehicle or 0) * 1e3) & 0xFFFFFFFF,
+                                                            sysid, comp, 1, MASK_POSITION_ONLY,
+                                                            x, y, z, 0, 0, 0, 0, 0, 0, 0, 0)
+                last["sp"] = now
+
+        def request_streams():
+            for mid, hz in STREAMS:
+                cmd(511, mid, 1e6 / hz)
+
+        def wait_estimate():
+            tick()
+            if time.monotonic() - last["req"] > 2.0:   # until acknowledged streams flow
+                request_streams()
+                last["req"] = time.monotonic()
+        # ArduCopter starts LOCAL_POSITION_NED once its EKF has an origin (~20 s)
+        _until(rec, lambda: len(rec.pos) > 0 and len(rec.att) > 0, 90, "a position estimate", wait_estimate)
+        p0 = rec.p
+        takeoff = (float(p0[0]), float(p0[1]), -TAKEOFF_ALT)
+        _progress(f"{kind} native: estimate at ({p0[0]:.2f}, {p0[1]:.2f}, {p0[2]:.2f}); arming")
+        retry = {"t": -1e9}
+        if kind == "px4":
+            sp["p"] = takeoff
+
+            def arm_px4():
+                tick()
+                if time.monotonic() - retry["t"] > 1.0:
+                    cmd(176, 1, 6)           # OFFBOARD
+                    cmd(400, 1)              # arm
+                    retry["t"] = time.monotonic()
+            _until(rec, lambda: rec.armed and rec.mode == (6 << 16), 30, "PX4 OFFBOARD and armed", arm_px4)
+        else:
+            def arm_ardu():
+                tick()
+                if time.monotonic() - retry["t"] > 2.5:
+                    cmd(176, 1, 4)           # GUIDED
+                    cmd(400, 1)              # arm (refused until the EKF uses GPS, ~40 s)
+                    retry["t"] = time.monotonic()
+            _until(rec, lambda: rec.armed and rec.mode == 4, 120, "ArduCopter GUIDED and armed", arm_ardu)
+            retry["t"] = -1e9
+
+            def takeoff_cmd():
+                tick()
+                if time.monotonic() - retry["t"] > 2.0 and (rec.p is None or -rec.p[2] < 0.5):
+                    cmd(22, 0, 0, 0, 0, 0, 0, TAKEOFF_ALT)   # MAV_CMD_NAV_TAKEOFF
+                    retry["t"] = time.monotonic()
+            _until(rec, lambda: rec.p is not None and -rec.p[2] > 1.0, 30, "ArduCopter take-off", takeoff_cmd)
+        t_arm = rec.t_vehicle
+        info["events"].append(("armed", t_arm))
+        _progress(f"{kind} native: armed at {t_arm:.1f} s (vehicle clock); taking off to {TAKEOFF_ALT:.0f} m")
+        # take-off done: within 0.25 m of 5 m for 1 s (or 30 s, then on anyway)
+        inside = {"since": None}
+
+        def took_off():
+            if rec.p is None:
+                return False
+            if abs(-rec.p[2] - TAKEOFF_ALT) <= 0.25:
+                inside["since"] = inside["since"] if inside["since"] is not None else rec.t_vehicle
+                return rec.t_vehicle - inside["since"] >= 1.0
+            inside["since"] = None
+            return False
+        try:
+            _until(rec, took_off, 30, "take-off to 5 m", tick)
+        except TimeoutError as exc:
+            info["events"].append(("takeoff_timeout", rec.t_vehicle))
+            _progress(f"{kind} native: {exc}; going on")
+        sp["p"] = GOAL
+        last["sp"] = 0.0
+        tick()
+        t_goal = rec.t_vehicle
+        info["events"].append(("goal", t_goal))
+        _progress(f"{kind} native: goal {GOAL} commanded at {t_goal:.1f} s; holding until +{RM.BENCH_WINDOW_S[1]:.0f} s")
+        _until(rec, lambda: rec.t_vehicle >= t_goal + RM.BENCH_WINDOW_S[1] + 0.5, 60, "the hold window", tick)
+        _progress(f"{kind} native: landing")
+        retry["t"] = -1e9
+        land_mode = (4 << 16) | (6 << 24) if kind == "px4" else 9
+
+        def land():
+            tick()
+            if rec.mode == land_mode:
+                sp["p"] = None          # keep the setpoints until the autopilot has the vehicle
+            elif time.monotonic() - retry["t"] > 1.0:
+                cmd(176, 1, 4, 6) if kind == "px4" else cmd(176, 1, 9)
+                retry["t"] = time.monotonic()
+        _until(rec, lambda: rec.armed is False, 90, "landing and disarm", land)
+        info["events"].append(("disarmed", rec.t_vehicle))
+        info["landed_state"] = rec.landed_state
+        info["disarmed"] = True
+        fa = rec.arrays(t_goal)
+        info["metrics"] = RM.bench_metrics(fa)
+        tr, wr = rec.measured_rates()
+        w = RM.window(tr, t_goal + RM.BENCH_WINDOW_S[0], t_goal + RM.BENCH_WINDOW_S[1])
+        info["metrics"]["measured_rate_std_rad_s"] = RM.vector_std(wr[w])
+        info["rate_source"] = fa.rate_source
+        info["flight_s"] = rec.t_vehicle - t_arm
+        conn.close()
+    finally:
+        st.stop()
+    _progress(f"{kind} native: done ({_line(info['metrics'])})")
+    return info
+
+
+# ------------------------------------------------------------------ daemon flight (shell)
+def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bool = False) -> dict:
+    """``vtol-offboard run`` with the default configuration on a fresh stack; metrics from its log
+    (the log is deleted afterwards unless ``keep_logs``; then its path is in ``info["log"]``)."""
+    from vtol_offboard.review.logfile import FlightLog
+
+    _progress(f"{kind} daemon: starting instance {instance}")
+    st = RealStack.start(kind, instance=instance)
+    info = {"controller": "vtol-offboard (default config)", "events": []}
+    work = Path(tempfile.mkdtemp(prefix=f"bench-real-{kind}-"))
+    try:
+        summary = work / "summary.json"
+        argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", st.url,
+                "--target", ",".join(f"{x:g}" for x in GOAL), "--hold", f"{hold_s:g}", "--land",
+                "--log-dir", str(work), "--summary-json", str(summary)]
+        info["command"] = "vtol-offboard " + " ".join(argv[3:])
+        code, out = run_daemon_process(argv, DAEMON_DEADLINE_S[kind], tag=f"{kind} daemon")
+        info["exit_code"], info["console_tail"] = code, out[-15:]
+        summ = json.loads(summary.read_text()) if summary.exists() else {}
+        info["summary"] = {k: summ.get(k) for k in ("phase", "reason", "exit_code", "failsafe", "final_error_m")}
+        logs = sorted(work.glob("*.mcap"))
+        if not logs:
+            raise RuntimeError(f"the daemon wrote no log; console:\n" + "\n".join(out[-30:]))
+        log = FlightLog.open(str(logs[-1]))
+        fa, spans = RM.daemon_arrays(log, GOAL)
+        info["spans"] = spans
+        info["final"] = RM.final_state(log)
+        info["metrics"] = RM.bench_metrics(fa)
+        if log.has("/mavlink/in/ATTITUDE"):
+            t = log.field("/mavlink/in/ATTITUDE", "time_boot_ms", 0) * 1e-3
+            wr = np.column_stack([log.field("/mavlink/in/ATTITUDE", k, 0) for k in ("rollspeed", "pitchspeed", "yawspeed")])
+            if fa.t_goal is not None:
+                w = RM.window(t, fa.t_goal + RM.BENCH_WINDOW_S[0], fa.t_goal + RM.BENCH_WINDOW_S[1])
+                info["metrics"]["measured_rate_std_rad_s"] = RM.vector_std(wr[w])
+        if spans.get("hold"):
+            info["metrics_own_hold"] = RM.hold_metrics(fa, *spans["hold"])
+        info["rate_source"] = fa.rate_source
+        info["log"] = str(logs[-1]) if keep_logs else None
+    finally:
+        st.stop()
+        if not keep_logs:
+            shutil.rmtree(work, ignore_errors=True)
+    _progress(f"{kind} daemon: exit {info.get('exit_code')}, {info.get('summary', {}).get('phase')} "
+              f"({_line(info.get('metrics', {}))})")
+    return info
+
+
+def run_daemon_process(argv, deadline_s: float, tag: str = "daemon") -> tuple[int, list[str]]:
+    """Run the daemon, echo its phase lines as progress, SIGTERM it at the wall deadline (then
+    SIGKILL after 20 s); (exit code, console lines)."""
+    import threading
+
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    lines: list[str] = []
+
+    def pump():
+        for line in proc.stdout:
+            lines.append(line.rstrip("\n"))
+            if "phase" in line or "FAILSAFE" in line or "end:" in line:
+                _progress(f"{tag}: {line.strip()}")
+
+    th = threading.Thread(target=pump, daemon=True)
+    th.start()
+    try:
+        proc.wait(deadline_s)
+    except subprocess.TimeoutExpired:
+        _progress(f"{tag}: still running after {deadline_s:.0f} s: SIGTERM")
+        lines.append(f"[bench] SIGTERM after {deadline_s:.0f} s")
+        proc.terminate()
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    th.join(5)
+    return proc.returncode, lines
+
+
+# ------------------------------------------------------------------ report (pure)
+def _f(x, fmt="{:.2f}"):
+    return "-" if x is None else fmt.format(x)
+
+
+def _line(m: dict) -> str:
+    return (f"hold p50 {_f(m.get('hold_error_p50_m'), '{:.3f}')} m, p95 {_f(m.get('hold_error_p95_m'), '{:.3f}')} m, "
+            f"settle {_f(m.get('settling_time_s'), '{:.1f}')} s, tilt p95 {_f(m.get('tilt_p95_deg'), '{:.1f}')} deg, "
+            f"rate std {_f(m.get('rate_std_rad_s'), '{:.3f}')} rad/s")
+
+
+def _range(r):
+    return "-" if not r else f"{r[0]:.2f}–{r[1]:.2f}"
+
+
+ROWS = (("settling time into 0.25 m [s]", "settling_time_s", "{:.1f}"),
+        ("hold error p50 [m]", "hold_error_p50_m", "{:.3f}"),
+        ("hold error p95 [m]", "hold_error_p95_m", "{:.3f}"),
+        ("tilt p95 [deg]", "tilt_p95_deg", "{:.1f}"),
+        ("body-rate std, commanded [rad/s]", "rate_std_rad_s", "{:.3f}"),
+        ("body-rate std, measured (ATTITUDE) [rad/s]", "measured_rate_std_rad_s", "{:.3f}"))
+
+
+def markdown(results: dict, skipped: dict, command: str) -> str:
+    out = ["## Real flight stacks: their own position controllers vs the daemon", "",
+           f"Made by `{command}` (one run; each flight on a fresh instance 0 of the stack). "
+           f"Mission: take off to 5 m, fly to {GOAL}, hold, land. Native: PX4 OFFBOARD with "
+           "SET_POSITION_TARGET_LOCAL_NED (position only) at 20 Hz; ArduCopter GUIDED, "
+           "MAV_CMD_NAV_TAKEOFF, then the same target. Daemon: `vtol-offboard run --connect URL "
+           "--target 10,5,-8 --hold 20 --land`, default configuration (hold 20 s so that an arrived "
+           "daemon is still holding through the window). All on the stack's clock "
+           "(time_boot_ms), window **15–30 s after the goal was commanded** for everyone; "
+           "settling: into 0.25 m of the goal and staying until the window's end; hold error: "
+           "|LOCAL_POSITION_NED - goal|; body-rate std: sqrt of the summed per-axis variances "
+           "(native: the rate setpoint echoed in ATTITUDE_TARGET; daemon: its SET_ATTITUDE_TARGET); "
+           "thrust: the normalised command in the window.", ""]
+    for kind, why in skipped.items():
+        out.append(f"- {kind}: not run ({why})")
+    if skipped:
+        out.append("")
+    for kind, r in results.items():
+        nat, dae = r.get("native", {}), r.get("daemon", {})
+        nm, dm = nat.get("metrics", {}), dae.get("metrics", {})
+        out += [f"### {kind}", "", "| metric | native | daemon | daemon / native |", "|---|---|---|---|"]
+        for label, key, fmt in ROWS:
+            out.append(f"| {label} | {_f(nm.get(key), fmt)} | {_f(dm.get(key), fmt)} | "
+                       f"{_f(RM.ratio(dm.get(key), nm.get(key)), '{:.2f}x')} |")
+        out.append(f"| thrust range in the window | {_range(nm.get('thrust_range'))} | "
+                   f"{_range(dm.get('thrust_range'))} | |")
+        out.append(f"| window observed [s] | {_f(nm.get('observed_s'), '{:.1f}')} | "
+                   f"{_f(dm.get('observed_s'), '{:.1f}')} | |")
+        out.append("")
+        if "error" in nat:
+            out.append(f"- native flight failed: {nat['error']}")
+        if "error" in dae:
+            out.append(f"- daemon flight failed: {dae['error']}")
+        if "exit_code" in dae:
+            s = dae.get("summary", {})
+            fin = dae.get("final", {})
+            own = dae.get("metrics_own_hold")
+            out.append(f"- daemon: exit {dae['exit_code']}, ended in phase `{s.get('phase')}`"
+                       + (f" ({s.get('reason')})" if s.get("reason") else "")
+                       + f"; at the end armed={fin.get('armed')}, landed_state={fin.get('landed_state')}; "
+                       + ("its own hold phase: " + _line(own) if own else "its own hold phase never began"))
+        if "landed_state" in nat:
+            out.append(f"- native: landed and disarmed (landed_state {nat['landed_state']}); "
+                       f"armed flight {nat.get('flight_s', 0):.0f} s")
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def write_anchor(results: dict, command: str, path: Path = ANCHOR) -> None:
+    """The native results, for the acceptance flights' 1.1x rule (merged with what is there)."""
+    data = json.loads(path.read_text()) if path.exists() else {}
+    for kind, r in results.items():
+        nat = r.get("native", {})
+        if "metrics" in nat and nat["metrics"].get("hold_error_p50_m") is not None:
+            data[kind] = {"command": command, "date": _dt.date.today().isoformat(),
+                          "window": "15-30 s after the goal, vehicle clock", **nat["metrics"]}
+    path.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def measure(kinds=KINDS, instance: int = 0, keep_logs: bool = False) -> tuple[dict, dict]:
+    results, skipped = {}, {}
+    for kind in kinds:
+        why = unavailable_reason(kind)
+        if why:
+            skipped[kind] = why
+            continue
+        results[kind] = {}
+        for who, fly in (("native", fly_native), ("daemon", lambda k, i: fly_daemon(k, i, keep_logs=keep_logs))):
+            try:
+                results[kind][who] = fly(kind, instance)
+            except Exception as exc:  # noqa: BLE001 - a failed flight is a result, reported
+                _progress(f"{kind} {who}: FAILED: {exc}")
+                results[kind][who] = {"error": f"{type(exc).__name__}: {exc}"}
+    return results, skipped
+
+
+def run(quick: bool = False) -> str:
+    kinds = ("px4",) if quick else KINDS
+    command = "python -m bench real" + (" --quick" if quick else "")
+    results, skipped = measure(kinds)
+    if not quick:
+        write_anchor(results, command)
+    return markdown(results, skipped, command)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.bench_real", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS))
+    p.add_argument("--json", metavar="FILE", help="also write every result as JSON")
+    p.add_argument("--anchor", action="store_true", help=f"update {ANCHOR.name} with the native results")
+    p.add_argument("--keep-logs", action="store_true", help="keep the daemon's flight logs (paths in the JSON)")
+    a = p.parse_args(argv)
+    command = "python -m bench.bench_real --kinds " + " ".join(a.kinds)
+    results, skipped = measure(a.kinds, keep_logs=a.keep_logs)
+    if a.anchor:
+        write_anchor(results, command)
+    if a.json:
+        Path(a.json).write_text(json.dumps({"results": results, "skipped": skipped}, indent=2, default=str))
+    print(markdown(results, skipped, command))
+    return 0 if results else 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""Metrics of one flight to a goal on a real stack, as pure functions of arrays on the vehicle clock.
+
+Used by ``bench/bench_real.py`` (native controllers vs the daemon) and by the acceptance flights
+(``tests/test_real_sitl.py``); tested on arrays in ``tests/test_bench_real_metrics.py``.
+
+Every time is the stack's own clock in seconds (time_boot_ms * 1e-3 or time_usec * 1e-6, the
+same boot clock on PX4 and ArduPilot), never the wall clock of the machine that watched.
+
+Definitions
+- ``t_goal``: when the goal was commanded (native: the first SET_POSITION_TARGET_LOCAL_NED to
+  it, stamped with the newest vehicle time received; daemon: its first control step in the
+  ``mission`` phase).
+- hold window ``[t0, t1]``: given in vehicle seconds (the bench uses t_goal + 15 s to
+  t_goal + 30 s for every controller; the acceptance test uses the daemon's own ``hold`` phase).
+- settling time: from ``t_goal`` until |p - goal| enters ``band`` (0.25 m) and stays there up to
+  the end of the observed interval; None if it is outside at the end (or never observed).
+- hold error: |p - goal| of the position estimate (LOCAL_POSITION_NED) in the window, p50/p95.
+- tilt: acos(cos(roll) cos(pitch)) from ATTITUDE, p95 in the window, degrees.
+- body-rate std: sqrt(var(p) + var(q) + var(r)) of the body-rate command in the window (the
+  spread of the 3-vector about its mean, rad/s; at least the largest per-axis std).
+- thrust range: [min, max] of the normalised thrust command in the window.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vtol_offboard.review import metrics as review_metrics
+
+SETTLE_BAND_M = 0.25
+BENCH_WINDOW_S = (15.0, 30.0)   # after t_goal
+
+
+@dataclass
+class FlightArrays:
+    """One flight's arrays on the vehicle clock (s); empty arrays when a stream is absent."""
+    goal: tuple
+    t_goal: float | None = None
+    t_pos: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    t_att: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    roll: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pitch: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    t_rate: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rate: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    t_thrust: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    thrust: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rate_source: str = ""          # where the body rates came from (for the table)
+
+
+def window(t, t0: float, t1: float) -> np.ndarray:
+    """Boolean mask of ``t0 <= t <= t1``."""
+    t = np.asarray(t, dtype=float)
+    return (t >= t0) & (t <= t1)
+
+
+def distance(pos, goal) -> np.ndarray:
+    p = np.asarray(pos, dtype=float).reshape(-1, 3)
+    return np.linalg.norm(p - np.asarray(goal, dtype=float), axis=1)
+
+
+def settling_time(t, err, band: float, t_from: float, t_until: float | None = None) -> float | None:
+    """Seconds from ``t_from`` until ``err`` enters ``band`` and stays there through ``t_until``
+    (default: the last sample); None if the last sample in the interval is outside (or none)."""
+    t = np.asarray(t, dtype=float)
+    sel = (t >= t_from) & (t <= (np.inf if t_until is None else t_until))
+    return review_metrics.settling_time(t[sel], np.asarray(err, dtype=float)[sel], band, t_from)
+
+
+def _pct(x, q) -> float | None:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.percentile(x, q)) if x.size else None
+
+
+def tilt_deg(roll, pitch) -> np.ndarray:
+    c = np.cos(np.asarray(roll, dtype=float)) * np.cos(np.asarray(pitch, dtype=float))
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def vector_std(v) -> float | None:
+    """sqrt of the summed per-axis variances of an (n, 3) array (None when empty)."""
+    v = np.asarray(v, dtype=float).reshape(-1, 3)
+    v = v[np.all(np.isfinite(v), axis=1)]
+    if len(v) < 2:
+        return None
+    return float(math.sqrt(float(np.sum(np.var(v, axis=0)))))
+
+
+def hold_metrics(fa: FlightArrays, t0: float, t1: float, *, band: float = SETTLE_BAND_M) -> dict:
+    """The metrics of the module docstring over the window ``[t0, t1]`` (vehicle s)."""
+    out: dict = {"window_s": [t0, t1]}
+    wp = window(fa.t_pos, t0, t1)
+    err = distance(fa.pos, fa.goal)
+    out["samples"] = int(np.sum(wp))
+    out["hold_error_p50_m"] = _pct(err[wp], 50)
+    out["hold_error_p95_m"] = _pct(err[wp], 95)
+    out["settling_time_s"] = (settling_time(fa.t_pos, err, band, fa.t_goal, t1)
+                              if fa.t_goal is not None else None)
+    wa = window(fa.t_att, t0, t1)
+    out["tilt_p95_deg"] = _pct(tilt_deg(fa.roll[wa], fa.pitch[wa]), 95) if np.any(wa) else None
+    wr = window(fa.t_rate, t0, t1)
+    out["rate_std_rad_s"] = vector_std(fa.rate[wr])
+    wt = window(fa.t_thrust, t0, t1)
+    th = np.asarray(fa.thrust, dtype=float)[wt]
+    th = th[np.isfinite(th)]
+    out["thrust_range"] = [float(th.min()), float(th.max())] if th.size else None
+    # the window really observed (a flight cut short has fewer seconds than asked)
+    tp = np.asarray(fa.t_pos, dtype=float)[wp]
+    out["observed_s"] = float(tp[-1] - tp[0]) if len(tp) > 1 else 0.0
+    return out
+
+
+def bench_metrics(fa: FlightArrays, window_after_goal=BENCH_WINDOW_S) -> dict:
+    """``hold_metrics`` over the bench's fixed window after ``t_goal``."""
+    if fa.t_goal is None:
+        return {"window_s": None, "samples": 0, "hold_error_p50_m": None, "hold_error_p95_m": None,
+                "settling_time_s": None, "tilt_p95_deg": None, "rate_std_rad_s": None,
+                "thrust_range": None, "observed_s": 0.0}
+    return hold_metrics(fa, fa.t_goal + window_after_goal[0], fa.t_goal + window_after_goal[1])
+
+
+def ratio(daemon, native) -> float | None:
+    """daemon / native, None when either is missing or native is 0."""
+    if daemon is None or native is None or native == 0:
+        return None
+    return float(daemon) / float(native)
+
+
+# ----------------------------------------------------------------- from the daemon's flight log
+def phase_span(t_state, phases, name: str) -> tuple[float, float] | None:
+    """(first, last) time of the control steps recorded in phase ``name``; None if none."""
+    t = np.asarray(t_state, dtype=float)
+    sel = np.asarray([p == name for p in phases], dtype=bool)
+    if not sel.any():
+        return None
+    return float(t[sel].min()), float(t[sel].max())
+
+
+def daemon_arrays(log, goal) -> tuple[FlightArrays, dict]:
+    """FlightArrays (vehicle clock) and the phase spans from a daemon MCAP (``FlightLog``)."""
+    fa = FlightArrays(goal=tuple(goal))
+    spans = {}
+    st = "/controller/state"
+    if log.has(st):
+        t_state = log.field(st, "imu_time_usec", 0) * 1e-6
+        phases = [m.get("phase") for m in log.messages[st]]
+        for name in ("takeoff", "mission", "hold", "land"):
+            spans[name] = phase_span(t_state, phases, name)
+        if spans.get("mission"):
+            fa.t_goal = spans["mission"][0]
+    lp = "/mavlink/in/LOCAL_POSITION_NED"
+    if log.has(lp):
+        fa.t_pos = log.field(lp, "time_boot_ms", 0) * 1e-3
+        fa.pos = np.column_stack([log.field(lp, k, 0) for k in ("x", "y", "z")])
+    at = "/mavlink/in/ATTITUDE"
+    if log.has(at):
+        fa.t_att = log.field(at, "time_boot_ms", 0) * 1e-3
+        fa.roll, fa.pitch = log.field(at, "roll", 0), log.field(at, "pitch", 0)
+    elif log.has("/mavlink/in/HIL_STATE_QUATERNION"):
+        hq = "/mavlink/in/HIL_STATE_QUATERNION"
+        q = log.field(hq, "attitude_quaternion", 4)
+        w, x, y, z = q.T
+        fa.t_att = log.field(hq, "time_usec", 0) * 1e-6
+        fa.roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        fa.pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
+    sat = "/mavlink/out/SET_ATTITUDE_TARGET"
+    if log.has(sat):
+        fa.t_rate = log.field(sat, "time_boot_ms", 0) * 1e-3
+        fa.rate = np.column_stack([log.field(sat, k, 0) for k in
+                                   ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")])
+        fa.t_thrust, fa.thrust = fa.t_rate, log.field(sat, "thrust", 0)
+        fa.rate_source = "SET_ATTITUDE_TARGET sent"
+    return fa, spans
+
+
+def final_state(log) -> dict:
+    """Armed and landed state at the end of the log (last HEARTBEAT of the autopilot,
+    last EXTENDED_SYS_STATE; landed_state 1 = on ground)."""
+    out = {"armed": None, "landed_state": None}
+    hb = "/mavlink/in/HEARTBEAT"
+    if log.has(hb):
+        for m in reversed(log.messages[hb]):
+            if m.get("autopilot") != 8 and m.get("type") not in (6, 18, 26, 27):
+                out["armed"] = bool(int(m.get("base_mode", 0)) & 128)
+                break
+    es = "/mavlink/in/EXTENDED_SYS_STATE"
+    if log.has(es):
+        out["landed_state"] = int(log.messages[es][-1].get("landed_state", 0))
+    return out
+
+
+# ----------------------------------------------------------------- the acceptance rule (issue 11)
+HOLD_RATIO, TILT_P95_DEG, RATE_STD_RAD_S = 1.1, 10.0, 0.5
+
+
+def acceptance(kind: str, exit_code: int, log, anchor: dict, goal) -> tuple[list[str], dict]:
+    """Issue 11's "Done when" for one daemon flight: (failures, measured).
+
+    exit 0; a ``hold`` phase; over it, hold error p50 <= 1.1 x the native p50 of ``anchor[kind]``
+    (``bench/real_anchor.json``), tilt p95 <= 10 deg, commanded body-rate std <= 0.5 rad/s; at
+    the end disarmed and landed (EXTENDED_SYS_STATE landed_state 1)."""
+    failures, got = [], {"exit_code": exit_code}
+    if exit_code != 0:
+        failures.append(f"exit code {exit_code} (0 expected)")
+    fa, spans = daemon_arrays(log, goal)
+    got["phases"] = {k: v for k, v in spans.items() if v}
+    fin = final_state(log)
+    got.update(fin)
+    hold = spans.get("hold")
+    if hold is None:
+        failures.append("the hold phase never began (never within the arrival radius)")
+        got["bench_window"] = bench_metrics(fa)     # how it flew, 15-30 s after the goal
+    else:
+        m = got["hold"] = hold_metrics(fa, *hold)
+        ref = (anchor.get(kind) or {}).get("hold_error_p50_m")
+        p50, tilt, rate = m["hold_error_p50_m"], m["tilt_p95_deg"], m["rate_std_rad_s"]
+        if ref is None:
+            failures.append(f"no native hold error for {kind} in the anchor: run `python -m bench real`")
+        elif p50 is None or p50 > HOLD_RATIO * ref:
+            failures.append(f"hold error p50 {p50} m > {HOLD_RATIO} x native {ref:.3f} m")
+        if tilt is None or tilt > TILT_P95_DEG:
+            failures.append(f"tilt p95 in the hold {tilt} deg > {TILT_P95_DEG}")
+        if rate is None or rate > RATE_STD_RAD_S:
+            failures.append(f"commanded body-rate std in the hold {rate} rad/s > {RATE_STD_RAD_S}")
+    if fin["armed"] is not False:
+        failures.append(f"not disarmed at the end (armed={fin['armed']})")
+    if fin["landed_state"] != 1:
+        failures.append(f"not landed at the end (EXTENDED_SYS_STATE landed_state={fin['landed_state']})")
+    return failures, got
