@@ -1,0 +1,63 @@
+"""Acceptance flights on the real stacks (issue 11 "Done when"), default configuration, no tuning.
+
+    vtol-offboard run --connect udpin:127.0.0.1:14540 --target 10,5,-8 --hold 5 --land   (PX4 SIH)
+    vtol-offboard run --connect tcp:127.0.0.1:5760    --target 10,5,-8 --hold 5 --land   (ArduCopter)
+
+on a fresh instance 0 of each stack (what the default configuration targets: system 1 at
+14540 / 5760), judged from the flight log (``vtol_offboard/review`` reads it; the rule is
+``bench/real_metrics.acceptance``, on the stack's clock) over the daemon's own ``hold`` phase:
+exit 0; hold error p50 (|LOCAL_POSITION_NED - target|) no worse than 1.1x the stack's own
+position controller in the last ``python -m bench real`` (``bench/real_anchor.json``); tilt p95
+(ATTITUDE) <= 10 deg; commanded body-rate std <= 0.5 rad/s; landed and disarmed at the end.
+
+They fail today (the control is being fixed elsewhere): xfail(strict=False) with the measured
+failure, so main stays green; remove the xfail when the control lands.  Skipped, with the
+reason, where the stacks are absent (``VTOL_REAL_SITL_DIR``).
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from bench import real_metrics as RM
+from bench.bench_real import ANCHOR
+from real_fixtures import daemon_argv, needs_stack, real_stack, run_daemon  # noqa: F401
+from vtol_offboard.review.logfile import FlightLog
+
+pytest_plugins = ["real_fixtures"]
+
+TARGET = (10.0, 5.0, -8.0)
+# wall-clock deadlines for the daemon: a good flight takes ~60 s on PX4, ~110 s on ArduCopter
+# (~40 s until it may arm); SIGTERM then.  Both together stay under the 5 min budget.
+DEADLINE_S = {"px4": 90.0, "arducopter": 170.0}
+# the measured failure of today's control (2026-12-15); remove the xfail when the control lands
+XFAIL = {
+    "px4": "PX4 SIH: the hold never begins (rate std 2.3 rad/s, tilt p95 17 deg, error p50 2.5 m "
+           "15-30 s after the goal); SIGTERM at 90 s, exit 1",
+    "arducopter": "ArduCopter SITL: take-off never ends (climbs 0.27 m/s at thrust 0.37, drifts north) "
+                  "until the geofence failsafe at 32 m, exit 2",
+}
+
+
+def _case(kind: str, url: str, name: str):
+    return pytest.param(kind, url, id=name, marks=[
+        needs_stack(kind), pytest.mark.timeout(DEADLINE_S[kind] + 60),
+        pytest.mark.xfail(strict=False, reason=XFAIL[kind])])
+
+
+@pytest.mark.real_sitl
+@pytest.mark.parametrize("kind,url", [_case("px4", "udpin:127.0.0.1:14540", "px4-sih"),
+                                      _case("arducopter", "tcp:127.0.0.1:5760", "arducopter-sitl")])
+def test_default_config_takes_off_holds_lands_and_exits_0(kind, url, real_stack, tmp_path, request):
+    real_stack(kind, instance=0)
+    log_dir = tmp_path / "logs"
+    argv = daemon_argv("run", "--connect", url, "--target", "10,5,-8", "--hold", "5", "--land",
+                       "--log-dir", str(log_dir), "--summary-json", str(tmp_path / "summary.json"))
+    code, console = run_daemon(argv, DEADLINE_S[kind], tmp_path, request.node)
+    anchor = json.loads(ANCHOR.read_text()) if ANCHOR.exists() else {}
+    logs = sorted(log_dir.glob("*.mcap"))
+    assert logs, f"{kind}: exit {code}, no flight log written; console:\n{console[-3000:]}"
+    failures, got = RM.acceptance(kind, code, FlightLog.open(str(logs[-1])), anchor, TARGET)
+    assert not failures, (f"{kind}: " + "; ".join(failures) + "\nmeasured: " + json.dumps(got, default=str)
+                          + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:]))
