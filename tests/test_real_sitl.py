@@ -34,7 +34,8 @@ DEADLINE_S = {"px4": 90.0, "arducopter": 170.0}
 # the measured failure of today's control (2026-12-15); remove the xfail when the control lands
 XFAIL = {
     "px4": "PX4 SIH: the hold never begins (rate std 2.3 rad/s, tilt p95 17 deg, error p50 2.5 m "
-           "15-30 s after the goal); SIGTERM at 90 s, exit 1",
+           "15-30 s after the goal): SIGTERM at 90 s, exit 1, or before it imu_stale on a 62 ms "
+           "receive stall, exit 2",
     "arducopter": "ArduCopter SITL: take-off never ends (climbs 0.27 m/s at thrust 0.37, drifts north) "
                   "until the geofence failsafe at 32 m, exit 2",
 }
