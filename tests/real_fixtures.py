@@ -22,7 +22,8 @@ of the test is added to the report of a test that fails (or xfails).  Where the 
 of ``pytest_plugins``; it has no asserts to rewrite.)
 
 ``run_daemon(argv, deadline_s, tmp_path)``: ``vtol-offboard run`` as a subprocess in its own
-process group, its console in ``tmp_path/daemon.log``, SIGTERM at the wall-clock deadline.
+process group, its console in ``tmp_path/daemon.log``, SIGTERM at the wall-clock deadline
+(SIGKILL 10 s later).
 """
 from __future__ import annotations
 
@@ -73,9 +74,10 @@ def real_stack(request, tmp_path):
         st.stop()
 
 
-def run_daemon(argv: list[str], deadline_s: float, tmp_path: Path, node=None) -> tuple[int, str]:
-    """Run ``argv`` (the daemon) to its end or to ``deadline_s`` (wall; then SIGTERM, SIGKILL 20 s
-    later); (exit code, console text).  The console goes to ``tmp_path/daemon.log`` as it comes."""
+def run_daemon(argv: list[str], deadline_s: float, tmp_path: Path, node=None,
+               grace_s: float = 10.0) -> tuple[int, str]:
+    """Run ``argv`` (the daemon) to its end or to ``deadline_s`` (wall; then SIGTERM, SIGKILL
+    ``grace_s`` later); (exit code, console text).  The console goes to ``tmp_path/daemon.log``."""
     log_path = tmp_path / "daemon.log"
     if node is not None:
         _attach(node, "daemon console", log_path)
@@ -89,7 +91,7 @@ def run_daemon(argv: list[str], deadline_s: float, tmp_path: Path, node=None) ->
             log.flush()
             os.killpg(proc.pid, signal.SIGTERM)
             try:
-                proc.wait(20)
+                proc.wait(grace_s)
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(5)

@@ -28,9 +28,10 @@ from vtol_offboard.review.logfile import FlightLog
 pytest_plugins = ["real_fixtures"]
 
 TARGET = (10.0, 5.0, -8.0)
-# wall-clock deadlines for the daemon: a good flight takes ~60 s on PX4, ~110 s on ArduCopter
-# (~40 s until it may arm); SIGTERM then.  Both together stay under the 5 min budget.
-DEADLINE_S = {"px4": 90.0, "arducopter": 170.0}
+# wall-clock deadlines for the daemon: a good flight takes ~50 s on PX4, ~85 s on ArduCopter
+# (~42 s until it may arm); SIGTERM then (10 s grace).  Worst case, with the stacks' start and
+# stop, both stay under the 5 min budget (today's failing flights: 4 min).
+DEADLINE_S = {"px4": 90.0, "arducopter": 160.0}
 # the measured failure of today's control (2026-12-15); remove the xfail when the control lands
 XFAIL = {
     "px4": "PX4 SIH: the hold never begins (rate std 2.3 rad/s, tilt p95 17 deg, error p50 2.5 m "
