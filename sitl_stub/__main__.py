@@ -34,6 +34,16 @@ faults (--fault, repeatable): KIND[.TARGET]@START[:DURATION][=VALUE[,VALUE,VALUE
   Also at run time through parameters SIM_FLT_GPS_LOSS, SIM_FLT_GPS_JUMP, SIM_FLT_MAG_DIST,
   SIM_FLT_IMU_DROP, SIM_FLT_ACC_BIAS, SIM_FLT_LOSS_PCT, SIM_FLT_LAT_MS, SIM_FLT_GUST, SIM_FLT_ROTOR.
 
+vehicles (--vehicle):
+  iris, x500   idealised: hover 0.5, fresh magnetometer on every sample, no losses, a smooth estimate.
+  px4-sih      PX4 SITL with SIH as recorded (sitl_stub/data/real_px4-sih.json): its rate-loop step
+               response, linear thrust curve (hover 0.49), IMU noise, magnetometer fresh at 14 Hz,
+               11 % of HIGHRES_IMU samples not sent, estimate at 50 Hz with noise and wander.
+  arducopter   ArduCopter SITL as recorded (real_arducopter.json): input shaping and attitude hold
+               of body-rate commands, measured thrust curve (hover 0.36, MOT_THST_HOVER says 0.39),
+               magnetometer flagged fresh always but changing at 10 Hz. Implies --autopilot ardupilot
+               unless --autopilot is given.
+
 personalities:
   px4        HEARTBEAT autopilot 12, PX4 custom modes (POSCTL at boot), default streams on.
   ardupilot  HEARTBEAT autopilot 3, ArduCopter modes (STABILIZE at boot), no streams until
@@ -65,8 +75,11 @@ def _fault(text: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m sitl_stub", description=__doc__.split("\n\n")[0],
                                  epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4", help="flight-stack personality (default px4)")
-    ap.add_argument("--vehicle", default="iris", help="vehicle preset: iris | x500 (default iris)")
+    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
+                    help="flight-stack personality (default: px4, or ardupilot with --vehicle arducopter)")
+    ap.add_argument("--vehicle", default="iris",
+                    help="vehicle preset: iris | x500 (idealised) | px4-sih | arducopter (identified on the real "
+                         "stacks, see docs/real_stacks.md) (default iris)")
     ap.add_argument("--home", type=_home, default=None, metavar="LAT,LON,ALT",
                     help="home position, deg, deg, m AMSL (default PX4's 47.397742,8.545594,488)")
     ap.add_argument("--seed", type=int, default=0, help="random seed of sensor noise and wind (default 0)")
@@ -120,8 +133,14 @@ def main(argv=None) -> int:
     from .mavlink_io import Server, ServerConfig
     from .sim import DEFAULT_HOME, SimConfig, Simulation
 
+    from .presets import PRESETS, autopilot_of
+
+    if args.vehicle.lower() not in PRESETS:
+        print(f"--vehicle: unknown preset {args.vehicle!r}; choose one of {sorted(PRESETS)}", file=sys.stderr)
+        return 2
+    autopilot = args.autopilot or autopilot_of(args.vehicle)
     n = args.instance
-    sim_cfg = SimConfig(autopilot=args.autopilot, vehicle=args.vehicle, home=args.home or DEFAULT_HOME,
+    sim_cfg = SimConfig(autopilot=autopilot, vehicle=args.vehicle.lower(), home=args.home or DEFAULT_HOME,
                         seed=args.seed, imu_rate=args.imu_rate, hover_thrust=args.hover_thrust,
                         faults=list(args.fault), wind=tuple(args.wind), turbulence=args.turbulence,
                         noiseless=args.noiseless, ekf_origin_delay=args.ekf_delay,
@@ -146,7 +165,7 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print(f"sitl_stub ready autopilot={args.autopilot} companion={cfg.bind}:{srv.companion.port}"
+    print(f"sitl_stub ready autopilot={autopilot} vehicle={args.vehicle.lower()} companion={cfg.bind}:{srv.companion.port}"
           f"->{cfg.companion_remote[0]}:{cfg.companion_remote[1]} gcs={cfg.bind}:{srv.gcs.port}"
           f"->{cfg.gcs_remote[0]}:{cfg.gcs_remote[1]} lockstep={int(cfg.lockstep)} speed={cfg.speed:g}"
           + (" signing=1" if key else ""),

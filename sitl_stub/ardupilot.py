@@ -60,10 +60,11 @@ class ArduCopterVehicle(Px4Vehicle):
 
     autopilot = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
 
-    def __init__(self, params: Optional[ParamStore] = None, hover_thrust: float = 0.5, gains=None):
+    def __init__(self, params: Optional[ParamStore] = None, hover_thrust: float = 0.5, gains=None,
+                 reported_hover: Optional[float] = None):
         params = params if params is not None else ardupilot_params()
-        params.set("MOT_THST_HOVER", hover_thrust)
-        super().__init__(params=params, hover_thrust=hover_thrust, gains=gains)
+        params.set("MOT_THST_HOVER", hover_thrust if reported_hover is None else reported_hover)
+        super().__init__(params=params, hover_thrust=hover_thrust, gains=gains, reported_hover=reported_hover)
         self.mode = STABILIZE
         self.guided_sub = "position"  # "position" | "attitude" | "velocity" | "takeoff"
         self.last_att_cmd_t = -1e9
@@ -75,6 +76,8 @@ class ArduCopterVehicle(Px4Vehicle):
 
     @property
     def hover_thrust(self) -> float:
+        if self._true_hover is not None:
+            return self._true_hover
         return self.params.get("MOT_THST_HOVER", 0.5)
 
     def mode_name(self) -> str:

@@ -230,16 +230,25 @@ class Trajectory:
 # ------------------------------------------------------------------------------ sensors
 NOISE_FIELDS = ("gyro_noise_density", "gyro_random_walk", "acc_noise_density", "acc_random_walk",
                 "mag_noise_density", "mag_random_walk", "baro_alt_noise", "gps_pos_noise_xy",
-                "gps_pos_noise_z", "gps_vel_noise", "estimate_pos_noise", "estimate_vel_noise")
+                "gps_pos_noise_z", "gps_vel_noise", "estimate_pos_noise", "estimate_vel_noise",
+                "estimate_wander_vel_std")
 
 
 def make_sensors(scenario: Scenario, seed: int):
     """The SensorSuite configured for the scenario: every noise density and bias walk times
     ``noise_scale``, GPS rate/delay, magnetometer disturbance, the field r1 and the IMU rate."""
-    from .sensors import SensorParams, SensorSuite
+    from .presets import sensor_preset
+    from .sensors import SensorSuite
 
-    base = SensorParams()
-    kw = {name: getattr(base, name) * scenario.noise_scale for name in NOISE_FIELDS}
+    # the vehicle's sensor preset (SensorParams() for iris / x500; the recorded one for px4-sih,
+    # arducopter: sitl_stub/presets.py), every noise times noise_scale
+    base = sensor_preset(scenario.vehicle.name)
+
+    def scaled(v):
+        k = scenario.noise_scale
+        return tuple(c * k for c in v) if isinstance(v, tuple) else v * k
+
+    kw = {name: scaled(getattr(base, name)) for name in NOISE_FIELDS}
     kw["imu_rate_hz"] = float(scenario.imu_rate)
     if scenario.gps_rate is not None:
         kw["gps_rate_hz"] = float(scenario.gps_rate)
@@ -306,6 +315,17 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
     for k in range(n):
         t = plant.t
         imu = sensors.imu(plant)
+        if imu is None:
+            # a sample the stack did not send (a preset's loss model): the controller does not
+            # run, the last command holds, as on the real link
+            T[k], P[k], V[k], Qs[k], R[k], U[k], W[k], TH[k] = (t, plant.p, plant.v, plant.quat,
+                                                               sc.reference_at(t), u_t, omega, TH[k - 1] if k else 0.0)
+            plant.step_n(n_per)
+            if settle_tol is not None:
+                err_sum.append(err_sum[-1] + math.dist(P[k], R[k]))
+            if plant.on_ground:
+                break
+            continue
         if truth:
             p, v = plant.p, plant.v
         else:

@@ -15,9 +15,10 @@ Definitions (used for both):
   - ``t10``, ``t50``, ``t90``: first crossing of 10/50/90 % of ``final`` (linear interpolation,
     on a 12 ms centred moving average: gyro noise);
   - ``rise_time`` = t90 - t10;
-  - ``delay``: apparent dead time, where the tangent at the steepest point of y (the same
-    moving average) meets y = 0.  For a first-order lag behind a pure delay this is the delay;
-    for the real loops it is "how long nothing happens", what a controller's phase margin pays;
+  - ``delay``: apparent dead time: the dead time d of the first-order-plus-dead-time curve
+    1 - exp(-(t - d) / tau) that fits the rise (t <= t90) best.  For a lag behind a pure
+    delay it is the delay; for the real loops it is "how long nothing happens", what a
+    controller's phase margin pays;
   - ``overshoot``: max(y) / final - 1 over the step window (0 when it never exceeds final);
   - ``settling``: last time |y - final| > 10 % of final (10 %, not 2 %: gyro noise).
 * **Thrust step** from hover to a level c (zero body rates): the body-z specific force
@@ -87,11 +88,28 @@ def smooth(t: np.ndarray, y: np.ndarray, span_s: float) -> np.ndarray:
 SMOOTH_S = 0.012   # s: the moving average before crossings, slope and peak (gyro noise)
 
 
+_DEAD = np.arange(0.0, 0.2005, 0.001)                 # s: candidate dead times
+_TAU = np.geomspace(0.002, 1.0, 60)                  # s: candidate time constants
+
+
+def dead_time(t: np.ndarray, y: np.ndarray, t_end: float) -> float:
+    """Dead time d of the first-order-plus-dead-time curve 1 - exp(-(t - d) / tau) (0 before d)
+    that fits y(t) best (least squares, grid search) over the rise, t in [0, t_end]."""
+    m = (t >= 0.0) & (t <= t_end)
+    tt, yy = t[m], y[m]
+    if tt.size < 3:
+        return math.nan
+    x = np.clip(tt[None, None, :] - _DEAD[:, None, None], 0.0, None) / _TAU[None, :, None]
+    err = np.sum((yy[None, None, :] - (1.0 - np.exp(-x))) ** 2, axis=2)
+    i, _ = np.unravel_index(int(np.argmin(err)), err.shape)
+    return float(_DEAD[i])
+
+
 def step_metrics(t: Sequence[float], y: Sequence[float], window: float,
                  smooth_s: float = SMOOTH_S) -> StepMetrics:
     """Metrics of a normalised step response y(t) (t = 0 at the step), over [0, window].
 
-    Crossings, the steepest slope and the peak are taken on a ``smooth_s`` moving average
+    Crossings, the dead-time fit and the peak are taken on a ``smooth_s`` moving average
     (gyro noise would otherwise fire the 10 % crossing early); ``final`` on the raw samples.
     """
     t = np.asarray(t, dtype=float)
@@ -108,15 +126,7 @@ def step_metrics(t: Sequence[float], y: Sequence[float], window: float,
     t10 = _first_crossing(t, yn, 0.1)
     t50 = _first_crossing(t, yn, 0.5)
     t90 = _first_crossing(t, yn, 0.9)
-    # tangent at the steepest point before the response first reaches 90 %
-    j = int(np.searchsorted(t, t90 if math.isfinite(t90) else window, side="right"))
-    if j < 3:
-        delay = t10
-    else:
-        slope = np.gradient(yn[:j], t[:j])
-        i = int(np.argmax(slope))
-        delay = float(t[i] - yn[i] / slope[i]) if slope[i] > 0 else t10
-        delay = max(0.0, min(delay, t50)) if math.isfinite(t50) else max(0.0, delay)
+    delay = dead_time(t, yn, t90 if math.isfinite(t90) else window)
     overshoot = max(0.0, float(np.max(yn)) - 1.0)
     out = np.nonzero(np.abs(yn - 1.0) > 0.1)[0]
     settling = float(t[out[-1]]) if out.size else 0.0
@@ -387,19 +397,48 @@ def plant_step_metrics(params, axis: int, amplitude: float, window: float = 0.4,
     return step_metrics(t, y / amplitude, window)
 
 
-def plant_thrust_step(params, level: float, duration: float = 0.4, dt: float = 0.001):
-    """Thrust step from hover to ``level`` on the pure plant: (t, -acc_z body, w body-z vel)."""
-    from .plant import Plant, PlantState
+def plant_thrust_step(params, level: float, duration: float = 0.4, dt: float = 0.001,
+                      acc_lpf_hz: float = 0.0):
+    """Thrust step from hover to ``level`` on the pure plant: (t, -acc_z body, w body-z vel).
+
+    ``acc_lpf_hz``: the accelerometer's 2-pole low-pass, as the stack reports it (ArduPilot's
+    INS_ACCEL_FILTER; SensorParams.acc_lpf_hz).
+    """
+    from .plant import Plant, PlantState, _butter2
 
     plant = Plant(params, state=PlantState(p=(0.0, 0.0, -50.0)), dt=dt)
     plant.set_command((0.0, 0.0, 0.0), params.hover_thrust)
     plant.step_n(200)
     t0 = plant.t
     plant.set_command((0.0, 0.0, 0.0), level)
+    b0, b1, b2, a1, a2 = _butter2(acc_lpf_hz, dt)
+    d1 = d2 = -plant.specific_force[2] / (1.0 + a1 + a2)
     ts, a, w = [], [], []
     for _ in range(int(round(duration / dt))):
         plant.step_n(1)
         ts.append(plant.t - t0)
-        a.append(-plant.specific_force[2])
+        d0 = -plant.specific_force[2] - a1 * d1 - a2 * d2
+        a.append(b0 * d0 + b1 * d1 + b2 * d2)
+        d2, d1 = d1, d0
         w.append(plant.v[2])
     return np.asarray(ts), np.asarray(a), np.asarray(w)
+
+
+def plant_thrust_experiment(params, levels: Sequence[float], acc_lpf_hz: float = 0.0,
+                            settle_s: float = 0.2, duration: float = 0.4) -> dict:
+    """The recorded thrust experiment on the plant: steady, drag-corrected specific force per
+    level (``fit_thrust_steps``), the curve fit and the lag fit, as bench/identify_real.py
+    analyses a stack."""
+    steps, raw = [], []
+    a0 = GRAVITY
+    for c in levels:
+        t, a, w = plant_thrust_step(params, c, duration, acc_lpf_hz=acc_lpf_hz)
+        steps.append({"level": c, "t": t, "a": a, "w": w})
+    fit = fit_thrust_steps(steps, settle_s)
+    d = fit["drag_per_s"]
+    segs = [(s["t"], (s["a"] - d * s["w"] - a0) / (A - a0))
+            for s, A in zip(steps, fit["accel"]) if abs(A - a0) > 2.0]
+    g, ym = mean_response(segs, 0.35, dt=0.002)
+    return {"levels": list(levels), "accel_mps2": fit["accel"], "vertical_drag_per_s": d,
+            "fit": fit_thrust_curve(list(levels) + [0.0], list(fit["accel"]) + [0.0]),
+            "lag": fit_first_order(g, ym, 0.15)}

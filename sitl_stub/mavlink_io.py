@@ -497,13 +497,22 @@ class Server:
         """One IMU period per companion SET_ATTITUDE_TARGET: tick up to and including the next
         scheduled HIGHRES_IMU of the companion link (one tick when that stream is off), so a
         client answering each HIGHRES_IMU with one setpoint is never starved, whatever the
-        HIGHRES_IMU rate relative to --imu-rate. An IMU dropout does not change the count.
+        HIGHRES_IMU rate relative to --imu-rate. An IMU dropout (fault) does not change the
+        count; a sample the vehicle preset's loss model did not send (sensors.imu_loss_*,
+        imu_stall_*) does: the simulation runs on to the next sample that is sent (at most 1 s
+        of simulation time), so the client sees the gap in time stamps, as on the real stack,
+        instead of a starved lockstep.
         """
         st = self.streams[self.companion]
-        due = st.next_due.get(HIGHRES_IMU)
-        n = 1 if due is None else max(1, int(math.ceil(due - 1e-9)) - self.sim.ticks)
-        for _ in range(n):
-            self.tick()
+        limit = self.sim.ticks + self.sim.cfg.imu_rate
+        while True:
+            due = st.next_due.get(HIGHRES_IMU)
+            n = 1 if due is None else max(1, int(math.ceil(due - 1e-9)) - self.sim.ticks)
+            for _ in range(n):
+                self.tick()
+            if due is None or self.sim.imu is not None or not self.sim.sensors.imu_lost \
+                    or self.sim.ticks >= limit:
+                return
 
     # ----- incoming ----------------------------------------------------------------------------
     def _for_us(self, m) -> bool:

@@ -26,8 +26,10 @@ Model (the paper's (9)-(11) plus the flight stack below the offboard interface):
   quaternion kinematics Q_dot = 1/2 Q (x) (0, omega) (eq. (11)), renormalised each step;
   translation v_dot = g e3 - (T/m) R_mav e3 + delta + F_ext/m (eq. (10), MAVLink R_mav =
   R_paper^T), p_dot = v.  Semi-implicit Euler at fixed dt (1 kHz default).
-* Drag: delta(v) = -c |v_a| v_a per unit mass with v_a = v - wind, c = rho Cd A / (2 m).
-  Without wind this satisfies Assumption 1: delta . v = -c |v|^3 <= 0 and |delta| = c |v|^2.
+* Drag: delta(v) = -c |v_a| v_a - k v_a per unit mass with v_a = v - wind, c = rho Cd A / (2 m),
+  k = ``params.drag_linear`` (0 by default; PX4 SIH's first-order drag SIH_KDV / SIH_MASS).
+  Without wind this satisfies Assumption 1: delta . v = -c |v|^3 - k |v|^2 <= 0.
+  Angular damping (``params.angular_damping``, SIH_KDW): torque -k omega.
 * Ground: flat, at z = 0 NED (home ground; altitude above ground = -z).  Touching it stops the
   vehicle (inelastic, with friction): p_z = 0, v = 0, omega = 0, attitude frozen, and it stays
   put until the net force points up (thrust above weight).  ``touchdown_speed`` keeps the speed
@@ -44,6 +46,7 @@ kept for the API and for a wind model built by the caller with the same seed.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from vtol_offboard.gains import GRAVITY
@@ -51,6 +54,18 @@ from vtol_offboard.gains import GRAVITY
 from .presets import IRIS, X500, PRESETS, VehicleParams, preset  # noqa: F401  (re-exported)
 
 __all__ = ["Plant", "PlantState", "VehicleParams", "IRIS", "X500", "PRESETS", "preset"]
+
+def _butter2(f_cut: float, dt: float) -> tuple:
+    """Second-order Butterworth low-pass (bilinear, as PX4's LowPassFilter2p): b0, b1, b2, a1, a2.
+    f_cut <= 0: a pass-through."""
+    if f_cut <= 0.0:
+        return (1.0, 0.0, 0.0, 0.0, 0.0)
+    fr = (1.0 / dt) / f_cut
+    ohm = math.tan(math.pi / fr)
+    c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
+    b0 = ohm * ohm / c
+    return (b0, 2.0 * b0, b0, 2.0 * (ohm * ohm - 1.0) / c, (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c)
+
 
 _WIND_PERIOD = 0.01      # s: wind/turbulence is evaluated at 100 Hz and held (bandwidth << 50 Hz)
 _BOOST_FRACTION = 0.15   # of one rotor's range: most the mixer may raise thrust to keep torque
@@ -110,7 +125,17 @@ class Plant:
         self._Ixx, self._Iyy, self._Izz = P.inertia
         self._tmax = P.rotor_max_thrust
         self._Tmax_total = 4.0 * self._tmax
-        self._thrust_gain = P.mass * GRAVITY / P.hover_thrust   # N per unit normalised thrust
+        if P.thrust_curve is not None:            # a/g = c0 + c1 u + c2 u^2 (measured), else linear
+            c0, c1, c2 = (float(c) for c in P.thrust_curve)
+            w = P.mass * GRAVITY
+            self._tcurve = (w * c0, w * c1, w * c2)
+        else:
+            self._tcurve = (0.0, P.mass * GRAVITY / P.hover_thrust, 0.0)
+        self._thrust_gain = self._tcurve[1]
+        self._delay_steps = int(math.ceil(P.command_delay / self.dt - 1e-9)) if P.command_delay > 0 else 0
+        self._shape = any(x > 0 for x in P.rate_sp_tc) or any(x > 0 for x in P.rate_sp_accel)
+        sk = [1.0 - math.exp(-self.dt / tc) if tc > 0 else 1.0 for tc in P.rate_sp_tc]
+        sl = [a * self.dt if a > 0 else math.inf for a in P.rate_sp_accel]
         self._alpha = 1.0 - math.exp(-self.dt / P.motor_time_constant)
         self._c_drag = P.drag_coefficient
         self._mix = [tuple(r) for r in P.allocation_inverse()]
@@ -130,6 +155,10 @@ class Plant:
             P.rate_i[0] * Kr * dt, P.rate_i[1] * Kp * dt, P.rate_i[2] * Ky * dt,
             P.rate_d[0] * Kr / dt, P.rate_d[1] * Kp / dt, P.rate_d[2] * Ky / dt,
             *P.rate_ff, *P.rate_int_lim, _BOOST_FRACTION * self._tmax,
+            P.drag_linear, P.angular_damping, self._shape, *sk, *sl,
+            any(f > 0 for f in P.rate_out_lpf_hz),
+            *[1.0 - math.exp(-2.0 * math.pi * f * self.dt) if f > 0 else 1.0 for f in P.rate_out_lpf_hz],
+            P.gyro_lpf_hz > 0, *_butter2(P.gyro_lpf_hz, self.dt),
         )
 
     def reset(self, state: PlantState | None = None):
@@ -174,6 +203,17 @@ class Plant:
         self._landed = self._on_ground
         self._wind = (0.0, 0.0, 0.0)
         self._wind_next = -1.0
+        self._pending = deque()                  # delayed commands: (due step, rates, thrust)
+        self._spf = [0.0, 0.0, 0.0]              # the shaped rate setpoint the PID sees
+        self._u_f = [0.0, 0.0, 0.0]              # low-passed rate-loop output (rate_out_lpf_hz)
+        # gyro low-pass (gyro_lpf_hz): filter states, trimmed to the starting rate
+        self._gf = [0.0] * 6
+        if self.params.gyro_lpf_hz > 0:
+            b0, b1, b2, a1, a2 = _butter2(self.params.gyro_lpf_hz, self.dt)
+            for i, w in enumerate(self._w):
+                d = w / (b0 + b1 + b2)             # steady state: d1 = d2 = d, output = w
+                self._gf[2 * i] = self._gf[2 * i + 1] = d
+        self._w_meas = tuple(self._w)
 
     def state(self) -> PlantState:
         """Snapshot of the physical state (rate-loop internals are not part of it)."""
@@ -190,8 +230,12 @@ class Plant:
         p, q, r, th = float(p), float(q), float(r), float(thrust)
         if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r) and math.isfinite(th)):
             raise ValueError(f"non-finite command: body_rate={body_rate!r}, thrust={thrust!r}")
-        self._sp = (p, q, r)
-        self._thrust_cmd = 0.0 if th < 0.0 else (1.0 if th > 1.0 else th)
+        th = 0.0 if th < 0.0 else (1.0 if th > 1.0 else th)
+        if self._delay_steps:
+            self._pending.append((self._steps + self._delay_steps, (p, q, r), th))
+        else:
+            self._sp = (p, q, r)
+            self._thrust_cmd = th
 
     # ---- outputs -----------------------------------------------------------------------
     @property
@@ -213,6 +257,11 @@ class Plant:
     @property
     def omega(self) -> tuple:
         return tuple(self._w)
+
+    @property
+    def omega_filtered(self) -> tuple:
+        """The body rate the rate loop sees (after ``params.gyro_lpf_hz``; the true rate without)."""
+        return self._w_meas
 
     @property
     def acceleration(self) -> tuple:
@@ -270,14 +319,36 @@ class Plant:
         self.step_n(1)
 
     def step_n(self, n: int):
-        """Advance n fixed steps (the loop runs on locals: this is the fast path)."""
+        """Advance n fixed steps (the loop runs on locals: this is the fast path).
+
+        Delayed commands (``params.command_delay``) take effect at their step: the run is cut
+        into blocks between them, so the inner loop never looks at the queue.
+        """
         n = int(n)
-        if n <= 0:
+        pend = self._pending
+        if not pend:
+            if n > 0:
+                self._run(n)
             return
+        while n > 0:
+            if pend:
+                due = pend[0][0]
+                if due <= self._steps:
+                    _, self._sp, self._thrust_cmd = pend.popleft()
+                    continue
+                k = min(n, due - self._steps)
+            else:
+                k = n
+            self._run(k)
+            n -= k
+
+    def _run(self, n: int):
         (dt, g, inv_m, Ixx, Iyy, Izz, tmax, alpha, cd,
          m00, m01, m02, m03, m10, m11, m12, m13, m20, m21, m22, m23, m30, m31, m32, m33,
          x0, y0, x1, y1, x2, y2, x3, y3, k0, k1, k2, k3, sr, sp_, sy,
-         Pr, Pp, Py, Ir, Ip, Iy, Dr, Dp, Dy, Fr, Fp, Fy, Lr, Lp, Ly, boost) = self._k
+         Pr, Pp, Py, Ir, Ip, Iy, Dr, Dp, Dy, Fr, Fp, Fy, Lr, Lp, Ly, boost,
+         cl, kdw, shape, skx, sky, skz, slx, sly, slz, olpf, ox, oy, oz,
+         glpf, gb0, gb1, gb2, ga1, ga2) = self._k
         e0, e1, e2, e3 = self.rotor_efficiency
         fx_e, fy_e, fz_e = self.external_force
         tx_e, ty_e, tz_e = self.external_torque
@@ -290,8 +361,19 @@ class Plant:
         t0 = self._t0
         steps = self._steps
 
-        spx, spy, spz = self._sp
-        T_total = self._thrust_cmd * self._thrust_gain
+        tx_, ty_, tz_ = self._sp                  # commanded rates
+        if shape:
+            spx, spy, spz = self._spf             # shaped setpoint (moves toward the command)
+        else:
+            spx, spy, spz = tx_, ty_, tz_
+        fx_o, fy_o, fz_o = self._u_f
+        gx1, gx2, gy1, gy2, gz1, gz2 = self._gf
+        mx, my, mz = self._w_meas
+        c_ = self._thrust_cmd
+        T0_, T1_, T2_ = self._tcurve
+        T_total = T0_ + (T1_ + T2_ * c_) * c_ if c_ > 0.0 else 0.0
+        if T_total < 0.0:
+            T_total = 0.0
         if T_total > self._Tmax_total:
             T_total = self._Tmax_total
         Tc0, Tc1, Tc2, Tc3 = m00 * T_total, m10 * T_total, m20 * T_total, m30 * T_total
@@ -316,17 +398,37 @@ class Plant:
                 if t_now >= wind_next:
                     wn, we, wd = wind.velocity(t_now)
                     wind_next = t_now + _WIND_PERIOD - 1e-12
+            if shape:                              # -- rate-setpoint shaping (ArduPilot)
+                d = skx * (tx_ - spx)
+                spx += slx if d > slx else (-slx if d < -slx else d)
+                d = sky * (ty_ - spy)
+                spy += sly if d > sly else (-sly if d < -sly else d)
+                d = skz * (tz_ - spz)
+                spz += slz if d > slz else (-slz if d < -slz else d)
+            if glpf:                               # -- gyro low-pass of the rate feedback (2-pole)
+                d0 = wx - ga1 * gx1 - ga2 * gx2
+                mx = gb0 * d0 + gb1 * gx1 + gb2 * gx2
+                gx2 = gx1; gx1 = d0
+                d0 = wy - ga1 * gy1 - ga2 * gy2
+                my = gb0 * d0 + gb1 * gy1 + gb2 * gy2
+                gy2 = gy1; gy1 = d0
+                d0 = wz - ga1 * gz1 - ga2 * gz2
+                mz = gb0 * d0 + gb1 * gz1 + gb2 * gz2
+                gz2 = gz1; gz1 = d0
+            else:
+                mx, my, mz = wx, wy, wz
             # -- body-rate PID (PX4 RateControl), normalised torque out ------------------
             if on_ground:
                 ix = iy = iz = 0.0
                 ux = uy = uz = 0.0
+                fx_o = fy_o = fz_o = 0.0
             else:
-                ex = spx - wx
-                ey = spy - wy
-                ez = spz - wz
-                ux = Pr * ex + ix - Dr * (wx - wpx) + Fr * spx
-                uy = Pp * ey + iy - Dp * (wy - wpy) + Fp * spy
-                uz = Py * ez + iz - Dy * (wz - wpz) + Fy * spz
+                ex = spx - mx
+                ey = spy - my
+                ez = spz - mz
+                ux = Pr * ex + ix - Dr * (mx - wpx) + Fr * spx
+                uy = Pp * ey + iy - Dp * (my - wpy) + Fp * spy
+                uz = Py * ez + iz - Dy * (mz - wpz) + Fy * spz
                 ix += Ir * ex
                 iy += Ip * ey
                 iz += Iy * ez
@@ -342,7 +444,12 @@ class Plant:
                 elif uy < -1.0: uy = -1.0
                 if uz > 1.0: uz = 1.0
                 elif uz < -1.0: uz = -1.0
-            wpx, wpy, wpz = wx, wy, wz
+                if olpf:                           # PX4's yaw torque low-pass (MC_YAW_TQ_CUTOFF)
+                    fx_o += ox * (ux - fx_o)
+                    fy_o += oy * (uy - fy_o)
+                    fz_o += oz * (uz - fz_o)
+                    ux, uy, uz = fx_o, fy_o, fz_o
+            wpx, wpy, wpz = mx, my, mz
             L = ux * sr
             M = uy * sp_
             N = uz * sy
@@ -421,14 +528,14 @@ class Plant:
             vaz = vz - wd
             sa = vax * vax + vay * vay + vaz * vaz
             if sa > 0.0:
-                kd = cd * math.sqrt(sa)
+                kd = cd * math.sqrt(sa) + cl
                 ax -= kd * vax
                 ay -= kd * vay
                 az -= kd * vaz
             # -- rotation: Euler's equations, then quaternion kinematics ---------------
-            tx = -(y0 * F0 + y1 * F1 + y2 * F2 + y3 * F3) + tx_e
-            ty = x0 * F0 + x1 * F1 + x2 * F2 + x3 * F3 + ty_e
-            tz = k0 * F0 + k1 * F1 + k2 * F2 + k3 * F3 + tz_e
+            tx = -(y0 * F0 + y1 * F1 + y2 * F2 + y3 * F3) + tx_e - kdw * wx
+            ty = x0 * F0 + x1 * F1 + x2 * F2 + x3 * F3 + ty_e - kdw * wy
+            tz = k0 * F0 + k1 * F1 + k2 * F2 + k3 * F3 + tz_e - kdw * wz
             wx_n = wx + dt * (tx - (Izz - Iyy) * wy * wz) / Ixx
             wy_n = wy + dt * (ty - (Ixx - Izz) * wz * wx) / Iyy
             wz = wz + dt * (tz - (Iyy - Ixx) * wx * wy) / Izz
@@ -467,6 +574,10 @@ class Plant:
         self._w = [wx, wy, wz]
         self._w_prev = [wpx, wpy, wpz]
         self._int = [ix, iy, iz]
+        self._spf = [spx, spy, spz] if shape else [tx_, ty_, tz_]
+        self._u_f = [fx_o, fy_o, fz_o]
+        self._gf = [gx1, gx2, gy1, gy2, gz1, gz2]
+        self._w_meas = (mx, my, mz)
         self._T = [T0, T1, T2, T3]
         self._acc = [ax, ay, az]
         self._torque_cmd = (ux * sr, uy * sp_, uz * sy)

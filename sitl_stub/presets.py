@@ -23,8 +23,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 from vtol_offboard.gains import GRAVITY
+
+from .sensors import SensorParams
+
+DATA_DIR = Path(__file__).resolve().parent / "data"
 
 AIR_DENSITY = 1.225  # kg/m^3, ISA sea level
 
@@ -55,6 +60,17 @@ class VehicleParams:
     air_density: float = AIR_DENSITY
     land_detect_time: float = 1.0                 # s on the ground with low thrust -> landed
     torque_scale_override: tuple[float, float, float] | None = None  # N m per normalised unit
+    # ---- what the real stacks showed (bench/identify_real.py, sitl_stub/data/real_*.json) ----
+    # The defaults keep the original, idealised plant; the px4-sih / arducopter presets set them.
+    thrust_curve: tuple[float, float, float] | None = None   # a/g = c0 + c1 u + c2 u^2; None: linear via hover
+    reported_hover_thrust: float | None = None    # what the stack's hover parameter says, if not the truth
+    drag_linear: float = 0.0                      # 1/s: extra drag -k v_air per unit mass (SIH_KDV / SIH_MASS)
+    angular_damping: float = 0.0                  # N m per rad/s: torque -k omega (SIH_KDW)
+    command_delay: float = 0.0                    # s: pure delay of every command (link + stack scheduling)
+    rate_sp_tc: tuple[float, float, float] = (0.0, 0.0, 0.0)     # s: first-order shaping of the rate setpoint
+    rate_sp_accel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad/s^2: its acceleration limit (0: none)
+    rate_out_lpf_hz: tuple[float, float, float] = (0.0, 0.0, 0.0)  # Hz: one-pole low-pass of the PID output
+    gyro_lpf_hz: float = 0.0                      # Hz: 2-pole low-pass of the rate the PID sees (0: none)
 
     # ---- derived -------------------------------------------------------------------------
     @property
@@ -171,7 +187,136 @@ X500 = VehicleParams(
     drag_area=0.06,
 )
 
-PRESETS = {"iris": IRIS, "x500": X500}
+# ---- the real stacks (issue 11 item 4) ------------------------------------------------------
+# Each preset has three kinds of numbers:
+#   [src]  the stack's own parameter or code (cited),
+#   [rec]  recorded from the running stack by bench/identify_real.py, in sitl_stub/data/real_*.json,
+#   [fit]  fitted to that recording by bench/fit_presets.py (the few numbers no source gives).
+# tests/test_presets_real.py flies the recorded experiments on these presets and holds them to
+# the recording.
+
+# PX4 SITL with SIH (PX4-Autopilot 752ecd3d1b, airframe 10040 sihsim_quadx): the SIH physics
+# (src/modules/simulation/simulator_sih/sih.cpp, sih_params.yaml) is the plant's own model:
+# thrust T = SIH_T_MAX u per rotor (linear), first-order motor lag SIH_T_TAU, linear drag
+# -SIH_KDV v, angular damping -SIH_KDW omega, yaw torque SIH_Q_MAX u; PX4's rate loop with its
+# defaults, including the 2 Hz yaw-torque low-pass.
+PX4_SIH = VehicleParams(
+    name="px4-sih",
+    mass=1.0,                                     # [src] SIH_MASS
+    inertia=(0.025, 0.025, 0.03),                 # [src] SIH_IXX, SIH_IYY, SIH_IZZ
+    # [src] SIH_L_ROLL = SIH_L_PITCH = 0.2 m; PX4 quad-X order (CA_ROTOR*_PX/PY of 10040)
+    rotor_positions=((0.2, 0.2), (-0.2, -0.2), (0.2, -0.2), (-0.2, 0.2)),
+    rotor_spin=(1, 1, -1, -1),                    # [src] sih.cpp: yaw = Q_MAX (u0 + u1 - u2 - u3)
+    motor_constant=5.0e-6, max_rot_velocity=1000.0,   # -> 5 N per rotor: [src] SIH_T_MAX
+    moment_constant=0.02,                         # [src] SIH_Q_MAX / SIH_T_MAX = 0.1 / 5
+    motor_time_constant=0.05,                     # [src] SIH_T_TAU (recorded thrust lag: 0.055 s)
+    hover_thrust=0.4906,                          # [rec] thrust_curve.fit (SIH: 9.80665 / 20 = 0.4903)
+    reported_hover_thrust=0.5,                    # [rec] params_at_boot MPC_THR_HOVER (PX4 default)
+    thr_min=0.12,                                 # [src] MPC_THR_MIN
+    # rate PID: [src] MC_*RATE_P/I/D/K, MC_*_INT_LIM as read from the stack (params_at_boot)
+    rate_p=(0.15, 0.15, 0.2), rate_i=(0.2, 0.2, 0.1), rate_d=(0.003, 0.003, 0.0),
+    drag_area=0.0,                                # SIH has no quadratic drag
+    drag_linear=1.0,                              # [src] SIH_KDV / SIH_MASS (recorded vertical: 1.14)
+    angular_damping=0.025,                        # [src] SIH_KDW
+    rate_out_lpf_hz=(0.0, 0.0, 2.0),              # [src] MC_YAW_TQ_CUTOFF (mc_rate_control_params.c)
+    gyro_lpf_hz=40.0,                             # [src] IMU_GYRO_CUTOFF (2-pole)
+    command_delay=0.0,                            # [fit]
+)
+
+# ArduCopter SITL (ArduPilot 265753db8b + 90700977c5, built-in physics, --model +,
+# Tools/autotest/default_params/copter.parm).  The SITL frame is libraries/SITL/SIM_Frame's
+# default model: a "+" quad of 3.0 kg and 0.35 m diagonal whose motor curve is the same
+# MOT_THST_EXPO = 0.65 that ArduCopter linearises, so the recorded thrust curve is nearly
+# linear.  ArduCopter's body-rate input goes through its input shaping (acceleration limits
+# ATC_ACCEL_*_MAX) and an attitude hold on the integrated target (ATC_ANG_*_P); its rate PIDs
+# are ATC_RAT_*.  The plant's PX4-like PID with these numbers plus [fit] scale factors
+# reproduces the recorded steps (it is not ArduPilot's controller line by line: no D/target
+# filters, the yaw error filter ATC_RAT_YAW_FLTE is a one-pole output filter here).
+ARDUCOPTER = VehicleParams(
+    name="arducopter",
+    mass=3.0,                                     # [src] SIM_Frame.h default_model.mass
+    inertia=(0.045, 0.045, 0.08),                 # estimate (SITL derives it); its effect is in torque_scale_override
+    # [src] SIM_Frame.cpp quad_plus_motors: MOT_1 right (90 deg), MOT_2 left, MOT_3 front, MOT_4 back;
+    # arms = diagonal_size / 2 = 0.175 m
+    rotor_positions=((0.0, 0.175), (0.0, -0.175), (0.175, 0.0), (-0.175, 0.0)),
+    rotor_spin=(1, 1, -1, -1),                    # [src] MOT_1, MOT_2 CCW; MOT_3, MOT_4 CW
+    # 20.3 N per rotor: [rec] thrust_curve at u = 1 (2.76 g; the recording went up to u = 0.8)
+    motor_constant=2.03e-5, max_rot_velocity=1000.0,
+    moment_constant=0.03,                         # estimate (yaw authority is in torque_scale_override)
+    motor_time_constant=0.0048,                   # [fit] (the recorded thrust lag, 0.010 s + 0.010 s dead
+                                                  # time, is mostly INS_ACCEL_FILTER's: see SENSOR_PRESETS)
+    hover_thrust=0.3595,                          # [rec] root of thrust_curve
+    reported_hover_thrust=0.39,                   # [src] copter.parm MOT_THST_HOVER (what the stack says)
+    thrust_curve=(-0.111, 3.215, -0.344),         # [rec] a/g = c0 + c1 u + c2 u^2, quadratic fit of thrust_curve
+    thr_min=0.15,                                 # [src] MOT_SPIN_MIN (land detector's low-thrust test)
+    # rate PID: [src] ATC_RAT_RLL/PIT/YAW_P, _I, _D, _FF, _IMAX (params_at_boot)
+    # (D: 0.0036 [src] x 0.575 [fit])
+    rate_p=(0.135, 0.135, 0.3), rate_i=(0.135, 0.135, 0.02), rate_d=(0.00207, 0.00207, 0.0),
+    rate_int_lim=(0.5, 0.5, 0.5),
+    rate_sp_accel=(19.199, 19.199, 4.712),        # [src] ATC_ACCEL_R/P/Y_MAX 110000/110000/27000 cdeg/s^2
+    rate_out_lpf_hz=(0.0, 0.0, 1.16),             # [fit] (stands for ATC_RAT_YAW_FLTE 2.5 Hz, an error filter there)
+    torque_scale_override=(28.494, 28.494, 1.5885),   # [fit] N m per unit of PID output (with the inertia above)
+    gyro_lpf_hz=20.0,                             # [src] INS_GYRO_FILTER (HIGHRES_IMU gyro 11 ms behind SIM_STATE)
+    drag_area=0.0,
+    drag_linear=0.57,                             # [rec] thrust_curve.vertical_drag_per_s (assumed isotropic)
+    command_delay=0.002,                          # [fit]
+)
+
+PRESETS = {"iris": IRIS, "x500": X500, "px4-sih": PX4_SIH, "arducopter": ARDUCOPTER}
+
+# Which flight-stack personality a preset implies when none is given (python -m sitl_stub).
+AUTOPILOT_OF = {"arducopter": "ardupilot"}
+
+# Sensor presets: what HIGHRES_IMU / LOCAL_POSITION_NED look like on that stack.  iris and
+# x500 keep the idealised defaults (SensorParams()).  [rec] numbers: sitl_stub/data/real_*.json.
+SENSOR_PRESETS = {
+    "px4-sih": SensorParams(
+        # [rec] highres_imu.noise: white std per sample at ~250 Hz x sqrt(0.004 s)
+        gyro_noise_density=(0.00472, 0.00238, 0.00101),
+        acc_noise_density=(0.0168, 0.0570, 0.0467),
+        gyro_random_walk=0.0, acc_random_walk=0.0,
+        mag_rate_hz=14.27,                        # [rec] highres_imu.mag.fresh_rate_hz (fresh in 6.4 % of samples)
+        imu_loss_p=0.128, imu_loss_q=0.0,         # [rec] highres_imu.stack_time.losses (isolated, 11 %)
+        estimate_rate_hz=50.0,                    # [rec] local_position_ned: changes at 50 Hz
+        estimate_vel_noise=(0.0024, 0.0081, 0.0067),  # [rec] local_position_ned.white_noise (N, E, D)
+        estimate_pos_noise=(0.0003, 0.0005, 0.0003),
+        # [rec] estimate.velocity_error_mps std and corr_time_s per N, E, D; the position leak gives
+        # position_error_m std (bench/fit_presets.py wander_numbers)
+        estimate_wander_vel_std=(0.1542, 0.3134, 0.1538), estimate_wander_vel_tau=(3.74, 4.08, 4.4),
+        estimate_wander_pos_tau=(0.87, 0.84, 2.76),
+        gps_pos_noise_xy=0.0, gps_pos_noise_z=0.0, gps_vel_noise=0.0,  # the wander replaces them
+    ),
+    "arducopter": SensorParams(
+        gyro_noise_density=(1.0e-5, 1.0e-5, 1.0e-6),   # [rec] highres_imu.noise (tiny)
+        acc_noise_density=(1.3e-5, 1.3e-5, 3.8e-5),
+        gyro_random_walk=0.0, acc_random_walk=0.0,
+        mag_rate_hz=10.0,                         # [rec] highres_imu.mag.changed_rate_hz
+        mag_always_flagged=True,                  # [rec] fields_updated 8191 on every sample
+        gyro_reports_filtered=True,               # [rec] HIGHRES_IMU gyro lags SIM_STATE's by 11 ms
+        acc_lpf_hz=20.0,                          # [src] INS_ACCEL_FILTER (the thrust steps' 10 ms dead time)
+        # [rec] as for px4-sih: millimetres, not decimetres
+        estimate_wander_vel_std=(0.001, 0.0015, 0.0005), estimate_wander_vel_tau=(2.74, 1.55, 2.52),
+        estimate_wander_pos_tau=(3.46, 9.7, 45.31),
+        gps_pos_noise_xy=0.0, gps_pos_noise_z=0.0, gps_vel_noise=0.0,
+    ),
+}
+
+
+def sensor_preset(name: str) -> SensorParams:
+    """The sensor preset of vehicle ``name`` (SensorParams() for the idealised iris / x500)."""
+    return SENSOR_PRESETS.get(name.lower(), SensorParams())
+
+
+def autopilot_of(name: str) -> str:
+    """The personality a vehicle preset implies: "ardupilot" for arducopter, else "px4"."""
+    return AUTOPILOT_OF.get(name.lower(), "px4")
+
+
+def data_path(name: str) -> Path:
+    """sitl_stub/data/real_<name>.json: the recording a real-stack preset is held to."""
+    return DATA_DIR / f"real_{name.lower()}.json"
+
+
 
 
 def preset(name: str) -> VehicleParams:

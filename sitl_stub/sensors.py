@@ -81,7 +81,7 @@ class SensorParams:
     (no single model file gives them); they are marked so below.
     """
 
-    # IMU (gazebo_imu_plugin in iris.sdf.jinja)
+    # IMU (gazebo_imu_plugin in iris.sdf.jinja); the noise densities may be (x, y, z) tuples
     gyro_noise_density: float = 0.00018665        # rad/s/sqrt(Hz)
     gyro_random_walk: float = 3.8785e-05          # rad/s^2/sqrt(Hz)
     gyro_bias_correlation_time: float = 1000.0    # s
@@ -116,10 +116,36 @@ class SensorParams:
     # A law that feeds v through a high-gain path (the observer-free law does) turns per-call
     # white noise into body-rate noise: 0.001 m/s at 250 Hz gave ~0.5 rad/s rms; set these to
     # stress-test that.
-    estimate_pos_noise: float = 0.0               # m, white, per call
-    estimate_vel_noise: float = 0.0               # m/s, white, per call
+    estimate_pos_noise: float = 0.0               # m, white, per call (or per update, see estimate_rate_hz); or (N, E, D)
+    estimate_vel_noise: float = 0.0               # m/s, likewise
     no_aid_timeout: float = 5.0                   # s (PX4 EKF2_NOAID_TOUT)
     dead_reckoning_accel: float = 0.1             # m/s^2 velocity-error growth without GPS
+    # ---- what the real stacks showed (sitl_stub/data/real_*.json); defaults: off/ideal ----
+    # Estimator wander: the velocity error is a first-order Gauss-Markov process (std per NED
+    # axis, correlation time), the position error integrates it and leaks back with
+    # estimate_wander_pos_tau (the GPS pulls it back): a consistent pair, as an EKF's errors are.
+    estimate_wander_vel_std: tuple = (0.0, 0.0, 0.0)  # m/s, N, E, D
+    estimate_wander_vel_tau: tuple = (2.0, 2.0, 2.0)  # s, N, E, D
+    estimate_wander_pos_tau: tuple = (3.0, 3.0, 3.0)  # s, N, E, D
+    estimate_rate_hz: float = 0.0                 # > 0: the estimate changes only at this rate (held between)
+    # HIGHRES_IMU samples the stack does not send: a two-state (Gilbert) model on the IMU
+    # ticks, P(lost | previous sent) = imu_loss_p, P(lost | previous lost) = imu_loss_q; plus
+    # stalls (the stream stops for imu_stall_s, exponentially distributed, at imu_stall_rate_hz
+    # per second on average).  Lost samples are not sent; their fields_updated bits carry over.
+    imu_loss_p: float = 0.0
+    imu_loss_q: float = 0.0
+    imu_stall_rate_hz: float = 0.0
+    imu_stall_s: float = 0.0
+    imu_stall_max_s: float = 0.5
+    # ArduPilot: HIGHRES_IMU flags the magnetometer fresh in every sample, although its value
+    # changes only at mag_rate_hz
+    mag_always_flagged: bool = False
+    # ArduPilot: the HIGHRES_IMU gyro is the filtered one its rate loop uses (INS_GYRO_FILTER),
+    # measured 11 ms behind the simulator's true rate; PX4 sends the unfiltered one
+    gyro_reports_filtered: bool = False
+    # ArduPilot: the HIGHRES_IMU accelerometer is low-passed too (INS_ACCEL_FILTER, 2-pole), here
+    # at the IMU sample rate (0: off)
+    acc_lpf_hz: float = 0.0
 
     @classmethod
     def noiseless(cls, **changes) -> "SensorParams":
@@ -127,7 +153,8 @@ class SensorParams:
         zero = dict(gyro_noise_density=0.0, gyro_random_walk=0.0, acc_noise_density=0.0,
                     acc_random_walk=0.0, mag_noise_density=0.0, mag_random_walk=0.0,
                     baro_alt_noise=0.0, gps_pos_noise_xy=0.0, gps_pos_noise_z=0.0,
-                    gps_vel_noise=0.0, estimate_pos_noise=0.0, estimate_vel_noise=0.0)
+                    gps_vel_noise=0.0, estimate_pos_noise=0.0, estimate_vel_noise=0.0,
+                    estimate_wander_vel_std=(0.0, 0.0, 0.0))
         zero.update(changes)
         return cls(**zero)
 
@@ -267,6 +294,16 @@ class SensorSuite:
         self._rng_baro = _Normals(f"baro-{s}")
         self._rng_gps = _Normals(f"gps-{s}")
         self._rng_est = _Normals(f"est-{s}")
+        self._rng_wander = _Normals(f"wander-{s}")
+        self._rng_loss = random.Random(f"imu-loss-{s}")
+        self._lost_prev = False
+        self._stall_until = -math.inf
+        self.imu_lost = False          # the last imu() call lost its sample (the loss model, not a fault)
+        self._w_v = [0.0, 0.0, 0.0]    # estimator wander: velocity and position error
+        self._w_p = [0.0, 0.0, 0.0]
+        self._held_est = None
+        self._next_est_t = -math.inf
+        self._acc_lpf = None
         rb = random.Random(f"bias-{s}")
         self._gyro_bias = _GaussMarkov(P.gyro_random_walk, P.gyro_bias_correlation_time,
                                        [rb.gauss(0.0, P.gyro_turn_on_bias_sigma) for _ in range(3)])
@@ -319,32 +356,78 @@ class SensorSuite:
         self._gyro_bias.step(dt, n)
         self._acc_bias.step(dt, n[3:6])
         if self.imu_dropout:
+            self.imu_lost = False
             return None
+        lost = self._loss(t, dt) if (P.imu_loss_p > 0.0 or P.imu_stall_rate_hz > 0.0) else False
         rdt = 1.0 / math.sqrt(dt)
-        sa = P.acc_noise_density * rdt
-        sg = P.gyro_noise_density * rdt
+        nd = P.acc_noise_density
+        sax, say, saz = (nd[0] * rdt, nd[1] * rdt, nd[2] * rdt) if isinstance(nd, tuple) else (nd * rdt,) * 3
+        nd = P.gyro_noise_density
+        sgx, sgy, sgz = (nd[0] * rdt, nd[1] * rdt, nd[2] * rdt) if isinstance(nd, tuple) else (nd * rdt,) * 3
         fx, fy, fz = plant.specific_force
+        if P.acc_lpf_hz > 0.0:
+            fx, fy, fz = self._acc_filter(fx, fy, fz, dt)
         ba, bf = self._acc_bias.b, self.accel_bias_fault
-        acc = (fx + ba[0] + bf[0] + sa * n[6],
-               fy + ba[1] + bf[1] + sa * n[7],
-               fz + ba[2] + bf[2] + sa * n[8])
-        wx, wy, wz = plant.omega
+        acc = (fx + ba[0] + bf[0] + sax * n[6],
+               fy + ba[1] + bf[1] + say * n[7],
+               fz + ba[2] + bf[2] + saz * n[8])
+        wx, wy, wz = plant.omega_filtered if P.gyro_reports_filtered else plant.omega
         bg = self._gyro_bias.b
-        gyro = (wx + bg[0] + sg * n[9],
-                wy + bg[1] + sg * n[10],
-                wz + bg[2] + sg * n[11])
+        gyro = (wx + bg[0] + sgx * n[9],
+                wy + bg[1] + sgy * n[10],
+                wz + bg[2] + sgz * n[11])
         fields = ACC_BITS | GYRO_BITS
         if t >= self._next_mag_t - 1e-9:
             self._mag = self._sample_mag(plant, t)
             self._next_mag_t = self._next_grid(t, P.mag_rate_hz)
             fields |= MAG_BITS
+        elif P.mag_always_flagged:
+            fields |= MAG_BITS
         if t >= self._next_baro_t - 1e-9:
             self._baro = self._sample_baro(plant)
             self._next_baro_t = self._next_grid(t, P.baro_rate_hz)
             fields |= BARO_BITS
+        self.imu_lost = lost
+        if lost:
+            self.lost_fields = fields
+            return None
         return _fast_frozen(ImuSample, time_usec=int(round(t * 1e6)), acc=acc, gyro=gyro, mag=self._mag,
                             fields_updated=fields, abs_pressure=self._baro[0], diff_pressure=0.0,
                             pressure_alt=self._baro[1], temperature=self._baro[2])
+
+    def _acc_filter(self, fx: float, fy: float, fz: float, dt: float) -> tuple:
+        """2-pole Butterworth low-pass of the specific force at the sample rate (acc_lpf_hz)."""
+        st = self._acc_lpf
+        if st is None or st[0] != dt:
+            from .plant import _butter2
+
+            c = _butter2(self.params.acc_lpf_hz, dt)
+            g = 1.0 + c[3] + c[4]
+            st = self._acc_lpf = [dt, c, [fx / g, fx / g, fy / g, fy / g, fz / g, fz / g]]
+        _, (b0, b1, b2, a1, a2), z = st
+        out = []
+        for i, x in enumerate((fx, fy, fz)):
+            d1, d2 = z[2 * i], z[2 * i + 1]
+            d0 = x - a1 * d1 - a2 * d2
+            out.append(b0 * d0 + b1 * d1 + b2 * d2)
+            z[2 * i], z[2 * i + 1] = d0, d1
+        return tuple(out)
+
+    def _loss(self, t: float, dt: float) -> bool:
+        """The loss model for the sample at t (one uniform draw per stream per sample)."""
+        P = self.params
+        r = self._rng_loss
+        u_loss, u_stall, u_len = r.random(), r.random(), r.random()
+        if t < self._stall_until:
+            return True
+        if P.imu_stall_rate_hz > 0.0 and u_stall < P.imu_stall_rate_hz * dt:
+            d = min(P.imu_stall_max_s, -P.imu_stall_s * math.log(max(u_len, 1e-12)))
+            self._stall_until = t + d
+            if d > 0.0:
+                return True
+        lost = u_loss < (P.imu_loss_q if self._lost_prev else P.imu_loss_p)
+        self._lost_prev = lost
+        return lost
 
     @staticmethod
     def _next_grid(t: float, rate: float) -> float:
@@ -418,6 +501,15 @@ class SensorSuite:
                 for i in range(3):
                     self._e_p[i] += k * (tp[i] - self._e_p[i])
                     self._e_v[i] += k * (tv[i] - self._e_v[i])
+        if dt > 0.0 and (P.estimate_wander_vel_std[0] > 0.0 or P.estimate_wander_vel_std[1] > 0.0
+                         or P.estimate_wander_vel_std[2] > 0.0):
+            nw = self._rng_wander.take(3)
+            wv, wp = self._w_v, self._w_p
+            for i in range(3):
+                phi = math.exp(-dt / P.estimate_wander_vel_tau[i])
+                kq = math.sqrt(max(0.0, 1.0 - phi * phi))
+                wv[i] = phi * wv[i] + P.estimate_wander_vel_std[i] * kq * nw[i]
+                wp[i] += dt * wv[i] - (dt / P.estimate_wander_pos_tau[i]) * wp[i]
         self.position_valid = (t - self._last_fix_release_t) <= P.no_aid_timeout
 
     def _sample_gps(self, plant, t: float):
@@ -444,15 +536,32 @@ class SensorSuite:
         return fix
 
     def estimate(self, plant) -> tuple:
-        """(p, v) NED as LOCAL_POSITION_NED; check ``position_valid`` for validity."""
+        """(p, v) NED as LOCAL_POSITION_NED; check ``position_valid`` for validity.
+
+        With ``estimate_rate_hz`` > 0 the value changes only at that rate (on a fixed grid of
+        simulation time) and is repeated in between, as the real stacks' estimators publish.
+        """
         self._advance(plant)
         P = self.params
+        if P.estimate_rate_hz > 0.0:
+            t = plant.t
+            if self._held_est is not None and t < self._next_est_t - 1e-9:
+                return self._held_est
+            self._next_est_t = self._next_grid(t, P.estimate_rate_hz)
         sp, sv = P.estimate_pos_noise, P.estimate_vel_noise
         p, v = plant.p, plant.v
         ep, ev = self._e_p, self._e_v
+        wp, wv = self._w_p, self._w_v
         if sp == 0.0 and sv == 0.0:  # the default (an EKF output is smooth): no draw, no noise
-            return ((p[0] + ep[0], p[1] + ep[1], p[2] + ep[2]),
-                    (v[0] + ev[0], v[1] + ev[1], v[2] + ev[2]))
-        n = self._rng_est.take(6)
-        return ((p[0] + ep[0] + sp * n[0], p[1] + ep[1] + sp * n[1], p[2] + ep[2] + sp * n[2]),
-                (v[0] + ev[0] + sv * n[3], v[1] + ev[1] + sv * n[4], v[2] + ev[2] + sv * n[5]))
+            out = ((p[0] + ep[0] + wp[0], p[1] + ep[1] + wp[1], p[2] + ep[2] + wp[2]),
+                   (v[0] + ev[0] + wv[0], v[1] + ev[1] + wv[1], v[2] + ev[2] + wv[2]))
+        else:
+            n = self._rng_est.take(6)
+            spx, spy, spz = sp if isinstance(sp, tuple) else (sp, sp, sp)
+            svx, svy, svz = sv if isinstance(sv, tuple) else (sv, sv, sv)
+            out = ((p[0] + ep[0] + wp[0] + spx * n[0], p[1] + ep[1] + wp[1] + spy * n[1],
+                    p[2] + ep[2] + wp[2] + spz * n[2]),
+                   (v[0] + ev[0] + wv[0] + svx * n[3], v[1] + ev[1] + wv[1] + svy * n[4],
+                    v[2] + ev[2] + wv[2] + svz * n[5]))
+        self._held_est = out
+        return out

@@ -20,9 +20,15 @@ from typing import List, Optional, Tuple
 
 from .faults import ActiveFaults, FaultSchedule, parse_fault
 from .plant import Plant, PlantState, preset
+from .presets import autopilot_of, sensor_preset
 from .sensors import DEFAULT_R1_NED_GAUSS, GpsFix, ImuSample, SensorParams, SensorSuite
 from .vehicle import Actuation, Px4Vehicle, VehicleInputs
 from .wind import Gust, WindModel
+
+# What --noiseless keeps of a sensor preset: its timing (rates, losses, hold), not its noise.
+_TIMING_FIELDS = ("mag_rate_hz", "baro_rate_hz", "gps_rate_hz", "gps_delay_s", "estimate_rate_hz",
+                  "imu_loss_p", "imu_loss_q", "imu_stall_rate_hz", "imu_stall_s", "imu_stall_max_s",
+                  "mag_always_flagged")
 
 # PX4 SITL's default home (PX4_HOME_LAT/LON/ALT defaults in PX4's posix startup): Zurich.
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
@@ -32,8 +38,8 @@ DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 class SimConfig:
     """Everything that determines a run (with the inputs): same config + seed -> same run."""
 
-    autopilot: str = "px4"            # "px4" | "ardupilot"
-    vehicle: str = "iris"             # plant preset name (presets.py)
+    autopilot: str = "px4"            # "px4" | "ardupilot"; None: the vehicle preset's (presets.autopilot_of)
+    vehicle: str = "iris"             # plant + sensor preset name (presets.py)
     home: Tuple[float, float, float] = DEFAULT_HOME  # lat deg, lon deg, alt m AMSL
     seed: int = 0
     imu_rate: int = 250               # Hz; must divide physics_rate
@@ -92,11 +98,11 @@ def _home_field(home) -> Tuple[float, float, float]:
         return DEFAULT_R1_NED_GAUSS
 
 
-def make_vehicle(cfg: SimConfig, hover: float):
+def make_vehicle(cfg: SimConfig, hover: float, reported_hover: Optional[float] = None):
     if cfg.autopilot == "ardupilot":
         from .ardupilot import ArduCopterVehicle
 
-        v = ArduCopterVehicle(hover_thrust=hover)
+        v = ArduCopterVehicle(hover_thrust=hover, reported_hover=reported_hover)
         if cfg.ekf_origin_delay is not None:
             v.params.set("SIM_EKF_ORIGIN", cfg.ekf_origin_delay)
         if cfg.arm_ready_delay is not None:
@@ -104,7 +110,7 @@ def make_vehicle(cfg: SimConfig, hover: float):
         if cfg.mag_quirk is not None:
             v.params.set("SIM_MAG_QUIRK", 1 if cfg.mag_quirk else 0)
     elif cfg.autopilot == "px4":
-        v = Px4Vehicle(hover_thrust=hover)
+        v = Px4Vehicle(hover_thrust=hover, reported_hover=reported_hover)
     else:
         raise ValueError(f"unknown autopilot {cfg.autopilot!r} (px4 | ardupilot)")
     v.home_amsl = cfg.home[2]
@@ -119,11 +125,13 @@ class Simulation:
     def __init__(self, cfg: SimConfig = SimConfig()):
         if cfg.physics_rate % cfg.imu_rate:
             raise ValueError(f"imu rate {cfg.imu_rate} Hz must divide the physics rate {cfg.physics_rate} Hz")
+        if cfg.autopilot is None:
+            cfg = replace(cfg, autopilot=autopilot_of(cfg.vehicle))
         self.cfg = cfg
         vp = preset(cfg.vehicle)
         if cfg.hover_thrust is not None:
-            vp = vp.with_(hover_thrust=float(cfg.hover_thrust))
-        self.vehicle = make_vehicle(cfg, vp.hover_thrust)
+            vp = vp.with_(hover_thrust=float(cfg.hover_thrust), thrust_curve=None, reported_hover_thrust=None)
+        self.vehicle = make_vehicle(cfg, vp.hover_thrust, vp.reported_hover_thrust)
         self.params = self.vehicle.params
         self.schedule = FaultSchedule([parse_fault(f) for f in cfg.faults], self.params)
         base_wind = None
@@ -132,7 +140,9 @@ class Simulation:
         self.wind = FaultWind(base_wind, self.schedule)
         self.plant = Plant(params=vp, state=PlantState(), wind=self.wind, seed=cfg.seed,
                            dt=1.0 / cfg.physics_rate)
-        sp = SensorParams.noiseless() if cfg.noiseless else SensorParams()
+        sp = sensor_preset(cfg.vehicle)
+        if cfg.noiseless:
+            sp = SensorParams.noiseless(**{k: getattr(sp, k) for k in _TIMING_FIELDS})
         sp = sp.with_(imu_rate_hz=float(cfg.imu_rate), home_alt_m=float(cfg.home[2]))
         r1 = cfg.r1_ned_gauss or _home_field(cfg.home)
         self.r1 = tuple(r1)
@@ -222,6 +232,8 @@ class Simulation:
             self.imu = replace(self.imu, acc=(math.nan,) + tuple(self.imu.acc[1:]))
         if self.imu is not None:
             self.imu_fields_pending |= self.imu.fields_updated
+        elif s.imu_lost:                            # not sent (loss model): its bits carry over
+            self.imu_fields_pending |= s.lost_fields
         fix = s.gps(self.plant)
         self.gps_fresh = fix is not None
         if fix is not None:

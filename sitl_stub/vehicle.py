@@ -290,10 +290,15 @@ class Px4Vehicle:
     mav_type = 2    # MAV_TYPE_QUADROTOR
 
     def __init__(self, params: Optional[ParamStore] = None, hover_thrust: float = 0.5,
-                 gains: Optional[ControllerGains] = None):
+                 gains: Optional[ControllerGains] = None, reported_hover: Optional[float] = None):
         self.params = params if params is not None else px4_params()
+        # reported_hover: what the stack's hover parameter says when it is not the truth (the
+        # real stacks' MPC_THR_HOVER 0.5 / MOT_THST_HOVER 0.39 while they hover at 0.49 / 0.36);
+        # the vehicle's own controller then uses the true hover_thrust, as the stacks' hover
+        # estimators learn it
+        self._true_hover = float(hover_thrust) if reported_hover is not None else None
         if "MPC_THR_HOVER" in self.params:
-            self.params.set("MPC_THR_HOVER", hover_thrust)
+            self.params.set("MPC_THR_HOVER", hover_thrust if reported_hover is None else reported_hover)
         self.gains = gains or ControllerGains()
         self.armed = False
         self.nav_state = self.initial_nav_state()
@@ -347,6 +352,8 @@ class Px4Vehicle:
 
     @property
     def hover_thrust(self) -> float:
+        if self._true_hover is not None:
+            return self._true_hover
         return self.params.get("MPC_THR_HOVER", 0.5)
 
     # ----- pre-arm checks ----------------------------------------------------------------
