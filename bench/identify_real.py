@@ -598,10 +598,20 @@ def analyse_streams(kind: str, link: Link, t0: float, t1: float, r1_gauss) -> di
     out["highres_imu"]["acc_fresh_fraction"] = round(float(np.mean(acc_fresh)), 4)
     out["highres_imu"]["gyro_fresh_fraction"] = round(float(np.mean(gyro_fresh)), 4)
     # sensor noise at a steady hover: sample-to-sample differences / sqrt(2)
+    def noise(col):
+        # high-passed (minus a 101-sample moving average) at the hold: the sensor noise
+        x = imu[:, col] - np.convolve(imu[:, col], np.ones(101) / 101, mode="same")
+        x = x[200:-200]
+        return float(np.std(x)), float(np.corrcoef(x[:-1], x[1:])[0, 1]), float(np.std(np.diff(x)) / math.sqrt(2))
+
+    g = [noise(5 + i) for i in range(3)]
+    a = [noise(2 + i) for i in range(3)]
     out["highres_imu"]["noise"] = {
-        "gyro_rad_s": [round(float(np.std(np.diff(imu[:, 5 + i])) / math.sqrt(2)), 5) for i in range(3)],
-        "acc_mps2": [round(float(np.std(np.diff(imu[:, 2 + i])) / math.sqrt(2)), 4) for i in range(3)],
-        "note": "std of the sample-to-sample difference / sqrt 2 at the hold (white part)",
+        "gyro_rad_s": [round(x[0], 5) for x in g], "gyro_lag1_corr": [round(x[1], 3) for x in g],
+        "acc_mps2": [round(x[0], 4) for x in a], "acc_lag1_corr": [round(x[1], 3) for x in a],
+        "gyro_diff_rad_s": [round(x[2], 5) for x in g], "acc_diff_mps2": [round(x[2], 4) for x in a],
+        "note": "std per sample and lag-1 autocorrelation of the high-passed signal at the hold "
+                "(X, Y, Z); *_diff: std of the sample-to-sample difference / sqrt 2",
     }
     lpn = _arr([r for r in link.rows["LOCAL_POSITION_NED"] if t0 <= r[0] <= t1])
     lchanged = np.any(np.diff(lpn[:, 2:8], axis=0) != 0, axis=1)

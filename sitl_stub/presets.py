@@ -271,24 +271,30 @@ AUTOPILOT_OF = {"arducopter": "ardupilot"}
 # x500 keep the idealised defaults (SensorParams()).  [rec] numbers: sitl_stub/data/real_*.json.
 SENSOR_PRESETS = {
     "px4-sih": SensorParams(
-        # [rec] highres_imu.noise: white std per sample at ~250 Hz x sqrt(0.004 s)
-        gyro_noise_density=(0.00472, 0.00238, 0.00101),
-        acc_noise_density=(0.0168, 0.0570, 0.0467),
+        # [rec] highres_imu.noise: std per sample x sqrt(0.004 s), lag-1 correlation 0.42-0.54
+        gyro_noise_density=(0.00687, 0.00335, 0.00134),
+        acc_noise_density=(0.0221, 0.0753, 0.0624),
+        imu_noise_lag1=0.45,
         gyro_random_walk=0.0, acc_random_walk=0.0,
         mag_rate_hz=14.27,                        # [rec] highres_imu.mag.fresh_rate_hz (fresh in 6.4 % of samples)
         imu_loss_p=0.128, imu_loss_q=0.0,         # [rec] highres_imu.stack_time.losses (isolated, 11 %)
         estimate_rate_hz=50.0,                    # [rec] local_position_ned: changes at 50 Hz
-        estimate_vel_noise=(0.0024, 0.0081, 0.0067),  # [rec] local_position_ned.white_noise (N, E, D)
+        # [rec] local_position_ned.white_noise: the velocity's (0.0024, 0.0081, 0.0067 m/s per
+        # 20 ms) is the integrated accelerometer noise, so it is modelled as that
+        estimate_imu_noise_tau=1.0,
         estimate_pos_noise=(0.0003, 0.0005, 0.0003),
         # [rec] estimate.velocity_error_mps std and corr_time_s per N, E, D; the position leak gives
         # position_error_m std (bench/fit_presets.py wander_numbers)
         estimate_wander_vel_std=(0.1542, 0.3134, 0.1538), estimate_wander_vel_tau=(3.74, 4.08, 4.4),
         estimate_wander_pos_tau=(0.87, 0.84, 2.76),
+        # [rec] raw LOCAL_POSITION_NED vs HIL_STATE_QUATERNION in the 4 s before take-off:
+        # velocity error std 0.02 / 0.045 / 0.043 m/s, ~15 % of the hold's
+        estimate_wander_ground_scale=0.15,
         gps_pos_noise_xy=0.0, gps_pos_noise_z=0.0, gps_vel_noise=0.0,  # the wander replaces them
     ),
     "arducopter": SensorParams(
-        gyro_noise_density=(1.0e-5, 1.0e-5, 1.0e-6),   # [rec] highres_imu.noise (tiny)
-        acc_noise_density=(1.3e-5, 1.3e-5, 3.8e-5),
+        gyro_noise_density=(5.0e-5, 5.0e-5, 6.0e-6),   # [rec] highres_imu.noise (tiny, and low-passed)
+        acc_noise_density=(3.8e-5, 3.8e-5, 1.3e-4),
         gyro_random_walk=0.0, acc_random_walk=0.0,
         mag_rate_hz=10.0,                         # [rec] highres_imu.mag.changed_rate_hz
         mag_always_flagged=True,                  # [rec] fields_updated 8191 on every sample

@@ -127,6 +127,17 @@ class SensorParams:
     estimate_wander_vel_std: tuple = (0.0, 0.0, 0.0)  # m/s, N, E, D
     estimate_wander_vel_tau: tuple = (2.0, 2.0, 2.0)  # s, N, E, D
     estimate_wander_pos_tau: tuple = (3.0, 3.0, 3.0)  # s, N, E, D
+    estimate_wander_ground_scale: float = 1.0     # the wander's std while on the ground, as a fraction
+    # > 0: the estimate's velocity also carries the integral of the accelerometer noise the IMU
+    # samples carry (rotated to NED, leaking back with this time constant [s]), as an EKF output
+    # predictor integrates the same IMU: the estimate's fast noise and the HIGHRES_IMU noise are
+    # then one noise, as on PX4 SIH (LOCAL_POSITION_NED's 20 ms increments of 0.0024/0.0081/0.0067
+    # m/s = sqrt(5) x 4 ms x the 0.27/0.90/0.74 m/s^2 per-sample accelerometer noise)
+    estimate_imu_noise_tau: float = 0.0
+    # lag-1 autocorrelation of the accelerometer and gyro noise (0: white).  PX4 SIH's is 0.42-0.53:
+    # the noise is a moving average (MA(1)) of white noise, the densities above then give the
+    # total std per sample as for white noise
+    imu_noise_lag1: float = 0.0
     estimate_rate_hz: float = 0.0                 # > 0: the estimate changes only at this rate (held between)
     # HIGHRES_IMU samples the stack does not send: a two-state (Gilbert) model on the IMU
     # ticks, P(lost | previous sent) = imu_loss_p, P(lost | previous lost) = imu_loss_q; plus
@@ -304,6 +315,8 @@ class SensorSuite:
         self._held_est = None
         self._next_est_t = -math.inf
         self._acc_lpf = None
+        self._e_imu = [0.0, 0.0, 0.0]  # estimate velocity error from the integrated IMU noise
+        self._imu_prev_n = [0.0] * 6   # the previous sample's white noise (imu_noise_lag1)
         rb = random.Random(f"bias-{s}")
         self._gyro_bias = _GaussMarkov(P.gyro_random_walk, P.gyro_bias_correlation_time,
                                        [rb.gauss(0.0, P.gyro_turn_on_bias_sigma) for _ in range(3)])
@@ -353,6 +366,15 @@ class SensorSuite:
         # 12 normals per sample, always (the same stream whatever the dropouts): gyro bias,
         # accelerometer bias, accelerometer noise, gyro noise
         n = self._rng_imu.take(12)
+        if P.imu_noise_lag1 > 0.0:
+            # MA(1): x_k = (e_k + th e_{k-1}) / sqrt(1 + th^2), th from r1 = th / (1 + th^2)
+            r = min(P.imu_noise_lag1, 0.499)
+            th = (1.0 - math.sqrt(1.0 - 4.0 * r * r)) / (2.0 * r)
+            c = 1.0 / math.sqrt(1.0 + th * th)
+            prev = self._imu_prev_n
+            cur = n[6:12]
+            n = n[:6] + [c * (e + th * q) for e, q in zip(cur, prev)]
+            self._imu_prev_n = cur
         self._gyro_bias.step(dt, n)
         self._acc_bias.step(dt, n[3:6])
         if self.imu_dropout:
@@ -368,9 +390,18 @@ class SensorSuite:
         if P.acc_lpf_hz > 0.0:
             fx, fy, fz = self._acc_filter(fx, fy, fz, dt)
         ba, bf = self._acc_bias.b, self.accel_bias_fault
-        acc = (fx + ba[0] + bf[0] + sax * n[6],
-               fy + ba[1] + bf[1] + say * n[7],
-               fz + ba[2] + bf[2] + saz * n[8])
+        nax, nay, naz = sax * n[6], say * n[7], saz * n[8]
+        acc = (fx + ba[0] + bf[0] + nax,
+               fy + ba[1] + bf[1] + nay,
+               fz + ba[2] + bf[2] + naz)
+        if P.estimate_imu_noise_tau > 0.0:
+            # the estimator integrates this noise too: NED velocity error += R_mav n dt, leaky
+            w, x, y, z = plant.quat
+            k = 1.0 - dt / P.estimate_imu_noise_tau
+            e = self._e_imu
+            e[0] = k * e[0] + dt * ((1 - 2 * (y * y + z * z)) * nax + 2 * (x * y - w * z) * nay + 2 * (x * z + w * y) * naz)
+            e[1] = k * e[1] + dt * (2 * (x * y + w * z) * nax + (1 - 2 * (x * x + z * z)) * nay + 2 * (y * z - w * x) * naz)
+            e[2] = k * e[2] + dt * (2 * (x * z - w * y) * nax + 2 * (y * z + w * x) * nay + (1 - 2 * (x * x + y * y)) * naz)
         wx, wy, wz = plant.omega_filtered if P.gyro_reports_filtered else plant.omega
         bg = self._gyro_bias.b
         gyro = (wx + bg[0] + sgx * n[9],
@@ -505,10 +536,13 @@ class SensorSuite:
                          or P.estimate_wander_vel_std[2] > 0.0):
             nw = self._rng_wander.take(3)
             wv, wp = self._w_v, self._w_p
+            # on the ground the stacks' estimators are much quieter (PX4 SIH: 0.02-0.045 m/s
+            # velocity error before take-off against 0.15-0.31 m/s in the hold)
+            g = P.estimate_wander_ground_scale if plant.on_ground else 1.0
             for i in range(3):
                 phi = math.exp(-dt / P.estimate_wander_vel_tau[i])
                 kq = math.sqrt(max(0.0, 1.0 - phi * phi))
-                wv[i] = phi * wv[i] + P.estimate_wander_vel_std[i] * kq * nw[i]
+                wv[i] = phi * wv[i] + g * P.estimate_wander_vel_std[i] * kq * nw[i]
                 wp[i] += dt * wv[i] - (dt / P.estimate_wander_pos_tau[i]) * wp[i]
         self.position_valid = (t - self._last_fix_release_t) <= P.no_aid_timeout
 
@@ -552,6 +586,9 @@ class SensorSuite:
         p, v = plant.p, plant.v
         ep, ev = self._e_p, self._e_v
         wp, wv = self._w_p, self._w_v
+        if P.estimate_imu_noise_tau > 0.0:
+            ei = self._e_imu
+            wv = (wv[0] + ei[0], wv[1] + ei[1], wv[2] + ei[2])
         if sp == 0.0 and sv == 0.0:  # the default (an EKF output is smooth): no draw, no noise
             out = ((p[0] + ep[0] + wp[0], p[1] + ep[1] + wp[1], p[2] + ep[2] + wp[2]),
                    (v[0] + ev[0] + wv[0], v[1] + ev[1] + wv[1], v[2] + ev[2] + wv[2]))

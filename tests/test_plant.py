@@ -328,3 +328,47 @@ def test_state_and_reset_round_trip():
     with pytest.raises(ValueError):
         Plant(IRIS, state=PlantState(quat=(0, 0, 0, 0)))
     assert isinstance(IRIS, VehicleParams) and IRIS.with_(mass=2.0).mass == 2.0
+
+
+# ---- options the real-stack presets use (sitl_stub/presets.py PX4_SIH, ARDUCOPTER) ----------
+def test_command_delay_holds_the_command_back_by_whole_steps():
+    P = IRIS.with_(command_delay=0.010)
+    a, b = Plant(IRIS, state=AIR), Plant(P, state=AIR)
+    for p in (a, b):
+        p.set_command((1.0, 0.0, 0.0), IRIS.hover_thrust)
+    b.step_n(10)
+    assert b.omega == (0.0, 0.0, 0.0) and b.body_rate_command == (0.0, 0.0, 0.0)
+    b.step_n(20)
+    a.step_n(20)
+    assert b.omega == pytest.approx(a.omega, abs=1e-12)      # the same response, 10 ms later
+
+
+def test_measured_thrust_curve_hovers_at_its_root_and_is_not_linear():
+    c = (-0.111, 3.215, -0.344)
+    hover = (-c[1] + math.sqrt(c[1] ** 2 - 4 * c[2] * (c[0] - 1.0))) / (2 * c[2])
+    P = IRIS.with_(thrust_curve=c, hover_thrust=hover)
+    plant = Plant(P, state=AIR)
+    plant.set_command((0.0, 0.0, 0.0), hover)
+    plant.step_n(3000)
+    assert abs(plant.v[2]) < 1e-6
+    plant.set_command((0.0, 0.0, 0.0), 0.03)      # below the curve's zero: no thrust, free fall
+    plant.step_n(500)
+    assert sum(plant.rotor_thrust) == pytest.approx(0.0, abs=0.01)
+
+
+def test_gyro_low_pass_delays_what_the_rate_loop_sees():
+    P = IRIS.with_(gyro_lpf_hz=20.0)
+    plant = Plant(P, state=PlantState(p=(0.0, 0.0, -50.0), omega=(0.5, 0.0, 0.0)))
+    assert plant.omega_filtered[0] == pytest.approx(0.5)     # trimmed to the starting rate
+    plant.set_command((1.0, 0.0, 0.0), IRIS.hover_thrust)
+    plant.step_n(30)
+    assert plant.omega_filtered[0] < plant.omega[0]
+
+
+def test_rate_setpoint_acceleration_limit_ramps_the_setpoint():
+    P = IRIS.with_(rate_sp_accel=(10.0, 10.0, 10.0))
+    slow, fast = Plant(P, state=AIR), Plant(IRIS, state=AIR)
+    for p in (slow, fast):
+        p.set_command((1.0, 0.0, 0.0), IRIS.hover_thrust)
+        p.step_n(50)
+    assert slow.omega[0] < 0.6 * fast.omega[0]

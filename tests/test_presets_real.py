@@ -178,6 +178,15 @@ def test_sensor_timing_matches_the_recording(name):
     changed = np.mean([a.mag != b.mag for a, b in zip(sent, sent[1:])]) * len(sent) / 60.0
     want_changed = d["highres_imu"]["mag"]["changed_rate_hz"]
     assert abs(changed - want_changed) < 0.15 * want_changed, f"{name}: mag changes at {changed:.1f} Hz vs {want_changed}"
+    if name == "px4-sih":   # the noise the law sees in b2 (ArduCopter's is ~1e-3 m/s^2: not worth a test)
+        acc = np.asarray([s.acc for s in sent])
+        x = acc - np.mean(acc, axis=0)
+        for i in range(3):
+            want_s = d["highres_imu"]["noise"]["acc_mps2"][i]
+            want_r = d["highres_imu"]["noise"]["acc_lag1_corr"][i]
+            r1 = np.corrcoef(x[:-1, i], x[1:, i])[0, 1]
+            assert abs(x[:, i].std() - want_s) < 0.15 * want_s, f"acc std axis {i}: {x[:, i].std():.3f} vs {want_s}"
+            assert abs(r1 - want_r) < 0.1, f"acc lag-1 correlation axis {i}: {r1:.2f} vs {want_r}"
     changes = np.sum(np.any(np.diff(est[:, 3:], axis=0) != 0, axis=1)) / 60.0
     want_rate = d["local_position_ned"]["changed_rate_hz"]
     assert changes >= 0.95 * want_rate, f"{name}: the estimate changes at {changes:.1f} Hz, recorded {want_rate}"

@@ -91,3 +91,23 @@ def test_same_seed_same_trajectory_whatever_the_pacing():
     b = fly([1] * 500 + [1000])
     assert a == b
     assert a[0][2] < -1.5  # took off
+
+
+def test_lockstep_skips_the_samples_the_px4_sih_preset_does_not_send(sitl):
+    """px4-sih drops ~11 % of HIGHRES_IMU samples (as PX4 SIH does): in lockstep the stub runs on
+    to the next sample that is sent, so the client is never starved (no lockstep timeout) and
+    sees the gaps in time_usec, 8 ms instead of 4 ms, as on the real stack."""
+    stub = sitl("--lockstep", "--vehicle", "px4-sih", "--lockstep-timeout", "2")
+    client = LockstepClient(stub)
+    stamps = []
+
+    def policy(t, msgs):
+        stamps.append(t)
+        return (0.0, 0.0, 0.0), 0.0, []
+
+    client.run(policy, until_t=4.0)
+    err = stub.stop()
+    assert "lockstep_timeouts=0" in err, err
+    dt = [round((b - a) * 1000) for a, b in zip(stamps[200:], stamps[201:])]
+    assert dt and set(dt) <= {4, 8, 12, 16}, sorted(set(dt))
+    assert 0.05 < sum(d > 4 for d in dt) / len(dt) < 0.2
