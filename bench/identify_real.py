@@ -3,37 +3,45 @@
     python -m bench.identify_real px4 [--instance 1] [--out sitl_stub/data/real_px4-sih.json]
     python -m bench.identify_real arducopter [--instance 2] [--out sitl_stub/data/real_arducopter.json]
 
-What it does, in one real-time flight (about 8 minutes; the stacks run in real time only):
+What it does, in one real-time flight (9-10 minutes; the stacks run in real time only):
 
  1. starts the stack with bench/real_stacks.py (own instance, ports, folder, process group),
-    asks for the streams it records with MAV_CMD_SET_MESSAGE_INTERVAL (HIGHRES_IMU 250 Hz,
-    ATTITUDE, ATTITUDE_TARGET, LOCAL_POSITION_NED, and the simulator's ground truth:
+    reads the parameters that matter (rate gains, filters, hover, SIH/SITL model) and asks for
+    the streams it records with MAV_CMD_SET_MESSAGE_INTERVAL (HIGHRES_IMU 250 Hz, ATTITUDE,
+    ATTITUDE_TARGET, LOCAL_POSITION_NED, and the simulator's ground truth:
     HIL_STATE_QUATERNION on PX4 SIH, SIM_STATE / SIMSTATE on ArduPilot);
  2. takes off to --alt m with the stack's own position controller (PX4: arm + OFFBOARD with
     SET_POSITION_TARGET_LOCAL_NED; ArduCopter: GUID_OPTIONS |= 8, GUIDED, arm (retried every
-    2.5 s while the EKF settles), MAV_CMD_NAV_TAKEOFF) and holds there;
+    2.5 s while the EKF settles), MAV_CMD_NAV_TAKEOFF, no position target until airborne) and
+    holds there;
  3. hover thrust: the mean ATTITUDE_TARGET thrust while the stack's own controller holds;
- 4. body-rate steps: SET_ATTITUDE_TARGET, type_mask 128 (attitude ignored; roll, pitch and yaw
-    rates and thrust used), thrust = hover: zero rates for 0.3 s, +A for --step-s, -A for
-    --step-s (the attitude comes back), zero for 0.3 s, then the position hold again for 2.5 s.
-    Per axis (roll, pitch, yaw), amplitudes --amps (default 0.5 and 1 rad/s), both signs,
-    --reps times.  The response is the HIGHRES_IMU gyro (stack time), the command's time its
-    send time mapped onto the stack clock (minimum one-way latency, see below);
- 5. thrust steps: from the hold, zero rates and thrust = each of --levels for 0.4 s, back to
-    the hold; the body-z specific force -zacc after the rotor lag, drag-corrected with the
-    ground-truth vertical velocity, gives the thrust curve; its rise gives the thrust lag;
+ 4. body-rate doublets: SET_ATTITUDE_TARGET, type_mask 128 (attitude ignored; roll, pitch and
+    yaw rates and thrust used), thrust = hover: zero rates for 1 s (PX4 needs 0.15-0.45 s to
+    leave its attitude controller), +A for --step-s (yaw: --yaw-step-s), -A as long (the
+    attitude comes back), zero for 0.3 s, then the position hold again for 2.5 s.  Per axis,
+    amplitudes --amps (default 0.5 and 1 rad/s), both signs, --reps times.  The response is the
+    HIGHRES_IMU gyro on the stack clock; the command's time is its send time mapped onto the
+    stack clock (see Clocks);
+ 5. thrust steps: from the hold, 1 s of zero rates at hover, then thrust = each of --levels for
+    0.4 s (each twice), back to the hold; -zacc after the rotor lag, corrected for vertical
+    drag (fitted; the velocity integrated from the same accelerometer from its true value at
+    the step), gives the thrust curve; its normalised rise gives the thrust lag;
  6. a passive hold of --hold-s seconds: HIGHRES_IMU and LOCAL_POSITION_NED timing (rate, dt
-    percentiles, gaps, losses as a two-state model), magnetometer freshness (fields_updated
-    bits 6-8, and whether the values change), the magnetometer scale against the World Magnetic
-    Model, time_usec behaviour, and the estimate's noise and wander against ground truth;
+    percentiles on the stack clock and at arrival, gaps, losses as a two-state model),
+    magnetometer freshness (fields_updated bits 6-8, and whether the values change), its scale
+    against the World Magnetic Model, time_usec behaviour, IMU noise, and the estimate's noise
+    and wander against ground truth;
  7. lands, stops the stack, writes the numbers as JSON (with the command, date, the stack's
-    source commit and the machine load) to --out.
+    source commit and the machine load) to --out; --raw keeps every row for --reanalyse.
+
+Progress lines go to stdout as it flies (one per step).
 
 Clocks: every message is stamped on receipt (time.monotonic).  The stack clock (HIGHRES_IMU
-time_usec, time_boot_ms) is mapped to the local one by the smallest (receipt - stack time)
-seen in the 10 s around each step, i.e. as if the fastest message had zero latency; so a
-"delay" here is from the companion's send to the stack's own sample of the response, plus the
-fastest downlink latency (sub-millisecond on localhost).
+time_usec) is mapped to the local one by a line through the lower envelope of (stack time,
+receipt time) over the 6 s around each step (offset and rate: the stacks' clocks are simulated,
+PX4 SIH's ran 1 % slow), i.e. as if the fastest messages had no latency; so a "delay" here is
+from the companion's send to the stack's own sample of the response, plus the fastest downlink
+latency (sub-millisecond on localhost).
 
 Safety: the steps are short and symmetric (the attitude returns), the hold is between each, and
 --alt (default 12 m) leaves room for the thrust steps' sink.  Ctrl-C lands and stops the stack.
