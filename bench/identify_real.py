@@ -91,10 +91,10 @@ PARAMS = {
 SOURCE = {
     "px4": {"project": "PX4-Autopilot", "commit": "752ecd3d1b", "date": "2025-07-24",
             "model": "SIH sihsim_quadx (airframe 10040)",
-            "notes": "UXRCE_DDS_CLIENT and GYRO_FFT modules off (../shared/REAL_SITL.md)"},
+            "notes": "UXRCE_DDS_CLIENT and GYRO_FFT modules off in the build"},
     "arducopter": {"project": "ArduPilot", "commit": "265753db8b + 90700977c5",
                    "model": "built-in SITL physics, --model +, copter.parm defaults",
-                   "notes": "copter.parm: MOT_THST_HOVER 0.39, MOT_THST_EXPO 0.65 (../shared/REAL_SITL.md)"},
+                   "notes": "copter.parm: MOT_THST_HOVER 0.39, MOT_THST_EXPO 0.65"},
 }
 
 # message ids
