@@ -80,10 +80,12 @@ class ControlStep:
     def __init__(self, gains, thrust_prior: ThrustModel, *, max_body_rate: float = 6.0,
                  learn_thrust: bool = True, estimator_cfg: ThrustEstimatorConfig | None = None,
                  takeoff_cfg: TakeoffConfig | None = None, prior_source: str = "config",
-                 a_ref_max: float = 5.0):
+                 a_ref_max: float = 5.0, acc_filter_s: float = 0.0):
         self.gains = gains
         self.max_body_rate = float(max_body_rate)
         self.a_ref_max = float(a_ref_max)
+        self.acc_filter_s = float(acc_filter_s)
+        self._acc_f = None
         self.learn_thrust = bool(learn_thrust)
         self.fixed_map = thrust_prior
         self.estimator = HoverThrustEstimator(thrust_prior, estimator_cfg, prior_source=prior_source)
@@ -149,6 +151,16 @@ class ControlStep:
             self.estimator.freeze()
             return StepResult("gap", dt)
         acc = imu.acc
+        if self.acc_filter_s > 0.0:
+            # a first-order low-pass on b2 (the stack's accelerometer may be noisier than the law
+            # wants: PX4 SIH ~1 m/s^2 per sample); it adds about acc_filter_s of delay
+            f = self._acc_f
+            if f is None:
+                f = acc
+            else:
+                a = 1.0 - math.exp(-dt / self.acc_filter_s)
+                f = (f[0] + (acc[0] - f[0]) * a, f[1] + (acc[1] - f[1]) * a, f[2] + (acc[2] - f[2]) * a)
+            self._acc_f = acc = f
         sf_up = -acc[2]
         # the thrust estimator learns from what the last command made the rotors do
         if self.learn_thrust:
