@@ -121,6 +121,7 @@ class Trajectory:
     thrust: np.ndarray
     att_err: np.ndarray
     rejected: int = 0
+    p_seen: np.ndarray | None = None   # the position the controller was given (estimate or truth)
     ground_hit: bool = False
     diverged: bool = False
 
@@ -298,6 +299,7 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
     n = int(round(sc.duration * sc.imu_rate))
     T = np.empty(n)
     P = np.empty((n, 3))
+    PS = np.empty((n, 3))
     V = np.empty((n, 3))
     Qs = np.empty((n, 4))
     R = np.empty((n, 3))
@@ -323,6 +325,7 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
             # run, the last command holds, as on the real link
             T[k], P[k], V[k], Qs[k], R[k], U[k], W[k], TH[k] = (t, plant.p, plant.v, plant.quat,
                                                                sc.reference_at(t), u_t, omega, TH[k - 1] if k else 0.0)
+            PS[k] = PS[k - 1] if k else plant.p
             plant.step_n(n_per)
             if settle_tol is not None:
                 err_sum.append(err_sum[-1] + math.dist(P[k], R[k]))
@@ -360,6 +363,7 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
         plant.set_command(omega, thrust)
         T[k] = t
         P[k] = plant.p
+        PS[k] = p
         V[k] = plant.v
         Qs[k] = q_true
         R[k] = p_ref
@@ -380,7 +384,7 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
             if j >= 0 and T[j] >= last_step_t and (err_sum[k + 1] - err_sum[j]) / w_settle < settle_tol:
                 break
     m = k + 1
-    return Trajectory(sc, seed, T[:m], P[:m], V[:m], Qs[:m], R[:m], U[:m], W[:m], TH[:m], AE[:m],
+    return Trajectory(sc, seed, T[:m], P[:m], V[:m], Qs[:m], R[:m], U[:m], W[:m], TH[:m], AE[:m], p_seen=PS[:m],
                       rejected=rejected, ground_hit=plant.on_ground, diverged=diverged)
 
 

@@ -332,7 +332,8 @@ def test_fast_extended_update_equals_reference_equations():
 
     rng = np.random.default_rng(RNG_SEED + 1)
     r1 = np.array([0.17, 0.01, 0.47])
-    for gains in (Gains(ki=0.8), Gains(kp=2.5, kv=2.5, ki=2.0, ki_bound=1.5)):
+    for gains in (Gains(ki=0.8), Gains(kp=2.5, kv=2.5, ki=2.0, ki_bound=1.5),
+                  Gains(ki=0.5, gamma2_floor=0.15, gamma2_vtilde=1.2)):
         for integrate in (True, False):
             for _ in range(100):
                 p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, v_hat, zeta = _random_extended(rng, gains)
@@ -433,3 +434,22 @@ def test_integral_gain_validation():
     with pytest.raises(ValueError, match="ki must be >= 0"):
         Gains(ki=-0.1).validate()
     Gains(kp=4, kv=4, ki=0.0, ki_bound=2.0).validate()   # the bound only counts with ki > 0
+
+
+def test_gamma2_schedule_reaches_the_paper_gain_for_large_v_tilde_and_is_off_at_floor_one():
+    from vtol_offboard.equations import gamma2_scheduled
+
+    assert gamma2_scheduled(0.3, (5.0, 0, 0), 1.0, 1.2) == 0.3          # floor 1: constant (35)
+    assert gamma2_scheduled(0.3, (0.0, 0, 0), 0.15, 1.2) == pytest.approx(0.045)
+    assert gamma2_scheduled(0.3, (0.6, 0, 0), 0.15, 1.2) == pytest.approx(0.3 * (0.15 + 0.85 * 0.5))
+    assert gamma2_scheduled(0.3, (0.0, 3.0, 0), 0.15, 1.2) == pytest.approx(0.3)
+    # the fast law with the schedule off is the paper's law to the last bit
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        args = (0.004, rng.normal(size=3), rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 8,
+                rng.normal(size=3))
+        a = ObserverFreeController(Gains(), r1=(0.2, 0, 0.45)).update(*args)
+        b = ObserverFreeController(Gains(gamma2_floor=1.0, gamma2_vtilde=0.01), r1=(0.2, 0, 0.45)).update(*args)
+        assert a == b
+    with pytest.raises(ValueError, match="gamma2_floor"):
+        Gains(gamma2_floor=1.5).validate()

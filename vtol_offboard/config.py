@@ -75,9 +75,9 @@ class MagConfig:
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    max_speed: float = 2.0        # m/s, horizontal
+    max_speed: float = 3.0        # m/s, horizontal cruise of the trajectory (--speed, a waypoint's speed)
     max_vertical_speed: float = 1.0
-    max_accel: float = 1.0        # m/s^2
+    max_accel: float = 2.5        # m/s^2, of the trajectory (fed forward to the law)
     max_jerk: float = 5.0         # m/s^3, of the jerk-limited trajectory
     arrive_radius_m: float = 0.2  # a waypoint's hold time starts within this distance
     waypoint_timeout_s: float = 30.0   # after the reference reached a waypoint, the hold must be
@@ -233,6 +233,8 @@ def _check_value(section, k, key, v):
             return float(_num(key, v, lo=0.0))
         if k == "ki_window_m":
             return float(_num(key, v, lo=0.0, lo_open=True))
+        if k == "gamma2_floor":
+            return float(_num(key, v, lo=0.0, lo_open=True, hi=1.0))
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "thrust":
         if k in ("hover_thrust", "hover_min", "hover_max"):

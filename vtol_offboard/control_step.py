@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from .controller import ControlCommand, InvalidMeasurement, ObserverFreeController
 from .safety import finite_command
 from .takeoff import LiftoffRamp, LiftoffState, TakeoffConfig
-from .thrust import ThrustModel
+from .thrust import ThrustModel, curve
 from .thrust_estimator import HoverThrustEstimator, ThrustEstimatorConfig
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -96,6 +96,9 @@ class ControlStep:
         self.last_us = None
         self.last_thrust = 0.0         # the thrust sent last: what acts until the next sample
         self.last_sat = False
+        self.contact_s = 0.0           # how long the ground has been carrying the vehicle (below)
+        self._sf_f = None
+        self._th_eff = 0.0
         self.steps = 0
         self.saturations = 0
         self.rate_clips = 0
@@ -162,6 +165,7 @@ class ControlStep:
                 f = (f[0] + (acc[0] - f[0]) * a, f[1] + (acc[1] - f[1]) * a, f[2] + (acc[2] - f[2]) * a)
             self._acc_f = acc = f
         sf_up = -acc[2]
+        self._ground_contact(dt, sf_up)
         # the thrust estimator learns from what the last command made the rotors do
         if self.learn_thrust:
             self.estimator.update(dt, self.last_thrust, sf_up, airborne=airborne and mode == "control",
@@ -205,6 +209,23 @@ class ControlStep:
         self.saturations += sat
         self.rate_clips += res.sat_rate
         return res
+
+    def _ground_contact(self, dt, sf_up) -> None:
+        """Ground contact seen by the accelerometer, without the attitude or the position: in
+        the air -b2_z is the thrust the rotors deliver (k F_e(thrust)); on the ground it reads
+        about g whatever the thrust, because the ground carries the rest.  So the specific force
+        exceeding the thrust map's prediction by a fifth of g, while the thrust is below hover,
+        is contact; ``contact_s`` counts how long it has lasted (0 when it stops)."""
+        est = self.estimator
+        self._th_eff += (self.last_thrust - self._th_eff) * (1.0 - math.exp(-dt / est.cfg.rotor_tau_s))
+        a = 1.0 - math.exp(-dt / 0.1)
+        self._sf_f = sf_up if self._sf_f is None else self._sf_f + (sf_up - self._sf_f) * a
+        predicted = est.k * curve(self._th_eff, est.e) if self.learn_thrust else self.fixed_map.acceleration(self._th_eff)
+        g = est.g
+        if self._sf_f > 0.8 * g and self._sf_f - predicted > 0.2 * g and predicted < 0.9 * g:
+            self.contact_s += dt
+        else:
+            self.contact_s = 0.0
 
     def _liftoff(self, res: StepResult, dt, p, v, sf_up) -> StepResult:
         if self.ramp is None:

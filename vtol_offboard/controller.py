@@ -121,7 +121,7 @@ class ObserverFreeController:
     kp - kv - kI (a larger one is clipped, its jerk dropped).
     """
 
-    __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "_vh", "_z", "_k", "_w2")
+    __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "_vh", "_z", "_k", "_w2", "_g2s")
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *, g: float = GRAVITY,
                  v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0):
@@ -140,6 +140,7 @@ class ObserverFreeController:
         k = self.gains
         self._k = (k.kp, k.kv, k.k1, k.gamma1, k.gamma2, k.ki, k.integral_bound)
         self._w2 = k.ki_window_m * k.ki_window_m
+        self._g2s = None if k.gamma2_floor >= 1.0 else (k.gamma2_floor, k.gamma2_vtilde)
         if not (a_ref_max >= 0.0 and math.isfinite(a_ref_max)):
             raise ValueError(f"a_ref_max must be a finite number >= 0 m/s^2, got {a_ref_max!r}")
         self.a_ref_max = float(a_ref_max)
@@ -306,6 +307,10 @@ class ObserverFreeController:
         Rt_y = ty + 2.0 * ccy - 2.0 * eta * cy
         Rt_z = tz + 2.0 * ccz - 2.0 * eta * cz
         gk = gamma2 * k1
+        if self._g2s is not None:     # gamma2 scheduled on |v_tilde| (docs/gains.md)
+            lo, vs = self._g2s
+            nt = math.sqrt(tx * tx + ty * ty + tz * tz)
+            gk *= lo + (1.0 - lo) * (nt / vs if nt < vs else 1.0)
         bx = gamma1 * (Rr_y * m3 - Rr_z * m2) + gk * (Rt_y * az - Rt_z * ay)
         by = gamma1 * (Rr_z * m1 - Rr_x * m3) + gk * (Rt_z * ax - Rt_x * az)
         bz = gamma1 * (Rr_x * m2 - Rr_y * m1) + gk * (Rt_x * ay - Rt_y * ax)

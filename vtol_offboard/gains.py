@@ -23,30 +23,37 @@ class Gains:
     k1 [1/s] is the bandwidth of the adaptive state v_hat (36); gamma1 weights the
     magnetometer and gamma2 the accelerometer correction in beta (35).
 
-    Defaults chosen by ``vtol-offboard gains search`` on the repository's iris plant (PX4 rate
-    loop, 30 ms rotor lag, GPS-following position estimate, 66 deg field inclination, body rates
-    clipped at the daemon's 6 rad/s): the procedure, the grids and the tables are in
-    docs/gains.md.  kp=2, kv=3 keep the tilt demand of mu_d (26) moderate (|mu_d| < 5 m/s^2);
-    k1=20 is the bandwidth of v_hat (36) (k1=10 lost seeds, k1=30 needs gamma2 <= 0.3);
-    gamma2 is two orders below what an idealised inner loop tolerates (docs/frames.md reports
-    gamma2 = 2 there): in beta (35) it is multiplied by k1 |b2|^2 ~ 20 * 96, and k1 gamma2 = 30
-    already flips the vehicle in a limit cycle on this plant (0/40 converged), so gamma2 = 0.3
-    keeps a factor ~5 from that cliff.
+    Defaults chosen by campaign (docs/gains.md) on the iris plant and on the presets identified
+    on the real stacks (sitl_stub presets px4-sih and arducopter, docs/real_stacks.md), then
+    flown on PX4 SIH and ArduCopter SITL (tests/test_real_sitl.py, BENCHMARKS.md):
+    kp=2, kv=3 keep the tilt demand of mu_d (26) moderate (|mu_d| < 5 m/s^2).  The attitude loop
+    is the delicate part: in beta (35) gamma2 is multiplied by k1 |b2|^2 (~ 15 x 96), and with the
+    rate loop of PX4 SIH (27-31 ms dead time, half the step at 80 ms) the old gamma2 = 0.3,
+    k1 = 20 limit-cycled at 1.9 Hz (tilt p50 12 deg), while a constant gamma2 of 0.1 or less lost
+    random upside-down starts on the iris.  So gamma2 is scheduled on |v_tilde|: 0.15 x 0.3 near
+    equilibrium, the full 0.3 for |v_tilde| >= 1.2 m/s (a large attitude error);
+    k1 = 15 (k1 = 10 lost seeds); ki = 0.5 with ki_bound = 1.5 m/s^2 removes the steady errors of
+    wind (8 m/s on the iris: 1.3 m/s^2 of drag), weak rotors and accelerometer bias.
     """
 
     kp: float = 2.0
     kv: float = 3.0
-    k1: float = 20.0
+    k1: float = 15.0
     gamma1: float = 3.0
     gamma2: float = 0.3
     # Integral action (26'): zeta_dot = (ki / ki_bound) e_p, mu_d gets -ki_bound h(zeta), so the
     # integral's part of mu_d never exceeds ki_bound [m/s^2]; ki [m/s^2 per m s] is its gain near
     # zero.  ki = 0 is the paper's law.
-    ki: float = 0.0
+    ki: float = 0.5
     ki_bound: float = 1.5
     # The integral only runs while |e_p| < ki_window_m [m]: far from the reference kp h(e_p)
     # already saturates, and integrating there would only wind up (docs/tracking.md).
     ki_window_m: float = 1.0
+    # gamma2 scheduled on |v_tilde| = |v - v_hat| (a proxy of the attitude error: v_hat follows
+    # R_d^T b2 + g e3, v the true acceleration): gamma2 x gamma2_floor near equilibrium, the full
+    # gamma2 once |v_tilde| >= gamma2_vtilde [m/s].  gamma2_floor = 1 is the paper's constant gain.
+    gamma2_floor: float = 0.15
+    gamma2_vtilde: float = 1.2
 
     _NON_NEGATIVE = ("ki", "ki_bound")
 
@@ -60,6 +67,8 @@ class Gains:
                     raise ValueError(f"gain {name} must be >= 0, got {value}")
             elif value <= 0.0:
                 raise ValueError(f"gain {name} must be positive (Theorem 1), got {value}")
+        if self.gamma2_floor > 1.0:
+            raise ValueError(f"gain gamma2_floor is a fraction of gamma2 in (0, 1], got {self.gamma2_floor}")
         if self.ki > 0.0 and self.ki_bound <= 0.0:
             raise ValueError(f"gain ki = {self.ki:g} > 0 needs ki_bound > 0 (the integral's bound in m/s^2)")
         if not self.kp + self.kv + self.integral_bound < g:

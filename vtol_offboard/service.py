@@ -692,6 +692,7 @@ class Daemon:
             self._stream_started_t = self.now()
         self.last_imu_t = self.now()
         seq.on_imu(self.last_imu_t)
+        seq.ground_contact_s = self.step.contact_s
         for sev, text in r.notes:
             self._say(sev, text, gcs=True)
         if kind == "gap":

@@ -125,6 +125,7 @@ class Sequencer:
         self.limits = TrajectoryLimits(speed=r.max_speed, vertical_speed=r.max_vertical_speed,
                                        accel=r.max_accel, jerk=r.max_jerk)
         self.planner = Planner((0.0, 0.0, 0.0), self.limits, accel_budget=accel_budget)
+        self.ground_contact_s = 0.0  # the control step's accelerometer ground contact (fed in)
         self.warnings: list = []    # holds given up (exit code 8): for the summary
         self.notices: list = []     # the planner slowed a leg down (said once each)
         self._abort = None          # (exit code, reason) once disarmed after a failed take-off
@@ -519,11 +520,23 @@ class Sequencer:
             h = self.home
             near_ground = self.p[2] > h[2] - 0.15
             still = self.v is not None and math.sqrt(sum(x * x for x in self.v)) < 0.15
-            # the autopilot's land detector (EXTENDED_SYS_STATE) decides when it reports one (it
-            # refuses to disarm before: "Disarming denied: not landed"); our own "near the
-            # ground and still" only without a detector, or after a long wait
+            # Three witnesses of touchdown: the autopilot's land detector (EXTENDED_SYS_STATE; it
+            # refuses to disarm before: "Disarming denied: not landed"), the accelerometer (the
+            # ground carries what the thrust does not: ControlStep.contact_s, which needs neither
+            # the attitude nor the estimate, whose height wanders 0.5 m on PX4 SIH), and our own
+            # "near the ground and still" when neither is available.  Zero thrust follows (the
+            # disarm phase), which is also what the autopilot's detector needs to agree.
             detector = self.landed_state != 0
             on_ground = self.landed_state == MAV_LANDED_STATE_ON_GROUND
+            ts = self.cfg.sequence.touchdown_s
+            # (the accelerometer witness counts only at the end of the descent: the reference at
+            # the ground and the estimate within 1.5 m of it, so a wrong thrust map in the air
+            # can never read as a touchdown)
+            low = self.planner.p[2] > h[2] - 0.3 and self.p[2] > h[2] - 1.5
+            if low and self.ground_contact_s >= ts:
+                self._note(6, f"touchdown (the accelerometer feels the ground) at D {self.p[2]:.2f}")
+                self._enter(Phase.DISARM, t)
+                return
             quiet = near_ground and still
             if on_ground or quiet:
                 if self._touch_since is None:
@@ -532,7 +545,6 @@ class Sequencer:
                     self._detector_since = None
                 elif self._detector_since is None:
                     self._detector_since = t
-                ts = self.cfg.sequence.touchdown_s
                 if detector:
                     ok = (self._detector_since is not None and t - self._detector_since >= ts) \
                         or t - self._touch_since >= max(5.0, 10 * ts)
