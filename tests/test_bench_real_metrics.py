@@ -124,9 +124,10 @@ def test_stream_gaps_markdown_names_load_duration_and_clocks():
 
 
 # ------------------------------------------------------------------ the acceptance rule on a log
-def _record_flight(log_dir, *, rate_amp=0.05, hold=True, end_armed=False, landed_state=1, wobble=0.05):
+def _record_flight(log_dir, *, rate_amp=0.05, end_armed=False, landed_state=1, wobble=0.05, forced=False):
     """A daemon-like MCAP of a flight to GOAL, 50 Hz, vehicle clock from 1 s: take-off 0-10 s,
-    mission 10-20 s, hold 20-25 s (or mission on, without ``hold``), land 25-30 s."""
+    mission 10-45 s (at the goal from 18 s: the bench window is 25-40 s, 26-41 on the vehicle
+    clock), land 45-50 s."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from vtol_offboard.recording import FlightRecorder
@@ -140,15 +141,15 @@ def _record_flight(log_dir, *, rate_amp=0.05, hold=True, end_armed=False, landed
     def rx(msg, t_ns):
         rec.mavlink_in(parser.decode(bytearray(msg.pack(ap))), t_ns)
 
-    for k in range(1500):
+    for k in range(2500):
         t = k * 0.02
         tus = 1_000_000 + int(round(t * 1e6))
         t_ns = t0_ns + int(t * 1e9)
-        phase = "takeoff" if t < 10 else "mission" if (t < 20 or not hold) else "hold" if t < 25 else "land"
+        phase = "takeoff" if t < 10 else "mission" if t < 45 else "land"
         s = min(max((t - 10) / 8, 0.0), 1.0)
         p = [s * GOAL[0] + wobble * math.sin(2 * math.pi * 0.7 * t), s * GOAL[1], -5 + s * (GOAL[2] + 5)]
         if phase == "land":
-            p[2] = GOAL[2] * (1 - (t - 25) / 5)
+            p[2] = GOAL[2] * (1 - (t - 45) / 5)
         rx(ap.local_position_ned_encode(tus // 1000, *p, 0, 0, 0), t_ns)
         rx(ap.attitude_encode(tus // 1000, math.radians(2), math.radians(1), 0, 0, 0, 0), t_ns)
         w = rate_amp * math.sin(2 * math.pi * 1.9 * t)
@@ -157,10 +158,14 @@ def _record_flight(log_dir, *, rate_amp=0.05, hold=True, end_armed=False, landed
         rec.mavlink_out(out, t_ns)
         rec.controller_state({"p": p, "v": (0, 0, 0), "p_ref": p, "target": GOAL, "thrust": 0.5,
                               "imu_time_usec": tus, "phase": phase}, t_ns)
+        if forced and k == 2490:
+            dis = cc.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0)
+            dis.pack(cc)
+            rec.mavlink_out(dis, t_ns)
         if k % 25 == 0:
-            armed = 128 if (t < 29.5 or end_armed) else 0
+            armed = 128 if (t < 49.5 or end_armed) else 0
             rx(ap.heartbeat_encode(2, 12, armed | 1, 6 << 16, 4), t_ns)
-            rx(ap.extended_sys_state_encode(0, 2 if t < 29.5 else landed_state), t_ns)
+            rx(ap.extended_sys_state_encode(0, 2 if t < 49.5 else landed_state), t_ns)
     rec.close()
     return rec.path
 
@@ -168,18 +173,23 @@ def _record_flight(log_dir, *, rate_amp=0.05, hold=True, end_armed=False, landed
 ANCHOR_OK = {"px4": {"hold_error_p50_m": 0.05}}
 
 
-def test_acceptance_passes_a_good_flight_and_measures_its_hold(tmp_path):
+def test_acceptance_passes_a_good_flight_and_measures_the_bench_window(tmp_path):
     from vtol_offboard.review.logfile import FlightLog
 
     log = FlightLog.open(_record_flight(tmp_path))
     failures, got = RM.acceptance("px4", 0, log, ANCHOR_OK, GOAL)
     assert failures == []
-    h = got["hold"]
-    assert h["window_s"][0] == pytest.approx(21.0, abs=0.03) and h["window_s"][1] == pytest.approx(25.98, abs=0.03)
+    h = got["bench_window"]               # 15-30 s after the goal, as for the native controller
+    assert h["window_s"][0] == pytest.approx(26.0, abs=0.03) and h["window_s"][1] == pytest.approx(41.0, abs=0.03)
     assert h["hold_error_p50_m"] == pytest.approx(0.05 * math.sin(math.pi / 4), abs=0.005)
     assert h["tilt_p95_deg"] == pytest.approx(math.degrees(math.acos(math.cos(math.radians(2)) * math.cos(math.radians(1)))), abs=0.01)
     assert h["rate_std_rad_s"] == pytest.approx(0.05, rel=0.05)   # two axes of amplitude 0.05: sqrt(2 x 0.05^2 / 2)
-    assert got["armed"] is False and got["landed_state"] == 1
+    assert got["armed"] is False and got["landed_state"] == 1 and not got["forced_disarm"]
+    # PX4 refuses a plain disarm in the air: a plain disarm is a landing even when the last
+    # EXTENDED_SYS_STATE before the daemon exits still said "in air" (it lags the disarm)
+    failures, _ = RM.acceptance("px4", 0, FlightLog.open(_record_flight(tmp_path / "p", landed_state=2)),
+                                ANCHOR_OK, GOAL)
+    assert failures == []
 
 
 def test_acceptance_names_each_failure(tmp_path):
@@ -189,10 +199,9 @@ def test_acceptance_names_each_failure(tmp_path):
     failures, _ = RM.acceptance("px4", 1, log, ANCHOR_OK, GOAL)
     text = "; ".join(failures)
     assert "exit code 1" in text and "hold error p50" in text and "body-rate std in the hold" in text
-    assert "not disarmed" in text and "not landed" in text and "tilt" not in text
-    log = FlightLog.open(_record_flight(tmp_path / "b", hold=False))
+    assert "not disarmed" in text and "tilt" not in text
+    log = FlightLog.open(_record_flight(tmp_path / "b", forced=True, landed_state=2))
     failures, got = RM.acceptance("px4", 0, log, ANCHOR_OK, GOAL)
-    assert failures == ["the hold phase never began (never within the arrival radius)"]
-    assert got["bench_window"]["samples"] > 0
+    assert failures == ["disarm was forced and the autopilot never said landed (landed_state=2)"]
     failures, _ = RM.acceptance("arducopter", 0, FlightLog.open(_record_flight(tmp_path / "c")), ANCHOR_OK, GOAL)
     assert failures == ["no native hold error for arducopter in the anchor: run `python -m bench real`"]

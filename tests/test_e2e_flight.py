@@ -10,6 +10,8 @@ import pytest
 
 from e2e_harness import E2EFlight, phase_times
 
+from vtol_offboard.gains import Gains
+
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
 
@@ -66,6 +68,6 @@ def test_acceptance_flight_against_ground_truth(tmp_path):
     order = [ph[k] for k in ("takeoff", "mission", "land", "disarm", "done")]
     assert order == sorted(order), ph
     assert log.has("/mavlink/in/HIL_STATE_QUATERNION")
-    assert log.metadata_json("vtol-offboard", "gains")["k1"] == 20.0
+    assert log.metadata_json("vtol-offboard", "gains")["k1"] == Gains().k1
     r1 = log.metadata_json("vtol-offboard", "r1")
     assert len(r1) == 3 and 0.4 < math.hypot(*r1) < 0.55, r1   # gauss, WMM at Zurich

@@ -214,15 +214,17 @@ class ControlStep:
         """Ground contact seen by the accelerometer, without the attitude or the position: in
         the air -b2_z is the thrust the rotors deliver (k F_e(thrust)); on the ground it reads
         about g whatever the thrust, because the ground carries the rest.  So the specific force
-        exceeding the thrust map's prediction by a fifth of g, while the thrust is below hover,
-        is contact; ``contact_s`` counts how long it has lasted (0 when it stops)."""
+        exceeding the thrust map's prediction, while the thrust is below hover,
+        is contact; ``contact_s`` counts how long it has lasted (0 when it stops).  (A tenth of g
+        over the prediction: the learned map is good to ~2 %; the sequencer also asks for the
+        end of the descent before it believes it.)"""
         est = self.estimator
         self._th_eff += (self.last_thrust - self._th_eff) * (1.0 - math.exp(-dt / est.cfg.rotor_tau_s))
         a = 1.0 - math.exp(-dt / 0.1)
         self._sf_f = sf_up if self._sf_f is None else self._sf_f + (sf_up - self._sf_f) * a
         predicted = est.k * curve(self._th_eff, est.e) if self.learn_thrust else self.fixed_map.acceleration(self._th_eff)
         g = est.g
-        if self._sf_f > 0.8 * g and self._sf_f - predicted > 0.2 * g and predicted < 0.9 * g:
+        if self._sf_f > 0.8 * g and self._sf_f - predicted > 0.1 * g and predicted < 0.9 * g:
             self.contact_s += dt
         else:
             self.contact_s = 0.0

@@ -55,6 +55,7 @@ class Phase(str, Enum):
 
 CONTROL_PHASES = {Phase.LIFTOFF, Phase.TAKEOFF, Phase.MISSION, Phase.HOLD, Phase.LAND}
 AIRBORNE_PHASES = {Phase.TAKEOFF, Phase.MISSION, Phase.HOLD, Phase.LAND}
+LAND_BELOW_M = 1.0
 EXIT_TAKEOFF_FAILED = 7
 EXIT_WAYPOINT_TIMEOUT = 8
 IDLE_PHASES = {Phase.IDLE, Phase.ARMING, Phase.MODE, Phase.DISARM}
@@ -562,6 +563,10 @@ class Sequencer:
         lim = self.limits
         self.planner.set_limits(TrajectoryLimits(speed=lim.speed, vertical_speed=min(
             lim.vertical_speed, self.cfg.reference.land_speed), accel=lim.accel, jerk=lim.jerk))
-        self.planner.set_goal((g[0], g[1], self.home[2] + 0.3))
+        # the descent aims below the ground (LAND_BELOW_M under home): the estimate's height
+        # wanders (0.5 m on PX4 SIH), so the reference must not stop above a ground it cannot
+        # see; on contact the law's error grows, the thrust falls under the map's hover and the
+        # accelerometer witness (ControlStep.contact_s) ends the descent
+        self.planner.set_goal((g[0], g[1], self.home[2] + LAND_BELOW_M))
         self._touch_since = None
         self._enter(Phase.LAND, t)
