@@ -70,6 +70,7 @@ class StepResult:
     u_t: float = math.nan
     sat_thrust: bool = False
     sat_rate: bool = False
+    integrated: bool = False       # the law's integral advanced on this step
     error: str = ""
     notes: list = field(default_factory=list)   # (severity, text) for the console / GCS
 
@@ -188,9 +189,10 @@ class ControlStep:
             return res
         ref = reference(dt) if reference is not None else Reference(tuple(p))
         res.ref = ref
+        res.integrated = integrate and not self.last_sat
         try:
             cmd = self.ctrl.update(dt, p, v, self.b1, acc, ref.p, ref.v, ref.a, ref.j,
-                                   integrate=integrate and not self.last_sat)
+                                   integrate=res.integrated)
         except InvalidMeasurement as exc:
             res.kind, res.error = "rejected", str(exc)
             return res

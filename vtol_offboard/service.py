@@ -732,9 +732,9 @@ class Daemon:
         est = self.step.estimator
         goal, phase, t_v = seq.goal, seq.phase.value, self._vnow()
         extra = {"p": self.p, "v": self.v, "b1": self.step.b1, "b2": acc,
-                 "p_ref": ref.p, "v_ref": ref.v, "j_ref": ref.j, "target": goal, "thrust": r.thrust,
+                 "p_ref": ref.p, "v_ref": ref.v, "a_ref": ref.a, "j_ref": ref.j, "target": goal, "thrust": r.thrust,
                  "sat_thrust": r.sat_thrust, "sat_rate": r.sat_rate, "imu_time_usec": tus,
-                 "latency": (t_out - t_ns) * 1e-9, "phase": phase, "integrate": seq.integrating,
+                 "latency": (t_out - t_ns) * 1e-9, "phase": phase, "integrate": r.integrated,
                  "hover_thrust": est.hover_thrust, "thrust_map_rel_std": est.rel_std}
         self.settling.update(t_v, self.p, goal, phase)   # what /controller/state records
         if self._step_api:

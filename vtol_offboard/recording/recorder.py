@@ -80,7 +80,8 @@ _DIRECTIONS = ("in", "out")
 _DERIVED_IN = frozenset({"ATTITUDE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION",
                          "GLOBAL_POSITION_INT", "GPS_RAW_INT", "HEARTBEAT", "AUTOPILOT_VERSION"})
 _CMD_FIELDS = (("mu_d", "mu_d"), ("u_t", "thrust"), ("omega", "body_rate"), ("q_d", "q_d"),
-               ("v_hat", "v_hat"), ("v_tilde", "v_tilde"), ("beta", "beta"), ("e_p", "e_p"), ("dt", "dt"))
+               ("v_hat", "v_hat"), ("v_tilde", "v_tilde"), ("beta", "beta"), ("e_p", "e_p"), ("dt", "dt"),
+               ("e_v", "e_v"), ("zeta", "zeta"), ("mu_i", "mu_i"))
 _NON_VEHICLE_TYPES = {6, 18, 26, 27}  # GCS, ONBOARD_CONTROLLER, GIMBAL, ADSB
 _MAV_AUTOPILOT_INVALID = 8
 

@@ -268,6 +268,15 @@ CONTROLLER_STATE_FIELDS: dict = {
     "eta_e": _num("attitude error eta_e = scalar part of Q (.) Q_d^-1 against the truth "
                   "(HIL_STATE_QUATERNION); filled in by the recorder when truth is in the log"),
     "phase": {"type": ["string", "null"], "description": "flight phase of the daemon"},
+    "v_ref": _vec("reference velocity v_r (trajectory feedforward, 26'), NED [m/s]"),
+    "a_ref": _vec("reference acceleration a_r fed forward (26'), NED [m/s^2]"),
+    "j_ref": _vec("reference jerk j_r (33'), NED [m/s^3]"),
+    "e_v": _vec("velocity error e_v = v - v_r, NED [m/s]"),
+    "zeta": _vec("integral state zeta of (26') used by the step, NED"),
+    "mu_i": _vec("the integral's part of mu_d, -ki_bound h(zeta), NED [m/s^2]"),
+    "integrate": {"type": ["boolean", "null"], "description": "the integral advanced on this step"},
+    "hover_thrust": _num("hover throttle of the thrust map learned in flight [0..1]"),
+    "thrust_map_rel_std": _num("relative standard deviation of the learned thrust map"),
 }
 
 

@@ -77,20 +77,25 @@ _GAINS_RE = re.compile(r"Gains\(([^)]*)\)")
 _VECTOR_RE = re.compile(r"MagConfig\(vector=\(([^)]*)\)")
 
 
+# what a log recorded before a gain existed was flown without it: the paper's law
+_PAPER_DEFAULTS = {"ki": 0.0, "gamma2_floor": 1.0}
+
+
 def recorded_gains(log) -> Gains | None:
-    """The gains the flight was flown with, from the log's metadata, if recorded."""
+    """The gains the flight was flown with, from the log's metadata, if recorded (a gain the
+    log does not name did not exist yet: the paper's law, ``_PAPER_DEFAULTS``)."""
     meta = log.metadata.get("vtol-offboard", {})
     raw = meta.get("gains")
     if raw:
         try:
-            d = json.loads(raw)
-            return Gains(**{k: float(d[k]) for k in ("kp", "kv", "k1", "gamma1", "gamma2") if k in d})
+            d = dict(_PAPER_DEFAULTS, **json.loads(raw))
+            return Gains(**{k: float(d[k]) for k in Gains.__dataclass_fields__ if k in d})
         except (ValueError, TypeError, KeyError):
             pass
     m = _GAINS_RE.search(meta.get("config", ""))
     if m:
         try:
-            kv = dict(part.split("=") for part in m.group(1).replace(" ", "").split(","))
+            kv = dict(_PAPER_DEFAULTS, **dict(part.split("=") for part in m.group(1).replace(" ", "").split(",")))
             return Gains(**{k: float(v) for k, v in kv.items()})
         except (ValueError, TypeError):
             pass
@@ -180,8 +185,14 @@ def replay(log, gains: Gains | None = None, r1=None) -> ReplayResult:
             b1, b2 = _vec3(rec.get("b1")) or b1, _vec3(rec.get("b2")) or b2
         if ctrl is None:
             ctrl = ObserverFreeController(gains=gains, r1=r1, v_hat0=sv if rec is not None else (0.0, 0.0, 0.0))
+        ff = {}
+        integrate = False
+        if rec is not None:   # the reference's derivatives and the integral flag the step used
+            ff = {k: _vec3(rec.get(k)) for k in ("v_ref", "a_ref", "j_ref")}
+            integrate = bool(rec.get("integrate"))
         try:
-            cmd = ctrl.update(dt, sp, sv, b1, b2, p_ref)
+            cmd = ctrl.update(dt, sp, sv, b1, b2, p_ref, ff.get("v_ref"), ff.get("a_ref"), ff.get("j_ref"),
+                              integrate=integrate)
         except InvalidMeasurement:
             rejected += 1
             continue

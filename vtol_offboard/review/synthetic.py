@@ -163,7 +163,7 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
         p_ref = shaped_reference(waypoints, t)
         dt_step = dt
         try:
-            cmd = ctrl.update(dt_step, p_meas, v_meas, b1, b2, p_ref)
+            cmd = ctrl.update(dt_step, p_meas, v_meas, b1, b2, p_ref, integrate=phase in ("mission", "hold"))
         except InvalidMeasurement as exc:
             rec.event("error", f"sample rejected: {exc}", t_ns, vt)
             continue
@@ -175,7 +175,7 @@ def record_synthetic_flight(log_dir: str, *, duration: float = 30.0, waypoints=N
                               "p_ref": p_ref, "target": current_target(waypoints, t), "thrust": thrust,
                               "sat_thrust": sat, "sat_rate": rates != tuple(cmd.body_rate),
                               "imu_time_usec": time_usec, "latency": 60e-6 + 20e-6 * rnd.random(),
-                              "phase": phase}, t_ns + 60_000, vt)
+                              "phase": phase, "integrate": phase in ("mission", "hold")}, t_ns + 60_000, vt)
         # the ideal vehicle follows the command exactly over the next interval
         u_t = tm.acceleration(thrust)
         wx, wy, wz = gyro = rates
