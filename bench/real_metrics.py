@@ -201,13 +201,13 @@ def final_state(log) -> dict:
 HOLD_RATIO, TILT_P95_DEG, RATE_STD_RAD_S = 1.1, 10.0, 0.5
 
 
-def acceptance(kind: str, exit_code: int, log, anchor: dict, goal) -> tuple[list[str], dict]:
+def acceptance(kind: str, exit_code: int, log, anchor: dict, goal, hold_s: float = 5.0) -> tuple[list[str], dict]:
     """Issue 11's "Done when" for one daemon flight: (failures, measured).
 
     exit 0 (which the daemon gives only after the mission's hold completed within its arrival
     radius, then landing and disarming); over the bench window (15-30 s after the goal, the
-    window the native controller is measured on in ``python -m bench real``, so the ratio
-    compares like with like): hold error p50 <= 1.1 x the native p50 of ``anchor[kind]``
+    window the native controller is measured on in ``python -m bench real``) when the daemon was
+    still holding then, else over its own hold (the last ``hold_s`` of the mission): hold error p50 <= 1.1 x the native p50 of ``anchor[kind]``
     (``bench/real_anchor.json``), tilt p95 <= 10 deg, commanded body-rate std <= 0.5 rad/s; at the
     end disarmed without forcing (the autopilot refuses a plain disarm in the air: PX4 "Disarming
     denied: not landed"), or landed_state 1."""
@@ -218,9 +218,15 @@ def acceptance(kind: str, exit_code: int, log, anchor: dict, goal) -> tuple[list
     got["phases"] = {k: v for k, v in spans.items() if v}
     fin = final_state(log)
     got.update(fin)
-    if spans.get("mission") is None:
+    mission = spans.get("mission")
+    if mission is None:
         failures.append("the mission phase never began")
+    # the window: the bench's (15-30 s after the goal, as for the native controller) when the
+    # daemon was still at the goal then; a short hold (--hold 5 --land) has landed by then, so
+    # its own hold, the last hold_s of the mission (the mission ends when the hold completes)
     m = got["bench_window"] = bench_metrics(fa)
+    if mission is not None and fa.t_goal is not None and mission[1] < fa.t_goal + BENCH_WINDOW_S[1]:
+        m = got["hold"] = hold_metrics(fa, max(mission[0], mission[1] - hold_s), mission[1])
     ref = (anchor.get(kind) or {}).get("hold_error_p50_m")
     p50, tilt, rate = m.get("hold_error_p50_m"), m.get("tilt_p95_deg"), m.get("rate_std_rad_s")
     if ref is None:

@@ -133,6 +133,9 @@ class ThrustConfig:
 @dataclass(frozen=True)
 class LimitsConfig:
     max_body_rate: float = 6.0    # rad/s, each axis of the commanded body rate is clipped
+    max_feedforward_accel: float = 5.0   # m/s^2: the trajectory's acceleration the law feeds
+                                         # forward (|a_r|, docs/tracking.md); the planner keeps
+                                         # within it and says so when a leg must slow down
 
 
 @dataclass(frozen=True)

@@ -107,7 +107,8 @@ class Daemon:
         self.step = ControlStep(cfg.gains, config_mod.thrust_prior(cfg.thrust),
                                 max_body_rate=cfg.limits.max_body_rate, learn_thrust=cfg.thrust.learn,
                                 estimator_cfg=config_mod.estimator_config(cfg.thrust),
-                                takeoff_cfg=cfg.takeoff, prior_source="the configuration")
+                                takeoff_cfg=cfg.takeoff, prior_source="the configuration",
+                                a_ref_max=cfg.limits.max_feedforward_accel)
         self.fence = Geofence.from_config(cfg.geofence)
         self.safety = SafetyMonitor.from_config(cfg, self.fence)
         self.seq: Sequencer | None = None
@@ -596,7 +597,8 @@ class Daemon:
         self.last_hb_wall = time.monotonic()
         if self.seq is None:
             self.dialect = dialect_for(msg.autopilot)
-            self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run)
+            self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run,
+                                 accel_budget=self.cfg.limits.max_feedforward_accel)
             if self.r1 is None and self.home_geo is None:
                 self.seq.extra_wait = "home position (for the World Magnetic Model r1)"
         self._say(6, f"autopilot heartbeat from system {msg.get_srcSystem()} component "

@@ -22,6 +22,11 @@ def add_arguments(p):
     p.add_argument("--target", metavar="N,E,D", help="target in local NED metres (D negative = up)")
     p.add_argument("--mission", metavar="FILE", help="TOML mission ([[waypoint]] n, e, d|alt, hold)")
     p.add_argument("--hold", type=float, default=0.0, metavar="SECONDS", help="hold time at the target")
+    p.add_argument("--speed", type=float, default=None, metavar="M/S",
+                   help="cruise speed to --target (horizontal; default reference.max_speed, 3 m/s); "
+                        "mission files give a speed per waypoint. The trajectory is jerk-limited "
+                        "(reference.max_accel, max_jerk) and fed forward to the law; if the law cannot "
+                        "fly it within its bounds the planner slows down and says so")
     p.add_argument("--land", action="store_true", help="land and disarm after the mission, then exit")
     p.add_argument("--config", metavar="FILE", help="TOML configuration (see examples/vtol-offboard.toml)")
     p.add_argument("--log-dir", default="logs", metavar="DIR", help="where the MCAP/tlog go (default logs/)")
@@ -54,8 +59,12 @@ def build(args):
     waypoints = []
     if args.mission:
         waypoints = load_mission(args.mission)
+    if args.speed is not None and not (args.speed > 0 and args.speed < 50):
+        raise ValueError(f"--speed must be a positive speed in m/s (below 50), got {args.speed}")
     if args.target:
-        waypoints.append(Waypoint(*parse_target(args.target), args.hold))
+        waypoints.append(Waypoint(*parse_target(args.target), args.hold, args.speed))
+    elif args.speed is not None:
+        raise ValueError("--speed goes with --target (a mission file gives a speed per waypoint)")
     if not waypoints and not args.dry_run:
         raise ValueError("give --target N,E,D or --mission FILE (or --dry-run)")
     return cfg, waypoints
