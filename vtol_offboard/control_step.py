@@ -270,6 +270,7 @@ class StepController:
                                 learn_thrust=learn_thrust, **kw)
         self.r1 = r1
         self.integrate = integrate
+        self._ref_at_rest = True
         self.reference = reference
         self._us = 0
         self.step.start_controller(r1)
@@ -282,8 +283,20 @@ class StepController:
             self.step.sample(ImuReading(0, tuple(b2), tuple(b1)), mode="none")
         self._us += max(1, int(round(dt * 1e6)))
         ref_fn = self.reference or (lambda _dt: Reference(tuple(p_ref)))
+        seen = []
+
+        def ref(dt):
+            r = ref_fn(dt)
+            seen.append(r)
+            return r
+        # the integral advances with the reference at rest, as the daemon's sequencer gates it
+        # (Sequencer.integrating); the gate reads the reference of the previous sample
+        at_rest = self._ref_at_rest
         r = self.step.sample(ImuReading(self._us, tuple(b2), tuple(b1)), mode="control", p=p, v=v,
-                             reference=ref_fn, airborne=True, integrate=self.integrate)
+                             reference=ref, airborne=True, integrate=self.integrate and at_rest)
+        if seen:
+            vr = seen[-1].v
+            self._ref_at_rest = vr[0] == 0.0 and vr[1] == 0.0 and vr[2] == 0.0
         if r.kind == "rejected":
             raise InvalidMeasurement(r.error)
         if not r.send:
