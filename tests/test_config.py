@@ -19,6 +19,15 @@ def test_defaults_and_empty_file(tmp_path):
 def test_example_config_is_valid():
     cfg = load(EXAMPLE)
     assert cfg.link.component_id == 191
+    # "every key shown with its default": the example is the defaults, key for key
+    assert cfg == Config(), [n for n in Config.__dataclass_fields__ if getattr(cfg, n) != getattr(Config(), n)]
+    import tomllib
+    with open(EXAMPLE, "rb") as f:
+        written = tomllib.load(f)
+    for section, cls in (("gains", type(Config().gains)), ("thrust", type(Config().thrust)),
+                         ("takeoff", type(Config().takeoff)), ("reference", type(Config().reference))):
+        missing = set(cls.__dataclass_fields__) - set(written.get(section, {}))
+        assert not missing, f"examples/vtol-offboard.toml [{section}] lacks {sorted(missing)}"
 
 
 @pytest.mark.parametrize("toml,key,rule", [
