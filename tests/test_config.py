@@ -31,7 +31,8 @@ def test_example_config_is_valid():
 
 
 @pytest.mark.parametrize("toml,key,rule", [
-    ("[gains]\nkp = 5.0\nkv = 5.0\n", "gains", "kp + kv < g"),
+    ("[gains]\nkp = 5.0\nkv = 5.0\n", "gains", "kp + kv + ki_bound < g"),
+    ("[gains]\nkp = 5.0\nkv = 5.0\nki = 0.0\n", "gains", "kp + kv < g"),
     ("[gains]\nk1 = -1\n", "gains.k1", "must be > 0"),
     ("[thrust]\nhover_thrust = 1.2\n", "thrust.hover_thrust", "must be < 1"),
     ("[thrust]\nmodel = 'cubic'\n", "thrust.model", "must be one of"),
