@@ -8,7 +8,7 @@ from vtol_offboard.certify import CaseSpec, Certificate, certify, run_case, summ
 from vtol_offboard.cli import main as cli_main
 from vtol_offboard.gains import Gains
 
-PROTOTYPE_BAD = Gains(kp=4.0, kv=5.0, k1=5.0, gamma1=2.0, gamma2=0.5)
+PROTOTYPE_BAD = Gains(kp=4.0, kv=5.0, k1=5.0, gamma1=2.0, gamma2=0.5, ki=0.0, gamma2_floor=1.0)  # the paper's law
 
 
 def test_prototype_gain_set_fails_the_certificate():
@@ -35,11 +35,12 @@ def test_summary_and_worst_case():
 def test_cli_gains_check_exit_codes(capsys):
     assert cli_main(["gains", "check", "--kp", "5", "--kv", "5"]) == 2  # (27) violated
     rc = cli_main(["gains", "check", "--kp", "4", "--kv", "5", "--k1", "5", "--gamma1", "2",
-                   "--gamma2", "0.5", "-n", "2", "--seed", "0", "--duration", "40", "-j", "1"])
+                   "--gamma2", "0.5", "--ki", "0", "--gamma2-floor", "1", "-n", "2", "--seed", "0",
+                   "--duration", "40", "-j", "1"])
     out = capsys.readouterr().out
     assert "[1/2]" in out and "FAIL" in out
     assert rc == 1
-    rc = cli_main(["gains", "check", "--gamma2", "0.05", "-n", "1", "--seed", "1", "-j", "1"])
+    rc = cli_main(["gains", "check", "-n", "1", "--seed", "1", "-j", "1"])   # the defaults
     assert rc == 0 and "PASS" in capsys.readouterr().out
 
 
@@ -66,7 +67,7 @@ def test_prototype_gains_pass_with_k1_10():
 def test_search_flies_every_set_on_the_same_seeds_and_ranks_them():
     from vtol_offboard.certify import gain_grid, rank_key, search, search_table
 
-    grid = gain_grid(4.0, [5.0, 6.0], [5.0, 20.0], 2.0, 0.5)   # kv = 6 violates (27): dropped
+    grid = gain_grid(4.0, [5.0, 6.0], [5.0, 20.0], 2.0, 0.5, ki=0.0, gamma2_floor=1.0)   # kv = 6 violates (27): dropped
     assert [(g.kv, g.k1) for g in grid] == [(5.0, 5.0), (5.0, 20.0)]
     certs = search(grid, n=2, seed=0, duration=40.0, processes=1)
     keys = [rank_key(c) for c in certs]

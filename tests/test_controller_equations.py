@@ -181,7 +181,7 @@ def test_f_mu_d_is_mu_d_dot_when_the_acceleration_is_tracked():
 def test_fast_update_equals_reference_equations():
     rng = np.random.default_rng(RNG_SEED)
     r1 = np.array([0.17, 0.01, 0.47])
-    for gains in (Gains(), Gains(kp=6, kv=3.5, k1=30, gamma1=8, gamma2=3)):
+    for gains in (Gains(ki=0.0, gamma2_floor=1.0), Gains(kp=6, kv=3.5, k1=30, gamma1=8, gamma2=3, ki=0.0, gamma2_floor=1.0)):
         for _ in range(200):
             p, v, p_ref = rng.normal(size=3) * 10, rng.normal(size=3) * 3, rng.normal(size=3) * 10
             b1, b2, v_hat = rng.normal(size=3), rng.normal(size=3) * 8, rng.normal(size=3) * 2
@@ -448,7 +448,7 @@ def test_gamma2_schedule_reaches_the_paper_gain_for_large_v_tilde_and_is_off_at_
     for _ in range(50):
         args = (0.004, rng.normal(size=3), rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 8,
                 rng.normal(size=3))
-        a = ObserverFreeController(Gains(), r1=(0.2, 0, 0.45)).update(*args)
+        a = ObserverFreeController(Gains(gamma2_floor=1.0), r1=(0.2, 0, 0.45)).update(*args)
         b = ObserverFreeController(Gains(gamma2_floor=1.0, gamma2_vtilde=0.01), r1=(0.2, 0, 0.45)).update(*args)
         assert a == b
     with pytest.raises(ValueError, match="gamma2_floor"):

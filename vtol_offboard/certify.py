@@ -25,14 +25,17 @@ import math
 import os
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .gains import GRAVITY, Gains
 
-CONTROLLERS = ("observer_free", "oracle", "mahony", "px4", "px4_truth")
+CONTROLLERS = ("observer_free", "product", "oracle", "mahony", "px4", "px4_truth")
+JUDGES = ("truth", "estimate")
 
 # The aggressive set of issue 2 (kp=6, kv=3.5, kp + kv = 9.5 < g): k1, gamma1, gamma2 chosen by
 # `vtol-offboard gains search --kp 6 --kv 3.5 --k1 10,20 --gamma1 2,3,5 --gamma2 0.1,0.3,0.5 -n 30`
 # (all 18 sets converged 30/30; this one lost the least height, 24.9 m worst; docs/gains.md).
-AGGRESSIVE_GAINS = Gains(kp=6.0, kv=3.5, k1=20.0, gamma1=3.0, gamma2=0.1)
+AGGRESSIVE_GAINS = Gains(kp=6.0, kv=3.5, k1=20.0, gamma1=3.0, gamma2=0.1, ki=0.0, gamma2_floor=1.0)  # the paper's law
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,9 @@ class CaseSpec:
     r1: tuple = (0.2, 0.0, 0.45)
     position_source: str = "estimate"
     rate_limit: float | None = 6.0   # rad/s per axis, the daemon's limits.max_body_rate
+    vehicle: str = "iris"            # sitl_stub preset (its plant and its sensors)
+    judge: str = "truth"             # converged on the true position, or on the estimate the law
+                                     # saw (a stack whose estimate wanders: px4-sih)
 
 
 @dataclass(frozen=True)
@@ -72,13 +78,22 @@ class CaseResult:
     altitude_loss: float = 0.0  # m below both start and reference altitude (Trajectory.altitude_loss)
 
 
-def make_controller(name: str, gains: Gains, r1, hover_thrust: float = 0.5):
-    """A fresh controller of the contract shape by name (see ``CONTROLLERS``)."""
+def make_controller(name: str, gains: Gains, r1, hover_thrust: float = 0.5, reported_hover: float | None = None):
+    """A fresh controller of the contract shape by name (see ``CONTROLLERS``).
+
+    "observer_free": the bare law, the plant's true thrust map; "product": the daemon's own
+    per-sample path (``control_step.StepController``: the thrust map learned in flight from the
+    hover the autopilot reports, ``reported_hover``, the integral gated as the daemon gates it)."""
     from . import baselines
     from .controller import ObserverFreeController
 
     if name == "observer_free":
         return ObserverFreeController(gains=gains, r1=r1)
+    if name == "product":
+        from .control_step import StepController
+        from .thrust import ThrustModel
+
+        return StepController(gains, r1, ThrustModel(reported_hover or hover_thrust))
     if name == "oracle":
         return baselines.AttitudeOracleController(gains, r1)
     if name == "mahony":
@@ -94,8 +109,11 @@ def case_scenario(spec: CaseSpec):
     """The ``Scenario`` of one case (to rerun the worst case by hand)."""
     from sitl_stub.closed_loop import Scenario, random_scenario
 
+    from sitl_stub.presets import preset
+
     base = Scenario(duration=spec.duration, noise_scale=spec.noise_scale, r1=tuple(spec.r1),
-                    position_source=spec.position_source, rate_limit=spec.rate_limit)
+                    position_source=spec.position_source, rate_limit=spec.rate_limit,
+                    vehicle=preset(spec.vehicle))
     return random_scenario(spec.seed, max_pos_error=spec.max_pos_error, max_speed=spec.max_speed,
                            base=base, name="certify")
 
@@ -105,13 +123,21 @@ def run_case(spec: CaseSpec) -> CaseResult:
     from sitl_stub.closed_loop import simulate
 
     sc = case_scenario(spec)
-    ctrl = make_controller(spec.controller, spec.gains, spec.r1, sc.vehicle.hover_thrust)
-    tr = simulate(ctrl, sc, spec.seed, stop_when_settled=(spec.tol, spec.hold))
+    ctrl = make_controller(spec.controller, spec.gains, spec.r1, sc.vehicle.hover_thrust,
+                           getattr(sc.vehicle, "reported_hover_thrust", None))
+    seen = spec.judge == "estimate"
+    tr = simulate(ctrl, sc, spec.seed, stop_when_settled=None if seen else (spec.tol, spec.hold))
     lo, hi = tr.u_t_range()
     c_lo, c_hi = spec.gains.thrust_bounds(GRAVITY)
-    in_band = spec.controller != "observer_free" or (lo >= c_lo - 1e-9 and hi <= c_hi + 1e-9)
+    in_band = spec.controller not in ("observer_free", "product") or (lo >= c_lo - 1e-9 and hi <= c_hi + 1e-9)
     e = tr.error
-    settled = tr.converged(spec.tol, spec.hold)  # False if diverged or on the ground
+    if seen:   # the mean error of the estimate over the last `hold` s
+        es = np.linalg.norm(tr.p_seen - tr.p_ref, axis=1)
+        last = es[tr.t > tr.t[-1] - spec.hold]
+        settled = bool(not (tr.diverged or tr.ground_hit) and np.isfinite(last).all() and last.mean() < spec.tol)
+        e = es
+    else:
+        settled = tr.converged(spec.tol, spec.hold)  # False if diverged or on the ground
     # settling time of a campaign: when the mean error over the last `hold` s first fell below
     # tol (the flight stops there, stop_when_settled), measured from the start
     settle = float(tr.t[-1] - tr.t[0]) + 1.0 / sc.imu_rate if settled else math.inf
@@ -194,7 +220,8 @@ def certify(gains: Gains, n: int = 50, seed: int = 0, *, controller: str = "obse
             max_pos_error: float = 10.0, max_speed: float = 3.0, duration: float = 60.0,
             tol: float = 0.1, hold: float = 2.0, noise_scale: float = 1.0,
             r1=(0.2, 0.0, 0.45), required_rate: float = 1.0, processes: int | None = None,
-            executor=None, progress=None, rate_limit: float | None = 6.0) -> Certificate:
+            executor=None, progress=None, rate_limit: float | None = 6.0, vehicle: str = "iris",
+            judge: str = "truth") -> Certificate:
     """Fly ``n`` seeded random initial conditions (seeds seed .. seed+n-1) and judge.
 
     ``required_rate``: the success rate a pass needs (1.0: every run).  ``progress(done, n,
@@ -205,12 +232,12 @@ def certify(gains: Gains, n: int = 50, seed: int = 0, *, controller: str = "obse
     if n < 1:
         raise ValueError("n must be at least 1")
     specs = [CaseSpec(controller, gains, seed + i, max_pos_error, max_speed, duration, tol, hold,
-                      noise_scale, tuple(r1), "estimate", rate_limit) for i in range(n)]
+                      noise_scale, tuple(r1), "estimate", rate_limit, vehicle, judge) for i in range(n)]
     results = _map(run_case, specs, processes, executor, progress)
     return summarise(gains, controller, results, required_rate,
                      settings=dict(seed=seed, max_pos_error=max_pos_error, max_speed=max_speed,
                                    duration=duration, tol=tol, hold=hold, noise_scale=noise_scale,
-                                   r1=tuple(r1), rate_limit=rate_limit))
+                                   r1=tuple(r1), rate_limit=rate_limit, vehicle=vehicle, judge=judge))
 
 
 def summarise(gains, controller, results, required_rate=1.0, settings=None) -> Certificate:
@@ -235,16 +262,16 @@ def summarise(gains, controller, results, required_rate=1.0, settings=None) -> C
 
 
 # ------------------------------------------------------------------------------ gain search
-def gain_grid(kp, kv, k1s, gamma1s, gamma2s) -> list[Gains]:
-    """The Cartesian grid of gain sets (each list of values may hold one value); sets that
-    violate (27) or positivity are dropped."""
+def gain_grid(kp, kv, k1s, gamma1s, gamma2s, **fixed) -> list[Gains]:
+    """The Cartesian grid of gain sets (each list of values may hold one value; ``fixed``: the
+    other gains, e.g. ki=0.5); sets that violate (27) or positivity are dropped."""
     out = []
     for a in _listify(kp):
         for b in _listify(kv):
             for c in _listify(k1s):
                 for d in _listify(gamma1s):
                     for e in _listify(gamma2s):
-                        g = Gains(float(a), float(b), float(c), float(d), float(e))
+                        g = Gains(float(a), float(b), float(c), float(d), float(e), **fixed)
                         try:
                             out.append(g.validate(GRAVITY))
                         except ValueError:
@@ -266,7 +293,8 @@ def search(grid, n: int = 50, seed: int = 0, *, controller: str = "observer_free
            max_pos_error: float = 10.0, max_speed: float = 3.0, duration: float = 60.0,
            tol: float = 0.1, hold: float = 2.0, noise_scale: float = 1.0, r1=(0.2, 0.0, 0.45),
            rate_limit: float | None = 6.0, required_rate: float = 1.0,
-           processes: int | None = None, executor=None, progress=None) -> list[Certificate]:
+           processes: int | None = None, executor=None, progress=None, vehicle: str = "iris",
+           judge: str = "truth") -> list[Certificate]:
     """Certify every gain set of ``grid`` on the SAME n seeded initial conditions (seeds
     seed .. seed+n-1) and return the certificates ranked by ``rank_key`` (best first).
 
@@ -280,12 +308,12 @@ def search(grid, n: int = 50, seed: int = 0, *, controller: str = "observer_free
     if n < 1:
         raise ValueError("n must be at least 1")
     specs = [CaseSpec(controller, g, seed + i, max_pos_error, max_speed, duration, tol, hold,
-                      noise_scale, tuple(r1), "estimate", rate_limit)
+                      noise_scale, tuple(r1), "estimate", rate_limit, vehicle, judge)
              for g in grid for i in range(n)]
     results = _map(run_case, specs, processes, executor, progress)
     settings = dict(seed=seed, n=n, max_pos_error=max_pos_error, max_speed=max_speed,
                     duration=duration, tol=tol, hold=hold, noise_scale=noise_scale, r1=tuple(r1),
-                    rate_limit=rate_limit)
+                    rate_limit=rate_limit, vehicle=vehicle, judge=judge)
     certs = [summarise(g, controller, results[j * n:(j + 1) * n], required_rate, settings)
              for j, g in enumerate(grid)]
     return sorted(certs, key=rank_key)

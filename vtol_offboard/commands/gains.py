@@ -39,7 +39,19 @@ def _common(p, d) -> None:
     p.add_argument("--required", type=float, default=100.0, help="success rate needed to pass, %% (default 100)")
     p.add_argument("-j", "--processes", type=int, default=None, help="parallel processes (default: up to 2)")
     p.add_argument("--controller", default="observer_free",
-                   choices=("observer_free", "oracle", "mahony", "px4", "px4_truth"), help="which law to fly")
+                   choices=("observer_free", "product", "oracle", "mahony", "px4", "px4_truth"),
+                   help="which law to fly: the bare law with the plant's true thrust map (observer_free), "
+                        "the daemon's own per-sample path with the thrust map learned from the hover the "
+                        "autopilot reports and the gated integral (product), or a baseline")
+    p.add_argument("--vehicle", default="iris", choices=("iris", "x500", "px4-sih", "arducopter"),
+                   help="sitl_stub preset flown (plant and sensors; px4-sih and arducopter are identified on "
+                        "the real stacks, docs/real_stacks.md)")
+    p.add_argument("--judge", default="truth", choices=("truth", "estimate"),
+                   help="converged on the true position (default) or on the estimate the law saw: use "
+                        "'estimate' with a larger --tol on px4-sih, whose estimate wanders 0.3-0.5 m")
+    p.add_argument("--ki", type=float, default=d.ki, help=f"integral gain (default {d.ki}; 0: the paper's law)")
+    p.add_argument("--gamma2-floor", type=float, default=d.gamma2_floor,
+                   help=f"gamma2 near equilibrium, a fraction of gamma2 (default {d.gamma2_floor}; 1: constant)")
 
 
 def add_arguments(parser) -> None:
@@ -99,7 +111,8 @@ def main(args) -> int:
     from ..gains import Gains
 
     try:
-        gains = Gains(args.kp, args.kv, args.k1, args.gamma1, args.gamma2).validate()
+        gains = Gains(args.kp, args.kv, args.k1, args.gamma1, args.gamma2, ki=args.ki,
+                      gamma2_floor=args.gamma2_floor).validate()
     except ValueError as exc:
         print(f"invalid gains: {exc}", file=sys.stderr)
         return 2
@@ -115,7 +128,7 @@ def main(args) -> int:
                    max_pos_error=args.max_pos_error, max_speed=args.max_speed,
                    duration=args.duration, tol=args.tol, noise_scale=args.noise_scale,
                    required_rate=args.required / 100.0, processes=args.processes, progress=progress,
-                   rate_limit=rate_limit)
+                   rate_limit=rate_limit, vehicle=args.vehicle, judge=args.judge)
     print(cert.summary())
     if cert.failures:
         print(f"failed seeds: {', '.join(map(str, cert.failures))}")
@@ -130,7 +143,8 @@ def _search(args, rate_limit) -> int:
     except ValueError as exc:
         print(f"invalid grid: {exc}", file=sys.stderr)
         return 2
-    grid = gain_grid(lists["kp"], lists["kv"], lists["k1"], lists["gamma1"], lists["gamma2"])
+    grid = gain_grid(lists["kp"], lists["kv"], lists["k1"], lists["gamma1"], lists["gamma2"],
+                     ki=args.ki, gamma2_floor=args.gamma2_floor)
     if not grid:
         print("invalid grid: every gain set violates kp + kv < g (27) or positivity", file=sys.stderr)
         return 2
@@ -145,11 +159,13 @@ def _search(args, rate_limit) -> int:
 
     print(f"gains search: {len(grid)} gain sets x {args.runs} seeds ({args.seed}..{args.seed + args.runs - 1}), "
           f"|e_p| <= {args.max_pos_error:g} m, |v| <= {args.max_speed:g} m/s, {args.duration:g} s, "
-          f"rate limit {rate_limit if rate_limit else 'none'} rad/s, controller {args.controller}", flush=True)
+          f"rate limit {rate_limit if rate_limit else 'none'} rad/s, controller {args.controller}, "
+          f"vehicle {args.vehicle}, judged on the {args.judge}", flush=True)
     certs = search(grid, n=args.runs, seed=args.seed, controller=args.controller,
                    max_pos_error=args.max_pos_error, max_speed=args.max_speed, duration=args.duration,
                    tol=args.tol, noise_scale=args.noise_scale, rate_limit=rate_limit,
-                   required_rate=args.required / 100.0, processes=args.processes, progress=progress)
+                   required_rate=args.required / 100.0, processes=args.processes, progress=progress,
+                   vehicle=args.vehicle, judge=args.judge)
     print()
     print(search_table(certs))
     print()
