@@ -32,7 +32,8 @@ lockstep:
 faults (--fault, repeatable): KIND[.TARGET]@START[:DURATION][=VALUE[,VALUE,VALUE]]
 """ + FAULT_HELP + """
   Also at run time through parameters SIM_FLT_GPS_LOSS, SIM_FLT_GPS_JUMP, SIM_FLT_MAG_DIST,
-  SIM_FLT_IMU_DROP, SIM_FLT_ACC_BIAS, SIM_FLT_LOSS_PCT, SIM_FLT_LAT_MS, SIM_FLT_GUST, SIM_FLT_ROTOR.
+  SIM_FLT_IMU_DROP, SIM_FLT_ACC_BIAS, SIM_FLT_LOSS_PCT, SIM_FLT_LAT_MS, SIM_FLT_GUST, SIM_FLT_ROTOR,
+  SIM_FLT_SAG (a steady battery sag [%] while set).
 
 vehicles (--vehicle):
   iris, x500   idealised: hover 0.5, fresh magnetometer on every sample, no losses, a smooth estimate.

@@ -21,16 +21,23 @@ latency        added outgoing delay [ms]                   companion | gcs | bot
 jitter         extra delay uniform in 0..VALUE [ms]        companion | gcs | both 20 both
 wind_gust      air velocity [m/s]: north, or n,e,d (NED)   -                      5 north
 rotor_loss     loss of thrust [%]                          rotor 1..4 (PX4 order) 30 rotor 1
+battery_sag    loss of thrust [%] of every rotor, reached  -                      15
+               linearly over DURATION, then kept
 =============  ==========================================  =====================  =========
 
 A gust with a DURATION has the (1 - cos) shape (peak at mid-gust); without one it is a step.
+A battery sag is a voltage sag: the thrust per unit command of all four rotors falls
+linearly from 100 % at START to (100 - VALUE) % at START + DURATION and stays there (the
+battery does not recover); without a DURATION it is a step. The collective thrust that
+hovers rises to hover / (1 - VALUE/100); neither the rate loop nor MPC_THR_HOVER know.
 PX4 quad-X motor order: 1 front-right, 2 back-left, 3 front-left, 4 back-right.
 
 Examples: ``gps_loss@10:2`` (GPS lost at t = 10 s for 2 s), ``gps_glitch@5:3=20,0,0``,
-``packet_loss.gcs@2:5=50``, ``rotor_loss.2@8=25`` (rotor 2 at 75 % from t = 8 s on).
+``packet_loss.gcs@2:5=50``, ``rotor_loss.2@8=25`` (rotor 2 at 75 % from t = 8 s on),
+``battery_sag@0:60=15`` (thrust per unit command 15 % lower after the first minute).
 
 The same effects can be switched on at run time through the SIM_FLT_* parameters
-(see params.py); both sources add up. Pure: the caller asks `active(t)` each step.
+(see params.py); both sources add up (battery sags multiply). Pure: the caller asks `active(t)` each step.
 """
 from __future__ import annotations
 
@@ -54,6 +61,7 @@ _KINDS: Dict[str, Tuple[Tuple[float, ...], bool, Optional[Tuple[str, ...]], Opti
     "jitter": ((20.0,), False, ("companion", "gcs", "both"), "both"),
     "wind_gust": ((5.0, 0.0, 0.0), True, None, None),
     "rotor_loss": ((30.0,), False, ("1", "2", "3", "4"), "1"),
+    "battery_sag": ((15.0,), False, None, None),
 }
 
 KINDS = tuple(_KINDS)
@@ -75,6 +83,15 @@ class Fault:
         if t < self.start:
             return False
         return self.duration is None or t < self.start + self.duration
+
+    def progress(self, t: float) -> float:
+        """0 before START, rising linearly to 1 at START + DURATION and 1 after (a ramp that
+        is kept: battery_sag); a fault without a DURATION is a step to 1 at START."""
+        if t < self.start:
+            return 0.0
+        if self.duration is None:
+            return 1.0
+        return min(1.0, (t - self.start) / self.duration)
 
     def vec3(self) -> Vec3:
         v = tuple(self.value) + (0.0, 0.0, 0.0)
@@ -119,6 +136,8 @@ def parse_fault(text: str) -> Fault:
             raise FaultSyntaxError(f"{text!r}: VALUE of {kind} is one number")
     else:
         value = default
+    if kind == "battery_sag" and not 0.0 <= value[0] < 100.0:
+        raise FaultSyntaxError(f"{text!r}: VALUE of battery_sag is a loss of thrust in [0, 100) %")
     return Fault(kind=kind, start=start, duration=duration, value=value, target=target)
 
 
@@ -137,6 +156,7 @@ class ActiveFaults:
     jitter_s: Dict[str, float] = field(default_factory=lambda: {"companion": 0.0, "gcs": 0.0})
     gust: Vec3 = (0.0, 0.0, 0.0)
     rotor_loss_pct: Dict[int, float] = field(default_factory=dict)  # rotor index 0.. -> %
+    thrust_gain: float = 1.0      # battery sag: every rotor's thrust per unit command x this
 
     def names(self) -> List[str]:
         """Short labels of what is active, for STATUSTEXT and logs."""
@@ -163,6 +183,8 @@ class ActiveFaults:
             out.append("wind_gust")
         if any(self.rotor_loss_pct.values()):
             out.append("rotor_loss")
+        if self.thrust_gain < 1.0:
+            out.append("battery_sag")
         return out
 
 
@@ -188,6 +210,9 @@ class FaultSchedule:
     def active(self, t: float) -> ActiveFaults:
         a = ActiveFaults()
         for f in self.faults:
+            if f.kind == "battery_sag":        # a ramp that is kept after its DURATION
+                a.thrust_gain *= 1.0 - f.value[0] / 100.0 * f.progress(t)
+                continue
             if not f.active(t):
                 continue
             k = f.kind
@@ -239,6 +264,8 @@ class FaultSchedule:
                 a.gust = _add(a.gust, (p["SIM_FLT_GUST"], 0.0, 0.0))
             if p["SIM_FLT_ROTOR"]:
                 a.rotor_loss_pct[0] = min(100.0, a.rotor_loss_pct.get(0, 0.0) + p["SIM_FLT_ROTOR"])
+            if p["SIM_FLT_SAG"]:
+                a.thrust_gain *= 1.0 - p["SIM_FLT_SAG"] / 100.0
         return a
 
     def quiet(self) -> bool:

@@ -46,6 +46,7 @@ SIM_PARAMS: Tuple[ParamSpec, ...] = (
     ParamSpec("SIM_FLT_LAT_MS", 0.0, MAV_PARAM_TYPE_REAL32, "added one-way latency [ms] on both links (outgoing)", 0.0, 5000.0),
     ParamSpec("SIM_FLT_GUST", 0.0, MAV_PARAM_TYPE_REAL32, "wind gust [m/s] from the north while non-zero"),
     ParamSpec("SIM_FLT_ROTOR", 0.0, MAV_PARAM_TYPE_REAL32, "loss of thrust on rotor 1 [%]", 0.0, 100.0),
+    ParamSpec("SIM_FLT_SAG", 0.0, MAV_PARAM_TYPE_REAL32, "battery sag: loss of thrust per unit command on every rotor [%] while non-zero", 0.0, 90.0),
 )
 
 # PX4 v1.15 names and defaults (parameter reference of PX4 v1.15).

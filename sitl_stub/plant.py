@@ -20,8 +20,8 @@ Model (the paper's (9)-(11) plus the flight stack below the offboard interface):
      most 15 % of one rotor's range to fit the lower limit (bounded thrust boost);
   3. yaw last, scaled so that no rotor leaves 0..Tmax; then each command is clipped.
 * Rotors: first-order thrust lag dT/dt = (T_cmd - T)/tau_m (exact discretisation), then scaled
-  by ``rotor_efficiency[i]`` (1.0 nominal; 0.7 = the "one rotor at 70 %" fault: the rate loop
-  and mixer do not know).
+  by ``rotor_efficiency[i]`` (1.0 nominal; 0.7 = the "one rotor at 70 %" fault; all four at 0.85 =
+  a 15 % battery sag: the rate loop and mixer do not know).
 * Rigid body: Euler's equations I omega_dot = tau - omega x I omega (diagonal inertia);
   quaternion kinematics Q_dot = 1/2 Q (x) (0, omega) (eq. (11)), renormalised each step;
   translation v_dot = g e3 - (T/m) R_mav e3 + delta + F_ext/m (eq. (10), MAVLink R_mav =

@@ -7,7 +7,8 @@ function of (seed, configuration, the sequence of inputs given between ticks): t
 the same seed gives the same trajectory at any speed.
 
 Order inside one tick (so that a setpoint received before a tick acts on that tick):
-  1. faults active at t are applied to plant (rotor efficiency, wind) and sensors;
+  1. faults active at t are applied to plant (rotor efficiency: rotor loss, battery sag;
+     wind) and sensors;
   2. the vehicle logic steps on the current estimate and gives the plant its command;
   3. the plant advances one IMU period;
   4. sensors are sampled: IMU, GPS (when a fix is released), estimate.
@@ -198,14 +199,15 @@ class Simulation:
         s.gps_lost = a.gps_lost
         s.gps_glitch = a.gps_offset
         eff = self.plant.rotor_efficiency
-        for i in range(4):
-            eff[i] = 1.0 - a.rotor_loss_pct.get(i, 0.0) / 100.0
+        for i in range(4):   # a battery sag (thrust_gain) scales every rotor, as a lower voltage does
+            eff[i] = (1.0 - a.rotor_loss_pct.get(i, 0.0) / 100.0) * a.thrust_gain
 
     def _param_faults(self) -> bool:
         p = self.params
         return any(p.get(n, 0.0) for n in ("SIM_FLT_GPS_LOSS", "SIM_FLT_GPS_JUMP", "SIM_FLT_MAG_DIST",
                                            "SIM_FLT_IMU_DROP", "SIM_FLT_ACC_BIAS", "SIM_FLT_LOSS_PCT",
-                                           "SIM_FLT_LAT_MS", "SIM_FLT_GUST", "SIM_FLT_ROTOR"))
+                                           "SIM_FLT_LAT_MS", "SIM_FLT_GUST", "SIM_FLT_ROTOR",
+                                           "SIM_FLT_SAG"))
 
     def inputs(self) -> VehicleInputs:
         pl = self.plant

@@ -79,6 +79,14 @@ def test_fault_syntax():
             parse_fault(bad)
     a = FaultSchedule.from_strings(["latency.companion@1=100", "packet_loss@0=10"]).active(1.5)
     assert a.latency_s == {"companion": 0.1, "gcs": 0.0} and a.loss_pct == {"companion": 10.0, "gcs": 10.0}
+    # battery_sag: a ramp over DURATION that is kept afterwards (not switched off at its end)
+    sag = FaultSchedule.from_strings(["battery_sag@10:20=15"])
+    assert [round(sag.active(t).thrust_gain, 6) for t in (0.0, 10.0, 20.0, 30.0, 100.0)] == [1.0, 1.0, 0.925, 0.85, 0.85]
+    assert sag.active(20.0).names() == ["battery_sag"] and sag.active(5.0).names() == []
+    assert FaultSchedule.from_strings(["battery_sag@3"]).active(3.0).thrust_gain == pytest.approx(0.85)
+    for bad in ("battery_sag@1=100", "battery_sag@1=-5", "battery_sag.2@1=10"):
+        with pytest.raises(FaultSyntaxError):
+            parse_fault(bad)
 
 
 def test_gps_loss():
@@ -182,4 +190,44 @@ def test_fault_parameters_at_run_time():
     b = h.msgs("HIGHRES_IMU", 0.5, 1.0)
     a = h.msgs("HIGHRES_IMU", 1.2, 2.0)
     assert _mean([m.xmag for m in a]) - _mean([m.xmag for m in b]) == pytest.approx(0.2, abs=0.01)
+    h.close()
+
+
+def _thrust_per_command(h: Harness, t0: float, t1: float) -> float:
+    """Delivered specific force per unit of commanded collective thrust, from the streams a
+    companion sees: -HIGHRES_IMU zacc (thrust / mass along body z, whatever the vehicle's
+    acceleration) over ATTITUDE_TARGET thrust (what the stack commands), means over [t0, t1)."""
+    sf = _mean([-m.zacc for m in h.msgs("HIGHRES_IMU", t0, t1)])
+    cmd = _mean([m.thrust for m in h.msgs("ATTITUDE_TARGET", t0, t1)])
+    return sf / cmd
+
+
+def test_battery_sag_lowers_thrust_per_unit_command_by_the_fraction():
+    # the stack's own take-off and hold fly the iris (linear thrust map, hover 0.5: 19.6 m/s^2 per
+    # unit command); the sag ramps 15 % from t = 6 s to t = 10 s and stays
+    h = Harness("battery_sag@6:4=15", noiseless=True)
+    _hover(h, 13.0)
+    before = _thrust_per_command(h, 4.0, 6.0)
+    mid = _thrust_per_command(h, 7.5, 8.5)              # around half the ramp
+    after = _thrust_per_command(h, 11.0, 13.0)
+    assert before == pytest.approx(9.80665 / 0.5, rel=0.01)
+    assert mid / before == pytest.approx(1.0 - 0.075, abs=0.01)
+    assert after / before == pytest.approx(1.0 - 0.15, abs=0.005)
+    # the vehicle still hovers (on more command: 0.5 / 0.85), MPC_THR_HOVER does not know
+    z = [m.z for m in h.msgs("LOCAL_POSITION_NED", 11.0, 13.0)]
+    assert max(z) - min(z) < 0.2 and _mean([m.thrust for m in h.msgs("ATTITUDE_TARGET", 11.0, 13.0)]) > 0.57
+    assert h.sim.params.get("MPC_THR_HOVER") == pytest.approx(0.5)
+    h.close()
+
+
+def test_battery_sag_parameter_at_run_time():
+    h = Harness(noiseless=True)
+    _hover(h, 5.0)
+    h.sim.params.set("SIM_FLT_SAG", 10.0)
+    h.run(2.0)
+    h.sim.params.set("SIM_FLT_SAG", 0.0)
+    h.run(2.0)
+    before = _thrust_per_command(h, 3.5, 5.0)
+    assert _thrust_per_command(h, 5.5, 7.0) / before == pytest.approx(0.90, abs=0.005)
+    assert _thrust_per_command(h, 7.5, 9.0) / before == pytest.approx(1.0, abs=0.005)   # cleared: back
     h.close()
