@@ -44,10 +44,14 @@ GOAL = (10.0, 5.0, -8.0)
 HOLD_S = 5.0
 RADIUS = 0.2
 NOMINAL_HOVER = 0.5          # the iris preset's (and MPC_THR_HOVER's) unless --hover-thrust
-SIM_BUDGET_S = 100.0         # simulated seconds a flight may take (nominal: ~46 s; a waypoint
+SIM_BUDGET_S = 100.0         # simulated seconds a flight may take (nominal: 37-42 s; a waypoint
                              # timeout adds 30 s + the hold): past it the daemon gets SIGTERM
 WALL_BUDGET_S = 90.0
 ARM = 400                    # MAV_CMD_COMPONENT_ARM_DISARM
+LIFTOFF_EXCURSION_M = 0.5    # most horizontal distance from home until lift-off is seen (the
+                             # take-off's arrival radius); measured 0.0 m when healthy, 0.22 m in
+                             # the 8 m/s wind
+LIFTOFF_TILT_DEG = 15.0      # most tilt until then; measured 0 deg when healthy, 47 deg (rotor_75)
 LAND_DETECT_S = IRIS.land_detect_time   # s on the ground at low thrust before the stub says landed
 
 
@@ -63,7 +67,8 @@ def _gusts(every=7.0, first=5.0, last=75.0, length=3.0, vec="4,2,0"):
 
 
 SAG = 0.15
-SAG_RAMP_S = 40.0            # 0 -> 15 % from boot to touchdown (~39.5 s): 14.8 % lost by then
+SAG_RAMP_S = 30.0            # 0 -> 15 % over the first 30 s (the hold ends at ~21-23 s, the
+                             # vehicle touches down at ~35-40 s, at the full sag)
 
 
 def _sag_gain(t: float) -> float:
@@ -102,24 +107,21 @@ CASES = [
     Case("rotor_75_in_flight", ("--fault", "rotor_loss.1@12=25"),
          lambda t: NOMINAL_HOVER / (1 - 0.25 / 4) if t >= 12 else NOMINAL_HOVER, "rotor 1 at 75 % from t = 12 s"),
     Case("battery_sag_15", ("--fault", f"battery_sag@0:{SAG_RAMP_S:g}={SAG * 100:g}"),
-         lambda t: NOMINAL_HOVER / _sag_gain(t), "thrust per command falling 15 % linearly over 0-40 s"),
+         lambda t: NOMINAL_HOVER / _sag_gain(t), "thrust per command falling 15 % linearly over 0-30 s"),
 ]
 
-# Measured on main b4d7982 (default configuration: ki = 0); the report has the full numbers.
+# Measured on main 667d59a (default configuration: ki = 0.5, k1 = 15, gamma2 scheduled); the
+# report has the full numbers.
 XFAIL = {
-    "wind_8_gusts": "never leaves the take-off phase: 0.8-1.0 m downwind of the take-off point "
-                    "(|e_p| p50 0.9 m over the last 10 s at 5 m up) while the take-off's arrival "
-                    "radius is 0.5 m, the integral is frozen in take-off and the take-off has no "
-                    "timeout; the mission never starts, SIGTERM at 100 s (exit 1); the same with ki = 0.5 (steady wind only)",
-    "rotor_75": "tips over in the lift-off ramp: body rates are held at zero while the thrust ramps, "
-                "the weak rotor rolls the vehicle to ~48 deg before lift-off is seen (0.2 m up), the "
-                "law takes over tilted and it hits the ground ~2 s later; then it sits at full "
-                "thrust on the ground, no failsafe, learned hover 0.95 (= hover_max), SIGTERM at 100 s",
-    "rotor_75_in_flight": "exits 0 but the vehicle never held within 0.2 m: true error over the "
-                          "daemon's 5 s hold p50 0.19-0.30 m, max 0.26-0.39 m (estimate max "
-                          "0.32-0.39), ~0.22 m low with a roll-rate limit cycle (std 3.2 rad/s); "
-                          "longest true run within 0.2 m 0.7-3.2 s (5 runs); the daemon's hold "
-                          "only restarts beyond 2 x 0.2 m",
+    "wind_8_gusts": "never leaves the take-off phase: 0.8-1.2 m downwind of the take-off point "
+                    "(|e_p| p50 0.86 m over the last 10 s at 5 m up) while the take-off's arrival "
+                    "radius is 0.5 m, the integral runs only in mission/hold and the take-off has "
+                    "no timeout; the mission never starts, SIGTERM at 100 s (exit 1)",
+    "rotor_75": "lift-off ramp with zero body rates: the weak rotor tilts the vehicle to 43-48 deg "
+                "and it slides 15-25 m sideways 0.1-0.2 m above the ground before lift-off is seen "
+                "(at ~7.8 s); the reference then starts with the vehicle's 17 m/s and carries on: "
+                "one run a 40 s take-off 52 m from home then exit 0, one a geofence failsafe at "
+                "N 42 E 52 (exit 2)",
 }
 
 
@@ -138,6 +140,12 @@ def _truth(f):
 
 def _err(p) -> float:
     return math.dist(p, GOAL)
+
+
+def _tilt_deg(q) -> float:
+    """Angle between body z and the vertical, from a MAVLink quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
 
 
 def _longest_true_run(truth, radius=RADIUS):
@@ -206,6 +214,14 @@ def measure(f, case: Case, wall_s: float) -> dict:
         return out
     ph = _phase_starts(log)
     out["phase_starts"] = {k: round(v, 2) for k, v in ph.items()}
+    # the lift-off (boot until the daemon saw lift-off: its "takeoff" phase; the ramp holds zero
+    # body rates and is not on /controller/state) and the take-off (until the mission starts):
+    # how far from the column above home, how tilted
+    for name, t_end in (("liftoff", ph.get("takeoff", math.inf)), ("takeoff", ph.get("mission", math.inf))):
+        seg = [x for x in truth if x.t < t_end]
+        if seg:
+            out[f"{name}_excursion_m"] = round(max(math.hypot(x.p[0], x.p[1]) for x in seg), 2)
+            out[f"{name}_max_tilt_deg"] = round(max(_tilt_deg(x.q) for x in seg), 1)
     out["arm_commands"] = _arm_commands(log)
     st = log.messages.get("/controller/state", [])
     t_land = ph.get("land")
@@ -267,6 +283,8 @@ def test_takes_off_holds_within_02m_for_5s_lands_exit_0(case, tmp_path):
     assert f.exit_code == 0 and m["phase"] == "done", rep
     assert m["log"], rep
     assert m["arm_commands"] == 1 and _armed_spans(f) == 1, rep          # armed once, never again
+    # lifted off where it stood and level (no skid or slide while the ramp holds zero rates)
+    assert m["liftoff_excursion_m"] <= LIFTOFF_EXCURSION_M and m["liftoff_max_tilt_deg"] <= LIFTOFF_TILT_DEG, rep
     # the hold: every true position in the daemon's 5 s hold within 0.2 m of the goal, with the
     # truth dense over the window (no lost datagram hides an excursion)
     assert "hold_true_max" in m, rep
