@@ -70,6 +70,7 @@ class StepResult:
     u_t: float = math.nan
     sat_thrust: bool = False
     sat_rate: bool = False
+    integrated: bool = False       # the law's integral advanced on this step
     error: str = ""
     notes: list = field(default_factory=list)   # (severity, text) for the console / GCS
 
@@ -188,9 +189,10 @@ class ControlStep:
             return res
         ref = reference(dt) if reference is not None else Reference(tuple(p))
         res.ref = ref
+        res.integrated = integrate and not self.last_sat
         try:
             cmd = self.ctrl.update(dt, p, v, self.b1, acc, ref.p, ref.v, ref.a, ref.j,
-                                   integrate=integrate and not self.last_sat)
+                                   integrate=res.integrated)
         except InvalidMeasurement as exc:
             res.kind, res.error = "rejected", str(exc)
             return res
@@ -268,6 +270,7 @@ class StepController:
                                 learn_thrust=learn_thrust, **kw)
         self.r1 = r1
         self.integrate = integrate
+        self._ref_at_rest = True
         self.reference = reference
         self._us = 0
         self.step.start_controller(r1)
@@ -280,8 +283,20 @@ class StepController:
             self.step.sample(ImuReading(0, tuple(b2), tuple(b1)), mode="none")
         self._us += max(1, int(round(dt * 1e6)))
         ref_fn = self.reference or (lambda _dt: Reference(tuple(p_ref)))
+        seen = []
+
+        def ref(dt):
+            r = ref_fn(dt)
+            seen.append(r)
+            return r
+        # the integral advances with the reference at rest, as the daemon's sequencer gates it
+        # (Sequencer.integrating); the gate reads the reference of the previous sample
+        at_rest = self._ref_at_rest
         r = self.step.sample(ImuReading(self._us, tuple(b2), tuple(b1)), mode="control", p=p, v=v,
-                             reference=ref_fn, airborne=True, integrate=self.integrate)
+                             reference=ref, airborne=True, integrate=self.integrate and at_rest)
+        if seen:
+            vr = seen[-1].v
+            self._ref_at_rest = vr[0] == 0.0 and vr[1] == 0.0 and vr[2] == 0.0
         if r.kind == "rejected":
             raise InvalidMeasurement(r.error)
         if not r.send:

@@ -107,7 +107,8 @@ class Daemon:
         self.step = ControlStep(cfg.gains, config_mod.thrust_prior(cfg.thrust),
                                 max_body_rate=cfg.limits.max_body_rate, learn_thrust=cfg.thrust.learn,
                                 estimator_cfg=config_mod.estimator_config(cfg.thrust),
-                                takeoff_cfg=cfg.takeoff, prior_source="the configuration")
+                                takeoff_cfg=cfg.takeoff, prior_source="the configuration",
+                                a_ref_max=cfg.limits.max_feedforward_accel)
         self.fence = Geofence.from_config(cfg.geofence)
         self.safety = SafetyMonitor.from_config(cfg, self.fence)
         self.seq: Sequencer | None = None
@@ -596,7 +597,8 @@ class Daemon:
         self.last_hb_wall = time.monotonic()
         if self.seq is None:
             self.dialect = dialect_for(msg.autopilot)
-            self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run)
+            self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run,
+                                 accel_budget=self.cfg.limits.max_feedforward_accel)
             if self.r1 is None and self.home_geo is None:
                 self.seq.extra_wait = "home position (for the World Magnetic Model r1)"
         self._say(6, f"autopilot heartbeat from system {msg.get_srcSystem()} component "
@@ -732,9 +734,9 @@ class Daemon:
         est = self.step.estimator
         goal, phase, t_v = seq.goal, seq.phase.value, self._vnow()
         extra = {"p": self.p, "v": self.v, "b1": self.step.b1, "b2": acc,
-                 "p_ref": ref.p, "v_ref": ref.v, "j_ref": ref.j, "target": goal, "thrust": r.thrust,
+                 "p_ref": ref.p, "v_ref": ref.v, "a_ref": ref.a, "j_ref": ref.j, "target": goal, "thrust": r.thrust,
                  "sat_thrust": r.sat_thrust, "sat_rate": r.sat_rate, "imu_time_usec": tus,
-                 "latency": (t_out - t_ns) * 1e-9, "phase": phase, "integrate": seq.integrating,
+                 "latency": (t_out - t_ns) * 1e-9, "phase": phase, "integrate": r.integrated,
                  "hover_thrust": est.hover_thrust, "thrust_map_rel_std": est.rel_std}
         self.settling.update(t_v, self.p, goal, phase)   # what /controller/state records
         if self._step_api:
