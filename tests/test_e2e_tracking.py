@@ -257,22 +257,20 @@ def test_mission_legs_keep_up_with_the_plan_at_the_requested_cruise(mission):
     reference comes to rest on it (no lag behind the plan)."""
     f, rec, rows = mission
     for r in rows:
-        want = r["stated"] or r["request"]
+        want = r["request"]     # (the stated limits here are on the mean, not the cruise)
         assert r["cruise_s"] > 1.0, r                       # the leg is long enough to cruise
         assert abs(r["cruise_speed"] - want) <= 0.1 * want, r
         assert r["leg_s"] - r["departure_lag_s"] <= r["ref_leg_s"], r
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "issue 13 as stated: mean speed = distance / (hold end -> within 0.5 m), measured 2.72, 4.15, "
-    "5.62, 5.62 m/s for 3, 5, 8, 8 m/s (30, 45, 60, 60 m: -9 %, -17 %, -30 %, -30 %); no limit "
-    "stated.  The reference itself averages 2.56, 3.91, 5.36, 5.36 m/s: from rest to rest "
-    "T = L/V + tau, tau = V/A + A/J (reference.max_accel 2.5, max_jerk 5), so its mean reaches "
-    "90 % of V only for L >= 9 V tau: 46 m at 3 m/s, 113 m at 5, 266 m at 8, and the default fence "
-    "(+-50 m N/E) holds 141 m at most.  The cruise itself is flown at 2.99, 4.97, 7.9 m/s "
-    "(test_mission_legs_keep_up_with_the_plan_at_the_requested_cruise)."))
 def test_mission_legs_mean_speed_within_10pct_of_the_request_or_the_stated_limit(mission):
+    """Issue 13 as stated.  A rest-to-rest leg at the default max_accel 2.5, max_jerk 5 averages
+    90 % of its cruise only from L = 9 V (V/A + A/J) (46 m at 3 m/s, 113 m at 5, 266 m at 8, and
+    the default fence holds 141 m): the sequencer states the mean the plan gives
+    ("planner: leg k (L m): cruise V m/s limited to M m/s on average ..."), and the vehicle's
+    mean must be within 10 % of that (or of the request when nothing is stated)."""
     f, rec, rows = mission
+    assert all(r["stated"] for r in rows[1:]), rows      # 45-60 m legs at 5-8 m/s are all limited
     for r in rows:
         want = r["stated"] or r["request"]
         assert abs(r["mean_speed"] - want) <= 0.1 * want, r

@@ -110,19 +110,10 @@ CASES = [
          lambda t: NOMINAL_HOVER / _sag_gain(t), "thrust per command falling 15 % linearly over 0-30 s"),
 ]
 
-# Measured on main ec4cbaa (default configuration: ki = 0.5, k1 = 15, gamma2 scheduled); the
-# report has the full numbers.
-XFAIL = {
-    "wind_8_gusts": "never leaves the take-off phase: 0.8-1.2 m downwind of the take-off point "
-                    "(|e_p| p50 0.86 m over the last 10 s at 5 m up) while the take-off's arrival "
-                    "radius is 0.5 m, the integral runs only on a waypoint (not in take-off) and the "
-                    "take-off has no timeout; the mission never starts, SIGTERM at 100 s (exit 1)",
-    "rotor_75": "lift-off ramp with zero body rates: the weak rotor tilts the vehicle to 43-48 deg "
-                "and it slides 15-26 m sideways 0.1-0.2 m above the ground before lift-off is seen "
-                "(at ~7.8 s); the reference then starts with the vehicle's ~17 m/s and carries on "
-                "out to 52-68 m from home: some runs a 40 s take-off then exit 0 (75 s flight), "
-                "some a geofence failsafe at N 42 E 52 (exit 2)",
-}
+# Cases the controller cannot meet yet, with the numbers measured (none today: the wind case
+# passed once the integral ran at the take-off point with a 2 m window, the weak rotor from boot
+# once the lift-off ramp steered the attitude with the law).
+XFAIL: dict = {}
 
 
 def _params():

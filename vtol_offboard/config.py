@@ -341,8 +341,9 @@ def from_dict(d: dict, source: str = "", base_dir: str | None = None) -> Config:
         cfg.gains.validate(GRAVITY)
     except ValueError as exc:
         raise ConfigError("gains", str(exc), None, source) from None
-    if cfg.reference.max_speed > 15.0:
-        raise ConfigError("reference.max_speed", "must be <= 15 m/s", cfg.reference.max_speed, source)
+    from .reference import MAX_CRUISE_SPEED
+    if cfg.reference.max_speed > MAX_CRUISE_SPEED:
+        raise ConfigError("reference.max_speed", f"must be <= {MAX_CRUISE_SPEED:g} m/s", cfg.reference.max_speed, source)
     if cfg.geofence.enabled and cfg.geofence.down[0] > -cfg.reference.takeoff_altitude_m:
         raise ConfigError("geofence.down", "the take-off altitude (reference.takeoff_altitude_m) "
                           "must be inside the fence", cfg.geofence.down, source)

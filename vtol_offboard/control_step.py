@@ -180,7 +180,7 @@ class ControlStep:
         if mode == "none":
             return res
         if mode == "liftoff" and p is not None and v is not None:
-            return self._liftoff(res, dt, p, v, sf_up)
+            return self._liftoff(res, dt, p, v, acc)
         self.ramp = None
         if mode != "control" or self.ctrl is None or p is None or self.b1 is None:
             res.kind = "idle"
@@ -231,17 +231,41 @@ class ControlStep:
         else:
             self.contact_s = 0.0
 
-    def _liftoff(self, res: StepResult, dt, p, v, sf_up) -> StepResult:
+    def _liftoff(self, res: StepResult, dt, p, v, acc) -> StepResult:
+        """The ramp sets the thrust; the law steers the attitude (its body rates, the reference
+        held where the ramp began, the integral frozen), so a weak rotor that tips the vehicle
+        as it gets light is caught before lift-off instead of sliding it along the ground."""
         if self.ramp is None:
             est = self.estimator
             self.ramp = LiftoffRamp(self.takeoff_cfg, est.hover_thrust, est.e)
+            self._ramp_p = tuple(p)
         r = self.ramp
-        thrust = r.step(dt, p, v, sf_up)
-        res.kind, res.send, res.thrust, res.rates = "liftoff", True, thrust, ZERO3
+        thrust = r.step(dt, p, v, -acc[2], tilt_deg=_tilt_from_accelerometer(acc))
+        rates = ZERO3
+        if self.ctrl is not None and self.b1 is not None and r.state is not LiftoffState.FAILED:
+            try:
+                cmd = self.ctrl.update(dt, p, v, self.b1, acc, self._ramp_p, integrate=False)
+                lim = self.max_body_rate
+                w = cmd.body_rate
+                rates = (min(max(w[0], -lim), lim), min(max(w[1], -lim), lim), min(max(w[2], -lim), lim))
+                if not finite_command(rates, thrust):
+                    rates = ZERO3
+            except InvalidMeasurement:
+                rates = ZERO3
+        res.kind, res.send, res.thrust, res.rates = "liftoff", True, thrust, rates
         self.last_thrust, self.last_sat = thrust, False
         if r.state is LiftoffState.LIFTED and math.isfinite(r.k_seed):
             self.estimator.seed(r.k_seed, rel_std=0.05)
         return res
+
+
+def _tilt_from_accelerometer(acc) -> float:
+    """Tilt [deg] while the vehicle is not accelerating (on the ground, in the ramp): the
+    specific force is then -g along the NED down axis, b2 = -R g e3, so cos(tilt) = -b2_z / |b2|."""
+    n = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
+    if n < 1e-6:
+        return 0.0
+    return math.degrees(math.acos(min(1.0, max(-1.0, -acc[2] / n))))
 
 
 @dataclass(frozen=True)

@@ -47,8 +47,9 @@ class Gains:
     ki: float = 0.5
     ki_bound: float = 1.5
     # The integral only runs while |e_p| < ki_window_m [m]: far from the reference kp h(e_p)
-    # already saturates, and integrating there would only wind up (docs/tracking.md).
-    ki_window_m: float = 1.0
+    # already saturates, and integrating there would only wind up (docs/tracking.md).  2 m: 8 m/s
+    # of wind on the iris (1.3 m/s^2 of drag) holds the vehicle 0.86 m off before the integral acts.
+    ki_window_m: float = 2.0
     # gamma2 scheduled on |v_tilde| = |v - v_hat| (a proxy of the attitude error: v_hat follows
     # R_d^T b2 + g e3, v the true acceleration): gamma2 x gamma2_floor near equilibrium, the full
     # gamma2 once |v_tilde| >= gamma2_vtilde [m/s].  gamma2_floor = 1 is the paper's constant gain.

@@ -272,7 +272,17 @@ class Link:
                                                             name.encode("ascii"), -1))
 
     def statustext(self, severity: int, text: str) -> bool:
-        return self.send(self.mav.statustext_encode(int(severity), text[:50].encode("ascii", "replace")))
+        """STATUSTEXT, chunked as MAVLink 2 does for a text over 50 characters (same ``id`` on
+        every chunk, ``chunk_seq`` counting; a GCS reassembles them)."""
+        data = text.encode("ascii", "replace")
+        if len(data) <= 50:
+            return self.send(self.mav.statustext_encode(int(severity), data))
+        self._text_id = (getattr(self, "_text_id", 0) % 65535) + 1
+        ok = True
+        for seq, i in enumerate(range(0, min(len(data), 50 * 8), 50)):   # at most 8 chunks
+            ok &= bool(self.send(self.mav.statustext_encode(int(severity), data[i:i + 50],
+                                                           self._text_id, seq)))
+        return ok
 
 
 class RateMeter:

@@ -12,6 +12,9 @@ import math
 from dataclasses import dataclass
 
 
+MAX_CRUISE_SPEED = 15.0   # m/s: the most any cruise may ask (reference.max_speed, --speed, a waypoint's)
+
+
 @dataclass(frozen=True)
 class Waypoint:
     n: float
@@ -106,8 +109,9 @@ def mission_from_dict(data: dict, source: str = "mission") -> list[Waypoint]:
         if hold < 0:
             raise ValueError(f"{where}.hold: must be >= 0 s, got {hold}")
         speed = vals.get("speed")
-        if speed is not None and speed <= 0:
-            raise ValueError(f"{where}.speed: must be a finite number > 0 (m/s), got {speed}")
+        if speed is not None and not 0 < speed <= MAX_CRUISE_SPEED:
+            raise ValueError(f"{where}.speed: must be a finite number in (0, {MAX_CRUISE_SPEED:g}] m/s "
+                             f"(reference.max_speed's bound), got {speed}")
         d = vals["d"] if "d" in vals else -vals["alt"]
         out.append(Waypoint(vals["n"], vals["e"], d, hold, speed))
     return out

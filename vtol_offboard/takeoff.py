@@ -16,8 +16,11 @@ accelerometer alone, must not count):
 Then the law takes over, and the thrust estimator is seeded with the thrust that lifted it
 (``k_seed`` = -b2_z / F_e(thrust), the lag of the rotors accounted for).
 
-No lift-off by ``max_thrust`` (held ``max_hold_s``) or within ``timeout_s``: ``FAILED`` with a
-reason for the operator (the vehicle needs more than ``max_thrust`` to hover, which leaves no
+The body rates during the ramp are the law's (``ControlStep``: it steers the attitude towards
+level while the vehicle gets light), and a tilt beyond ``max_tilt_deg`` (from the accelerometer:
+the vehicle is not accelerating yet) ends the ramp: a weak rotor must not slide the vehicle
+along the ground.  No lift-off by ``max_thrust`` (held ``max_hold_s``) or within ``timeout_s``:
+``FAILED`` with a reason for the operator (the vehicle needs more than ``max_thrust`` to hover, which leaves no
 control authority: too heavy, a weak rotor or battery).  Pure and clock-free: fed with dt.
 """
 from __future__ import annotations
@@ -45,6 +48,7 @@ class TakeoffConfig:
     liftoff_climb_m_s: float = 0.25
     liftoff_accel: float = 0.15    # m/s^2 above g in the filtered -b2_z
     rotor_tau_s: float = 0.04      # command -> thrust lag, for the seed
+    max_tilt_deg: float = 30.0     # tipping on the ground (a weak rotor): give up, thrust off
 
 
 class LiftoffState(str, Enum):
@@ -77,15 +81,23 @@ class LiftoffRamp:
         self._th_eff = 0.0
         self._at_top_since = None
 
-    def step(self, dt: float, p, v, specific_force_up: float) -> float:
-        """Advance by dt (s) with the estimate p, v (NED) and -b2_z (m/s^2); returns the
-        normalised thrust to command now (0 once failed)."""
+    def step(self, dt: float, p, v, specific_force_up: float, tilt_deg: float = 0.0) -> float:
+        """Advance by dt (s) with the estimate p, v (NED), -b2_z (m/s^2) and the tilt the
+        accelerometer shows (deg; the vehicle is not accelerating yet); returns the normalised
+        thrust to command now (0 once failed)."""
         c = self.cfg
         if self.state is not LiftoffState.RAMP:
             return self.thrust if self.state is LiftoffState.LIFTED else 0.0
         if not (dt > 0.0 and math.isfinite(dt)):
             return self.thrust
         self.t += dt
+        if math.isfinite(tilt_deg) and tilt_deg > c.max_tilt_deg:
+            self.state = LiftoffState.FAILED
+            self.reason = (f"tipping over on the ground: {tilt_deg:.0f} deg of tilt at thrust "
+                           f"{self.thrust:.2f} (limit {c.max_tilt_deg:.0f} deg); a weak rotor or an "
+                           f"uneven surface")
+            self.thrust = 0.0
+            return 0.0
         if self._z0 is None:
             self._z0 = p[2]
         # what the rotors deliver lags the command: the seed must use the lagged thrust

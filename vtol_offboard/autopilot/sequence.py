@@ -264,12 +264,13 @@ class Sequencer:
 
     @property
     def integrating(self) -> bool:
-        """The law's integral may advance: at a waypoint (mission and hold, with the reference at
-        rest on it).  Frozen for take-off and landing, and along a leg, where the error is the
+        """The law's integral may advance: at a waypoint, or at the take-off point, with the
+        reference at rest on it (in wind the take-off point is reached only with it).  Frozen
+        for the lift-off ramp and the landing, and along a leg, where the error is the
         trajectory's tracking lag: integrating it winds up and overshoots the waypoint (0.19 m on
         ArduCopter SITL), while the value it holds from the last waypoint keeps compensating
         the steady forces (wind, a weak rotor) on the way."""
-        return self.phase in (Phase.MISSION, Phase.HOLD) and self.planner.at_goal
+        return self.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.HOLD) and self.planner.at_goal
 
     def on_liftoff(self, t, p, v) -> None:
         """The control step saw lift-off: the law takes over, its reference starting at the
@@ -277,7 +278,10 @@ class Sequencer:
         if self.phase is not Phase.LIFTOFF:
             return
         self._note(6, f"lift-off at D {p[2]:.2f} (climbing {-v[2]:.2f} m/s)")
-        self.planner.set_goal(self.tracker.current.p, state=(tuple(p), tuple(v), (0.0, 0.0, 0.0)))
+        # the reference starts at rest where the vehicle is: a vehicle that slid or jumped in the
+        # ramp is caught by the law, not carried on by a reference started at its velocity
+        self.planner.reset(tuple(p))
+        self.planner.set_goal(self.tracker.current.p)
         self._enter(Phase.TAKEOFF, t)
 
     def on_liftoff_failed(self, t, reason) -> None:
@@ -474,7 +478,8 @@ class Sequencer:
         self.home = self.home or self.p
         h = self.home
         goal = self.fence.clamp((h[0], h[1], h[2] - self.cfg.reference.takeoff_altitude_m))
-        self.tracker = MissionTracker([Waypoint(*goal, 0.0)], arrive_radius=max(0.5, self.cfg.reference.arrive_radius_m))
+        self.tracker = MissionTracker([Waypoint(*goal, 0.0)], arrive_radius=max(0.5, self.cfg.reference.arrive_radius_m),
+                                      timeout_s=self.cfg.reference.waypoint_timeout_s)
         self.planner.reset(self.p)
         self.planner.set_goal(self.p)   # at rest where it stands until lift-off
         self._reset = True
@@ -492,7 +497,14 @@ class Sequencer:
         if ph is Phase.LIFTOFF:
             pass    # the control step's ramp decides: on_liftoff / on_liftoff_failed
         elif ph is Phase.TAKEOFF:
+            n_timeouts = len(self.tracker.timeouts)
             if self.tracker.update(t, self.p, self.planner):
+                if len(self.tracker.timeouts) > n_timeouts:
+                    _, best, _ = self.tracker.timeouts[-1]
+                    w = (f"take-off: the take-off point was not reached within 0.5 m after "
+                         f"{self.cfg.reference.waypoint_timeout_s:.0f} s (best {best:.2f} m); going on")
+                    self.warnings.append(w)
+                    self._note(4, w)
                 self._note(6, f"take-off done at D {self.p[2]:.2f}")
                 self.tracker = MissionTracker(self.waypoints, self.cfg.reference.arrive_radius_m,
                                               timeout_s=self.cfg.reference.waypoint_timeout_s)
@@ -508,9 +520,7 @@ class Sequencer:
                      f"(best {best:.2f} m, held {held:.1f} s of {self.waypoints[k].hold_s:.1f} s); going on")
                 self.warnings.append(w)
                 self._note(4, w)
-            if self.planner.limited and self.planner.limited not in self.notices:
-                self.notices.append(self.planner.limited)
-                self._note(5, f"planner: {self.planner.limited}")
+            self._leg_notice()
             if self.tracker.index != i or done:
                 self._note(6, f"waypoint {i + 1}/{len(self.waypoints)} done")
             if done:
@@ -561,6 +571,35 @@ class Sequencer:
             else:
                 self._touch_since = None
                 self._detector_since = None
+
+    def _leg_notice(self) -> None:
+        """Say once per leg when the plan cannot give the speed asked: the planner slowed the
+        cruise (its own reason), or the leg is too short for its mean speed to come near the
+        cruise (a rest-to-rest jerk-limited leg of length L at cruise V, acceleration A, jerk J
+        takes L/V + V/A + A/J: its mean reaches 90 % of V only from L = 9 V (V/A + A/J))."""
+        k = self.tracker.index
+        if k >= len(self.waypoints) or getattr(self, "_leg_noted", None) == k:
+            return
+        tr = self.planner.trajectory
+        if self.planner.t > 0.02 or tr.duration <= 0.0:
+            return                      # only a plan just made for this leg
+        self._leg_noted = k
+        wp = self.waypoints[k]
+        asked = wp.speed if wp.speed is not None else self.limits.speed
+        length = math.dist(tr.start.p, self.planner.goal)
+        mean = length / tr.duration
+        why = self.planner.limited
+        if why:
+            text = f"planner: leg {k + 1} ({length:.0f} m): {why}"
+        elif mean < 0.9 * asked and length > 1.0:
+            A, J = tr.accel_limit, tr.jerk_limit
+            text = (f"planner: leg {k + 1} ({length:.0f} m): cruise {asked:.1f} m/s limited to {mean:.1f} m/s "
+                    f"on average by the acceleration {A:.1f} m/s^2 and jerk {J:.1f} m/s^3 (its mean "
+                    f"reaches 90 % of the cruise from {9 * asked * (asked / A + A / J):.0f} m)")
+        else:
+            return
+        self.notices.append(text)
+        self._note(5, text)
 
     def _start_land(self, t):
         g = self.planner.goal

@@ -59,8 +59,9 @@ def build(args):
     waypoints = []
     if args.mission:
         waypoints = load_mission(args.mission)
-    if args.speed is not None and not (args.speed > 0 and args.speed < 50):
-        raise ValueError(f"--speed must be a positive speed in m/s (below 50), got {args.speed}")
+    from ..reference import MAX_CRUISE_SPEED
+    if args.speed is not None and not (0 < args.speed <= MAX_CRUISE_SPEED):
+        raise ValueError(f"--speed must be a speed in (0, {MAX_CRUISE_SPEED:g}] m/s, got {args.speed}")
     if args.target:
         waypoints.append(Waypoint(*parse_target(args.target), args.hold, args.speed))
     elif args.speed is not None:
