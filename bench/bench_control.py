@@ -30,12 +30,16 @@ from vtol_offboard.certify import AGGRESSIVE_GAINS, CaseSpec, make_controller, r
 from vtol_offboard.gains import Gains
 from vtol_offboard.magfield import field_from_inclination
 
-CONTROLLERS = ("observer_free", "oracle", "mahony", "px4")
+CONTROLLERS = ("product", "product_traj", "observer_free", "oracle", "mahony", "px4")
 DIAGNOSTIC = ("px4_truth",)  # the PX4 cascade on the true attitude: tells filter from cascade
-LABELS = {"observer_free": "observer-free (paper)", "oracle": "attitude oracle [8]",
+LABELS = {"product": "product (defaults, learned thrust map, integral)",
+          "product_traj": "product + trajectory feedforward",
+          "observer_free": "observer-free, the paper's law", "oracle": "attitude oracle [8]",
           "mahony": "Mahony + law of [8]", "px4": "PX4 cascade + Mahony",
           "px4_truth": "PX4 cascade on true attitude (diagnostic)"}
 BENCH_GAINS = Gains()          # the defaults: what the product flies
+# the paper's law as the product flew it before the extensions: constant gamma2, no integral
+PAPER_GAINS = Gains(k1=20.0, ki=0.0, gamma2_floor=1.0)
 AGGRESSIVE = AGGRESSIVE_GAINS  # kp=6, kv=3.5 with k1, gamma1, gamma2 from `gains search`
 GOAL_RATE = 0.995
 
@@ -71,13 +75,36 @@ def scenarios(quick: bool = False):
     return out
 
 
+def _controller(ctrl_name, gains, sc):
+    if ctrl_name == "observer_free":
+        return make_controller(ctrl_name, PAPER_GAINS if gains is BENCH_GAINS else gains, sc.r1,
+                               sc.vehicle.hover_thrust)
+    if ctrl_name == "product_traj":
+        # the daemon's way: the step through the jerk-limited planner with its derivatives
+        from vtol_offboard.config import Config
+        from vtol_offboard.control_step import Reference, StepController
+        from vtol_offboard.thrust import ThrustModel
+        from vtol_offboard.trajectory import Planner, TrajectoryLimits
+
+        r = Config().reference
+        pl = Planner(tuple(sc.p0), TrajectoryLimits(r.max_speed, r.max_vertical_speed, r.max_accel, r.max_jerk),
+                     accel_budget=Config().limits.max_feedforward_accel)
+        pl.set_goal(tuple(sc.p_ref))
+
+        def ref(dt):
+            st = pl.step(dt)
+            return Reference(st.p, st.v, st.a, st.j)
+        return StepController(gains, sc.r1, ThrustModel(0.5), reference=ref)
+    return make_controller(ctrl_name, gains, sc.r1, sc.vehicle.hover_thrust, 0.5)
+
+
 def _fly(args):
     name, sc, gains, ctrl_name, seed = args
     import numpy as np
 
     from sitl_stub.closed_loop import simulate
 
-    tr = simulate(make_controller(ctrl_name, gains, sc.r1, sc.vehicle.hover_thrust), sc, seed)
+    tr = simulate(_controller(ctrl_name, gains, sc), sc, seed)
     s = tr.summary(0.1)
     s["settling_time"] = tr.settling_time(0.25)
     s["converged"] = tr.converged(0.1, window=5.0)
@@ -145,7 +172,7 @@ def head_to_head(results) -> str:
     return "\n".join(lines)
 
 
-def run_campaign(n: int = 1000, seed: int = 0, *, gains: Gains = BENCH_GAINS, controller: str = "observer_free",
+def run_campaign(n: int = 1000, seed: int = 0, *, gains: Gains = BENCH_GAINS, controller: str = "product",
                  max_pos_error: float = 20.0, max_speed: float = 5.0, duration: float = 120.0,
                  processes: int = 2, dask_address: str | None = None, progress=None):
     """Monte Carlo over n seeded ICs; returns a ``vtol_offboard.certify.Certificate``.
@@ -174,10 +201,11 @@ def campaign_table(certs) -> str:
     for c in certs:
         g = c.gains
         gs = (f"kp={g.kp:g} kv={g.kv:g} k1={g.k1:g} g1={g.gamma1:g} g2={g.gamma2:g}"
-              if c.controller in ("observer_free",) else
+              + (f" (x{g.gamma2_floor:g} near equilibrium) ki={g.ki:g}" if g.gamma2_floor < 1 or g.ki else "")
+              if c.controller in ("observer_free", "product") else
               (f"kp={g.kp:g} kv={g.kv:g}" if c.controller in ("oracle", "mahony") else "PX4 defaults"))
         worst = f"{c.worst_seed}: {_fmt(c.worst_final_error)}" if c.failures else f"none failed (slowest {c.worst_seed})"
-        goal = f">= {100 * GOAL_RATE:.1f} %" if c.controller == "observer_free" else "-"
+        goal = f">= {100 * GOAL_RATE:.1f} %" if c.controller == "product" else "-"
         lines.append(f"| {LABELS[c.controller]} | {gs} | {c.n} | {c.successes} ({100 * c.success_rate:.1f} %) | "
                      f"{goal} | {worst} | {_fmt(c.max_altitude_loss, 1)} ({c.altitude_loss_seed}) | "
                      f"{_fmt(c.median_altitude_loss, 1)} | {_fmt(c.median_settling_time, 1)} / "
@@ -239,14 +267,18 @@ def run(quick: bool = False, dask_address: str | None = None, processes: int = 2
              "estimate itself by more than that: compare the steady error column across controllers).",
              "",
              f"Gains: the defaults kp={g.kp:g} kv={g.kv:g} k1={g.k1:g} gamma1={g.gamma1:g} gamma2={g.gamma2:g} "
-             f"(docs/gains.md); aggressive row kp={a.kp:g} kv={a.kv:g} k1={a.k1:g} gamma1={a.gamma1:g} "
+             f"scheduled x{g.gamma2_floor:g} near equilibrium, ki={g.ki:g} (docs/gains.md) for the product "
+             f"(the daemon's per-sample path: thrust map learned in flight from a 0.5 prior, the integral at "
+             f"rest); the paper's law with kp={PAPER_GAINS.kp:g} kv={PAPER_GAINS.kv:g} k1={PAPER_GAINS.k1:g} "
+             f"gamma2={PAPER_GAINS.gamma2:g} constant, no integral, the plant's true thrust map; aggressive row kp={a.kp:g} kv={a.kv:g} k1={a.k1:g} gamma1={a.gamma1:g} "
              f"gamma2={a.gamma2:g}. The oracle and Mahony baselines use the same kp, kv (mu_d (26)) with "
              "an attitude gain k_q = 6.5 1/s (PX4's MC_ROLL_P); the PX4 cascade uses PX4's default gains "
              "(mc_pos_control, mc_att_control) and ignores these.", "",
              head_to_head(res), "", scenario_table(results=res), ""]
     cert = run_campaign(n=n, dask_address=dask_address, duration=60.0 if quick else 120.0, processes=processes)
-    others = [run_campaign(n=n_base, controller=c, gains=g, duration=60.0 if quick else 120.0,
-                           dask_address=dask_address, processes=processes) for c in ("oracle", "mahony", "px4")]
+    others = [run_campaign(n=n_base, controller=c, gains=PAPER_GAINS if c == "observer_free" else g,
+                           duration=60.0 if quick else 120.0, dask_address=dask_address, processes=processes)
+              for c in ("observer_free", "oracle", "mahony", "px4")]
     parts += [campaign_section(cert, others), "",
               f"The baselines fly the first {n_base} seeds only (the same initial conditions as the "
               f"observer-free law's first {n_base}).", "", f"({time.time() - t0:.0f} s)"]
