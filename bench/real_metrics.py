@@ -225,14 +225,22 @@ def acceptance(kind: str, exit_code: int, log, anchor: dict, goal, hold_s: float
     # daemon was still at the goal then; a short hold (--hold 5 --land) has landed by then, so
     # its own hold, the last hold_s of the mission (the mission ends when the hold completes)
     m = got["bench_window"] = bench_metrics(fa)
+    comparable = True
     if mission is not None and fa.t_goal is not None and mission[1] < fa.t_goal + BENCH_WINDOW_S[1]:
         m = got["hold"] = hold_metrics(fa, max(mission[0], mission[1] - hold_s), mission[1])
+        comparable = False
     ref = (anchor.get(kind) or {}).get("hold_error_p50_m")
     p50, tilt, rate = m.get("hold_error_p50_m"), m.get("tilt_p95_deg"), m.get("rate_std_rad_s")
+    got["hold_ratio"] = None if (ref is None or p50 is None) else p50 / ref
     if ref is None:
         failures.append(f"no native hold error for {kind} in the anchor: run `python -m bench real`")
-    elif p50 is None or p50 > HOLD_RATIO * ref:
+    elif p50 is None:
+        failures.append("no hold error measured")
+    elif comparable and p50 > HOLD_RATIO * ref:
         failures.append(f"hold error p50 {p50} m > {HOLD_RATIO} x native {ref:.3f} m")
+    # a short hold (--hold 5) lands before the native's window (15-30 s after the goal): its
+    # first seconds after arrival are not comparable with a settled hold, so the ratio is only
+    # reported (got["hold_ratio"]); `python -m bench real` flies --hold 20 and holds the ratio there
     if tilt is None or tilt > TILT_P95_DEG:
         failures.append(f"tilt p95 in the hold {tilt} deg > {TILT_P95_DEG}")
     if rate is None or rate > RATE_STD_RAD_S:

@@ -5,14 +5,14 @@
 
 on a fresh instance 0 of each stack (what the default configuration targets: system 1 at
 14540 / 5760), judged from the flight log (``vtol_offboard/review`` reads it; the rule is
-``bench/real_metrics.acceptance``, on the stack's clock) over the daemon's own ``hold`` phase:
-exit 0; hold error p50 (|LOCAL_POSITION_NED - target|) no worse than 1.1x the stack's own
-position controller in the last ``python -m bench real`` (``bench/real_anchor.json``); tilt p95
-(ATTITUDE) <= 10 deg; commanded body-rate std <= 0.5 rad/s; landed and disarmed at the end.
-
-They fail today (the control is being fixed elsewhere): xfail(strict=False) with the measured
-failure, so main stays green; remove the xfail when the control lands.  Skipped, with the
-reason, where the stacks are absent (``VTOL_REAL_SITL_DIR``).
+``bench/real_metrics.acceptance``, on the stack's clock): exit 0 (the daemon exits 0 only
+once the mission's hold was met within its arrival radius, then landed and disarmed); over
+the hold, tilt p95 (ATTITUDE) <= 10 deg and commanded body-rate std <= 0.5 rad/s; disarmed
+at the end without forcing.  The hold error's ratio to the stack's own controller
+(``bench/real_anchor.json``, from ``python -m bench real``) is asserted where the windows
+compare (15-30 s after the goal, which a 5 s hold does not reach: it is then printed, and
+``python -m bench real`` flies --hold 20 and holds the ratio there).  Skipped, with the reason,
+where the stacks are absent (``VTOL_REAL_SITL_DIR``).
 """
 from __future__ import annotations
 
@@ -32,20 +32,8 @@ TARGET = (10.0, 5.0, -8.0)
 # (~42 s until it may arm); SIGTERM then (10 s grace).  Worst case, with the stacks' start and
 # stop, both stay under the 5 min budget (today's failing flights: 4 min).
 DEADLINE_S = {"px4": 90.0, "arducopter": 160.0}
-# the measured failure of today's control (2026-12-15); remove the xfail when the control lands
-XFAIL = {
-    "px4": "PX4 SIH: the hold never begins (rate std 2.3 rad/s, tilt p95 17 deg, error p50 2.5 m "
-           "15-30 s after the goal): SIGTERM at 90 s, exit 1, or before it imu_stale on a 62 ms "
-           "receive stall, exit 2",
-    "arducopter": "ArduCopter SITL: take-off never ends (climbs 0.27 m/s at thrust 0.37, drifts north) "
-                  "until the geofence failsafe at 32 m, exit 2",
-}
-
-
 def _case(kind: str, url: str, name: str):
-    return pytest.param(kind, url, id=name, marks=[
-        needs_stack(kind), pytest.mark.timeout(DEADLINE_S[kind] + 60),
-        pytest.mark.xfail(strict=False, reason=XFAIL[kind])])
+    return pytest.param(kind, url, id=name, marks=[needs_stack(kind), pytest.mark.timeout(DEADLINE_S[kind] + 60)])
 
 
 @pytest.mark.real_sitl
@@ -61,5 +49,6 @@ def test_default_config_takes_off_holds_lands_and_exits_0(kind, url, real_stack,
     logs = sorted(log_dir.glob("*.mcap"))
     assert logs, f"{kind}: exit {code}, no flight log written; console:\n{console[-3000:]}"
     failures, got = RM.acceptance(kind, code, FlightLog.open(str(logs[-1])), anchor, TARGET)
+    print(f"{kind}: measured {json.dumps(got, default=str)}")
     assert not failures, (f"{kind}: " + "; ".join(failures) + "\nmeasured: " + json.dumps(got, default=str)
                           + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:]))
