@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--noiseless", action="store_true", help="switch every sensor noise off")
     ap.add_argument("--ekf-delay", type=float, default=None, metavar="S",
                     help="ardupilot: s until the EKF origin / LOCAL_POSITION_NED (default 2; real SITL ~20)")
+    ap.add_argument("--gps-fix-delay", type=float, default=None, metavar="S",
+                    help="ardupilot: s until the GPS 3D fix; before it GLOBAL_POSITION_INT is at lat = lon = 0 and "
+                         "the EKF origin and home wait for it (default 0; real SITL ~10)")
     ap.add_argument("--arm-delay", type=float, default=None, metavar="S",
                     help="ardupilot: s until arming checks pass (default 3; real SITL ~41)")
     ap.add_argument("--no-mag-quirk", action="store_true", help="ardupilot: send HIGHRES_IMU magnetometer in gauss")
@@ -145,7 +148,7 @@ def main(argv=None) -> int:
                         seed=args.seed, imu_rate=args.imu_rate, hover_thrust=args.hover_thrust,
                         faults=list(args.fault), wind=tuple(args.wind), turbulence=args.turbulence,
                         noiseless=args.noiseless, ekf_origin_delay=args.ekf_delay,
-                        arm_ready_delay=args.arm_delay, mag_quirk=False if args.no_mag_quirk else None)
+                        arm_ready_delay=args.arm_delay, gps_fix_delay=args.gps_fix_delay, mag_quirk=False if args.no_mag_quirk else None)
     sim = Simulation(sim_cfg)
     for kv in args.param:
         name, _, val = kv.partition("=")

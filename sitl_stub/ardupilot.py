@@ -5,7 +5,12 @@ Facts from docs/ardupilot.md (ArduCopter master of 2025-07-21 over pymavlink):
     ArduCopter mode number (STABILIZE 0, ALT_HOLD 2, GUIDED 4, LOITER 5, RTL 6, LAND 9,
     GUIDED_NOGPS 20); starts in STABILIZE.
   * No streams until asked (the link layer knows; see `default_streams`).
-  * The estimator gets an origin after SIM_EKF_ORIGIN s (LOCAL_POSITION_NED starts then);
+  * The GPS gets its fix after SIM_GPS_FIX s: before it GPS_RAW_INT says fix_type 0 (no GPS) at
+    0, 0 and GLOBAL_POSITION_INT arrives with lat = lon = 0 (valid from the fix on).
+  * The estimator gets an origin after SIM_EKF_ORIGIN s, never before the GPS fix; the home is
+    set then, and HOME_POSITION sent once on every link (LOCAL_POSITION_NED starts then too);
+    MAV_CMD_REQUEST_MESSAGE(HOME_POSITION) is accepted but answered only once the home is set,
+    MAV_CMD_GET_HOME_POSITION fails until then (measured on the real SITL: docs/ardupilot.md);
     arming is refused with STATUSTEXT "Arm: Need Position Estimate" until SIM_ARM_READY s.
     (Real SITL: about 20 s and 41 s; the defaults here are short so tests stay quick.)
   * SET_ATTITUDE_TARGET is used only in GUIDED / GUIDED_NOGPS and silently ignored (never
@@ -94,15 +99,21 @@ class ArduCopterVehicle(Px4Vehicle):
         return base, self.mode, MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
 
     # ----- estimator readiness -----------------------------------------------------------
+    def gps_fix(self, t: float) -> bool:
+        return t >= self.params.get("SIM_GPS_FIX", 0.0)
+
     def ekf_origin(self, t: float) -> bool:
-        return t >= self.params.get("SIM_EKF_ORIGIN", 2.0)
+        return self.gps_fix(t) and t >= self.params.get("SIM_EKF_ORIGIN", 2.0)
+
+    def home_ready(self, inp: VehicleInputs) -> bool:
+        return self.position_ok(inp)    # ArduCopter sets home once the EKF has its origin
 
     def position_ok(self, inp: VehicleInputs) -> bool:
         return inp.position_valid and self.ekf_origin(inp.t)
 
     def prearm_failure(self, inp: Optional[VehicleInputs] = None) -> Optional[str]:
         inp = inp or self.last_inputs
-        if inp.t < self.params.get("SIM_ARM_READY", 3.0) or not inp.position_valid:
+        if inp.t < self.params.get("SIM_ARM_READY", 3.0) or not self.position_ok(inp):
             if self.mode in NEEDS_POSITION or inp.t < self.params.get("SIM_ARM_READY", 3.0):
                 return "Arm: Need Position Estimate"
         if not inp.imu_ok:

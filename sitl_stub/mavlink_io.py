@@ -41,7 +41,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from .fastpack import Prepacked, packer, parse_datagram
 from .sim import Simulation
 from .vehicle import (
-    MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, GRAVITY, as_int, euler_of, yaw_of,
+    MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_UNSUPPORTED, GRAVITY, as_int, euler_of,
+    yaw_of,
 )
 
 Addr = Tuple[str, int]
@@ -109,6 +110,7 @@ DATA_STREAM_GROUPS = {
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_GET_MESSAGE_INTERVAL = 510
 MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_GET_HOME_POSITION = 410
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
 # PX4 v1.15.0 release: major<<24 | minor<<16 | patch<<8 | FIRMWARE_VERSION_TYPE_OFFICIAL(255)
@@ -345,6 +347,7 @@ class Server:
         self._after_ack: List[Callable[[], None]] = []
         self._texts_sent = 0
         self._boot_wall = time.monotonic()
+        self._home_announced = None
 
     # ----- message builders ------------------------------------------------------------------
     def _sensor_bits(self) -> Tuple[int, int, int]:
@@ -405,7 +408,10 @@ class Server:
             buf = _PACK_LPOS(mav, *args) if _PACK_LPOS is not None else None
             return Prepacked(buf) if buf is not None else mav.local_position_ned_encode(*args)
         if mid == GLOBAL_POSITION_INT:
-            if not sim.position_valid or (self.ardupilot and not v.ekf_origin(sim.t)):
+            if self.ardupilot and not (v.gps_fix(sim.t) and sim.position_valid):
+                # ArduCopter before its GPS fix (real SITL, docs/ardupilot.md): lat = lon = 0
+                return mav.global_position_int_encode(sim.time_boot_ms, 0, 0, 0, 0, 0, 0, 0, 65535)
+            if not sim.position_valid:
                 return None
             p, vel = sim.est_p, sim.est_v
             lat, lon, alt = sim.geodetic(p)
@@ -422,6 +428,8 @@ class Server:
             return mav.attitude_encode(sim.time_boot_ms, r, p_, y, w[0], w[1], w[2])
         if mid == GPS_RAW_INT:
             fx = sim.gps
+            if self.ardupilot and not v.gps_fix(sim.t):   # as the real SITL before its fix: no GPS
+                return mav.gps_raw_int_encode(0, 0, 0, 0, 0, 65535, 65535, 0, 65535, 0)
             if sim.faults.gps_lost or fx is None:
                 return mav.gps_raw_int_encode(sim.time_usec, 1, 0, 0, 0, 65535, 65535, 65535, 65535, 0)
             lat, lon, alt = fx.geodetic(*sim.cfg.home)
@@ -479,12 +487,19 @@ class Server:
         sim.tick()
         f = sim.faults
         tick = sim.ticks
+        # ArduPilot sends HOME_POSITION on every link whenever its home is set (AP_AHRS::set_home)
+        home = self.v.home if self.v.home_set else None
+        announce = self.ardupilot and home is not None and home != self._home_announced
+        if announce:
+            self._home_announced = home
         for link in self.links:
             link.loss_pct = f.loss_pct.get(link.name, 0.0)
             link.latency_s = f.latency_s.get(link.name, 0.0)
             link.jitter_s = f.jitter_s.get(link.name, 0.0)
             for mid in self.streams[link].due(tick):
                 self.send(link, mid)
+            if announce:
+                self.send(link, HOME_POSITION)
             link.flush(sim.t)
         texts = self.v.pop_statustext()
         for st in texts:
@@ -627,10 +642,20 @@ class Server:
             if mid in STREAMABLE or mid == AUTOPILOT_VERSION:
                 msg = self.build(link, mid)
                 if msg is None:
-                    return MAV_RESULT_DENIED  # e.g. HOME_POSITION before home is set
+                    # e.g. HOME_POSITION before home is set: PX4 denies; ArduPilot accepts and
+                    # sends nothing (GCS_MAVLINK::handle_command_request_message; measured)
+                    return MAV_RESULT_ACCEPTED if self.ardupilot else MAV_RESULT_DENIED
                 self._after_ack.append(lambda: link.send(msg, self.sim.t))
                 return MAV_RESULT_ACCEPTED
             return MAV_RESULT_UNSUPPORTED
+        if cmd == MAV_CMD_GET_HOME_POSITION:
+            # both stacks: HOME_POSITION once home is set; before, ArduPilot answers FAILED
+            # (measured on the real SITL), PX4 (a request for message 242) DENIED
+            msg = self.build(link, HOME_POSITION)
+            if msg is None:
+                return MAV_RESULT_FAILED if self.ardupilot else MAV_RESULT_DENIED
+            self._after_ack.append(lambda: link.send(msg, self.sim.t))
+            return MAV_RESULT_ACCEPTED
         if cmd == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             msg = self.build(link, AUTOPILOT_VERSION)
             self._after_ack.append(lambda: link.send(msg, self.sim.t))

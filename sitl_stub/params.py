@@ -77,7 +77,8 @@ ARDUPILOT_PARAMS: Tuple[ParamSpec, ...] = (
     ParamSpec("WPNAV_SPEED_DN", 150.0, MAV_PARAM_TYPE_REAL32, "descent rate [cm/s] at thrust 0 (climb-rate reading of thrust)"),
     ParamSpec("LAND_SPEED", 50.0, MAV_PARAM_TYPE_REAL32, "final landing speed [cm/s]"),
     ParamSpec("DISARM_DELAY", 10.0, MAV_PARAM_TYPE_REAL32, "auto-disarm delay on the ground [s]"),
-    ParamSpec("SIM_EKF_ORIGIN", 2.0, MAV_PARAM_TYPE_REAL32, "sim: seconds until the EKF has an origin (LOCAL_POSITION_NED starts)"),
+    ParamSpec("SIM_EKF_ORIGIN", 2.0, MAV_PARAM_TYPE_REAL32, "sim: seconds until the EKF has an origin (LOCAL_POSITION_NED starts, home is set); never before SIM_GPS_FIX"),
+    ParamSpec("SIM_GPS_FIX", 0.0, MAV_PARAM_TYPE_REAL32, "sim: seconds until the GPS has a 3D fix; before it GPS_RAW_INT says no GPS and GLOBAL_POSITION_INT is at lat = lon = 0 (real SITL ~10)"),
     ParamSpec("SIM_ARM_READY", 3.0, MAV_PARAM_TYPE_REAL32, "sim: seconds until arming checks pass (position estimate)"),
     ParamSpec("SIM_MAG_QUIRK", 1, MAV_PARAM_TYPE_INT32, "sim: 1 = HIGHRES_IMU magnetometer scaled x1000 as ArduPilot does"),
 )

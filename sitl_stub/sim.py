@@ -52,6 +52,7 @@ class SimConfig:
     r1_ned_gauss: Optional[Tuple[float, float, float]] = None  # None: WMM at home, else default
     noiseless: bool = False
     ekf_origin_delay: Optional[float] = None  # ArduPilot: s until LOCAL_POSITION_NED (param)
+    gps_fix_delay: Optional[float] = None     # ArduPilot: s until the GPS 3D fix (SIM_GPS_FIX)
     arm_ready_delay: Optional[float] = None   # ArduPilot: s until arming checks pass (param)
     mag_quirk: Optional[bool] = None          # ArduPilot: HIGHRES_IMU mag x1e3 quirk (param)
 
@@ -108,6 +109,8 @@ def make_vehicle(cfg: SimConfig, hover: float, reported_hover: Optional[float] =
             v.params.set("SIM_EKF_ORIGIN", cfg.ekf_origin_delay)
         if cfg.arm_ready_delay is not None:
             v.params.set("SIM_ARM_READY", cfg.arm_ready_delay)
+        if cfg.gps_fix_delay is not None:
+            v.params.set("SIM_GPS_FIX", cfg.gps_fix_delay)
         if cfg.mag_quirk is not None:
             v.params.set("SIM_MAG_QUIRK", 1 if cfg.mag_quirk else 0)
     elif cfg.autopilot == "px4":

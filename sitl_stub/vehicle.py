@@ -368,6 +368,10 @@ class Px4Vehicle:
             return "Arming denied: offboard signal lost"
         return None
 
+    def home_ready(self, inp: VehicleInputs) -> bool:
+        """The home is set at the first valid position (PX4); ArduCopter waits for its origin."""
+        return inp.position_valid
+
     def armable(self) -> bool:
         return self.prearm_failure() is None
 
@@ -552,7 +556,7 @@ class Px4Vehicle:
     def step(self, inp: VehicleInputs) -> Actuation:
         self.t = inp.t
         self.last_inputs = inp
-        if not self.home_set and inp.position_valid:
+        if not self.home_set and self.home_ready(inp):
             self.home = inp.p
             self.home_set = True
         self._supervise(inp)

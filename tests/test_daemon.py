@@ -317,13 +317,19 @@ def _encoder():
 
 def test_global_position_int_units_to_local_ned_about_home():
     """GLOBAL_POSITION_INT: lat, lon in degE7, alt in mm (MSL), vx, vy, vz in cm/s NED. With
-    position.source = "global" the first message is home and later ones are NED metres about it."""
+    position.source = "global" they are NED metres about the home (HOME_POSITION here; none
+    before it: tests/test_home.py has the rules)."""
     mav = _encoder()
     cfg = Config().with_(position={"source": "global"}, magfield={"vector": (0.2, 0.0, 0.45)})
     d = Daemon(cfg, "udpin:127.0.0.1:0", [], console=Console(stream=io.StringIO()))
     lat0, lon0, alt0 = 47.397742, 8.545594, 488.0
-    d._on_global(mav.global_position_int_encode(1000, round(lat0 * 1e7), round(lon0 * 1e7),
-                                                round(alt0 * 1e3), 0, 0, 0, 0, 0))
+    here = mav.global_position_int_encode(1000, round(lat0 * 1e7), round(lon0 * 1e7), round(alt0 * 1e3),
+                                          0, 0, 0, 0, 0)
+    d._on_global(here)
+    assert d.home_geo is None and d.p is None        # a GLOBAL_POSITION_INT alone is no home
+    d.home_sel.on_home_position(0.0, round(lat0 * 1e7), round(lon0 * 1e7), round(alt0 * 1e3))
+    d._home_known()
+    d._on_global(here)
     assert d.home_geo == pytest.approx((lat0, lon0, alt0), abs=1e-7)
     assert d.p == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
     # 1e-4 deg of latitude north (11.118 m at 47.4 deg), 5 m up (+5000 mm), 1.5 / -0.5 / 0.2 m/s

@@ -68,9 +68,11 @@ class GeofenceConfig:
 @dataclass(frozen=True)
 class MagConfig:
     vector: tuple | None = None   # r1 NED (any unit); None: the WMM at home
-    home_lat_deg: float | None = None   # None: from the autopilot (GLOBAL_POSITION_INT / HOME_POSITION)
+    home_lat_deg: float | None = None   # None: from the autopilot (HOME_POSITION, else a valid GLOBAL_POSITION_INT)
     home_lon_deg: float | None = None
     home_alt_m: float = 0.0
+    home_wait_s: float = 3.0      # wait this long for HOME_POSITION, once only the home is missing and the
+                                  # GPS has a 3D fix, before taking the home from GLOBAL_POSITION_INT (home.py)
 
 
 @dataclass(frozen=True)
@@ -298,6 +300,8 @@ def _check_value(section, k, key, v):
             return float(_num(key, v, lo=-90.0, hi=90.0))
         if k == "home_lon_deg":
             return float(_num(key, v, lo=-180.0, hi=180.0))
+        if k == "home_wait_s":
+            return float(_num(key, v, lo=0.0, hi=600.0))
         return float(_num(key, v))
     if s == "reference":
         return float(_num(key, v, lo=0.0, lo_open=True))

@@ -37,6 +37,7 @@ from .autopilot.sequence import Phase, Sequencer
 from .config import Config, load_signing_key
 from . import config as config_mod
 from .control_step import ControlStep, ImuReading
+from .home import HomeSelector
 from .link import Link, RateMeter
 from .reference import Geofence
 from .safety import PositionConsistency, Reason, SafetyInputs, SafetyMonitor
@@ -113,9 +114,13 @@ class Daemon:
         self.safety = SafetyMonitor.from_config(cfg, self.fence)
         self.seq: Sequencer | None = None
         self.dialect = None
-        self.r1 = tuple(cfg.magfield.vector) if cfg.magfield.vector else None
-        self.home_geo = None if cfg.magfield.home_lat_deg is None else (
-            cfg.magfield.home_lat_deg, cfg.magfield.home_lon_deg, cfg.magfield.home_alt_m)
+        mf = cfg.magfield
+        self.r1 = tuple(mf.vector) if mf.vector else None
+        self.r1_source = "configuration (magfield.vector)" if mf.vector else None
+        # the home (r1 from the WMM there; the NED origin of position.source = "global"): home.py
+        self.home_sel = HomeSelector.configured(mf.home_lat_deg, mf.home_lon_deg, mf.home_alt_m, mf.home_wait_s) \
+            if mf.home_lat_deg is not None else HomeSelector(mf.home_wait_s)
+        self._home_req_wall = None      # wall time of the last HOME_POSITION request
         # measurements
         self.p = None
         self.v = None
@@ -156,6 +161,8 @@ class Daemon:
         self.summary = {}
         self.link: Link | None = None
 
+    home_geo = property(lambda self: None if self.home_sel.home is None else self.home_sel.home.geo,
+                        doc="(lat deg, lon deg, alt m) of the decided home, None before")
     # the per-sample state lives in the control step; these read it for the console and tests
     b1 = property(lambda self: self.step.b1, doc="the latest fresh magnetometer sample (FRD)")
     last_imu_us = property(lambda self: self.step.last_us, doc="time_usec of the last IMU sample")
@@ -209,9 +216,15 @@ class Daemon:
             "config": repr(cfg), "url": self.url, "waypoints": [w.__dict__ for w in self.waypoints],
             "land": self.land, "dry_run": self.dry_run, "gains": dict(cfg.gains.__dict__),
             "settling": {"band_frac": self.settling.band_frac, "band_min_m": self.settling.band_min}}
+        home = self.home_sel.home            # the configured home, if any
+        if home is not None and self.r1 is None:
+            self.r1 = self._resolve_r1()
+            self.r1_source = f"World Magnetic Model at {home.where}"
+        if home is not None:
+            self._meta["home"] = home.as_dict()
         if self.r1 is not None:
             self._meta["r1"] = list(self.r1)
-            self._meta["r1_source"] = "config"
+            self._meta["r1_source"] = self.r1_source
         self.rec = self._recorder_arg or make_recorder(self.log_dir, self._meta)
         self.link.on_sent = self._on_sent
         self._step_api = callable(getattr(self.rec, "control_step", None))
@@ -223,6 +236,8 @@ class Daemon:
                      f"{cfg.link.component_id}; waiting for the autopilot heartbeat")
         if getattr(self.rec, "path", None):
             self._say(6, f"recording to {self.rec.path}")
+        if self.r1 is not None:
+            self._say(6, f"r1 from the {self.r1_source}: N {self.r1[0]:.4f} E {self.r1[1]:.4f} D {self.r1[2]:.4f}")
         loop.add_reader(self.link.fileno(), self._on_readable)
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -364,6 +379,8 @@ class Daemon:
             return
         self._check_safety()
         self._request_streams()
+        self._request_home()
+        self._home_progress()
         self._apply(self.seq.tick(self.now()))
         self._check_rates()
         if self.seq.finished and not self._stop.is_set():
@@ -454,22 +471,23 @@ class Daemon:
             self._make_controller()
 
     def _make_controller(self):
-        if self.r1 is None:
-            self.r1 = self._resolve_r1()
+        if self.r1 is None:     # the sequencer holds WAIT_ESTIMATE until the home is known
+            raise RuntimeError("r1 unknown: no valid home yet (this is a bug: the flight must not have started)")
         seq = self.seq
         if seq is not None and seq.hover_prior is not None and seq.hover_source != self.step.estimator.prior_source:
             self.step.set_prior(config_mod.thrust_prior(self.cfg.thrust, seq.hover_prior), seq.hover_source)
         self.step.start_controller(self.r1, self.v or (0.0, 0.0, 0.0))
         self._record_r1()
 
-    def _record_r1(self):
-        """Put the r1 actually used into the log's "vtol-offboard" metadata (replay reads
-        "gains" and "r1" there).  MCAP metadata is write-once per record and readers keep the
-        last record of a name, so the record is written again, complete, with r1 added."""
-        if self._meta.get("r1") == list(self.r1):
+    def _record_r1(self, force=False):
+        """Put the r1 actually used, where it came from ("r1_source") and the home into the
+        log's "vtol-offboard" metadata (replay reads "gains" and "r1" there).  MCAP metadata is
+        write-once per record and readers keep the last record of a name, so the record is
+        written again, complete, with r1 added."""
+        if self._meta.get("r1") == list(self.r1) and not force:
             return
         self._meta["r1"] = [float(x) for x in self.r1]
-        self._meta.setdefault("r1_source", "World Magnetic Model at home")
+        self._meta["r1_source"] = self.r1_source
         full = dict(self._meta)
         started = getattr(self.rec, "started", None)
         if started is not None:
@@ -484,7 +502,7 @@ class Daemon:
 
     def _resolve_r1(self):
         from .magfield import r1_ned
-        lat, lon, alt = self.home_geo
+        lat, lon, alt = self.home_sel.home.geo
         return r1_ned(lat, lon, alt, __import__("datetime").datetime.now(__import__("datetime").timezone.utc))
 
     # ---------------------------------------------------------------- input path
@@ -539,10 +557,21 @@ class Daemon:
                 self._on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif typ == "GLOBAL_POSITION_INT":
             self._on_global(msg)
-        elif typ == "HOME_POSITION":
-            if self.home_geo is None:
-                self.home_geo = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        elif typ == "HOME_POSITION" and self._home_why():
+            late = self.home_sel.late
+            if self.home_sel.on_home_position(self.now(), msg.latitude, msg.longitude, msg.altitude):
                 self._home_known()
+            elif self.home_sel.late is not None and late is None:
+                h, lh = self.home_sel.home, self.home_sel.late
+                import pymap3d
+                n, e, d = pymap3d.geodetic2ned(*lh.geo, *h.geo)
+                self._say(5, f"{lh.where} came after the home was taken from {h.source}: "
+                             f"{math.hypot(n, e):.1f} m away horizontally; keeping the first")
+            else:
+                self._home_progress()
+        elif typ == "GPS_RAW_INT":
+            self.home_sel.on_gps_raw(self.now(), msg.fix_type, msg.satellites_visible)
+            self._home_progress()
         elif typ == "HEARTBEAT":
             if msg.get_srcComponent() != link.target_component:
                 return
@@ -557,6 +586,9 @@ class Daemon:
                 self.seq._finish(Phase.ERROR, 6, "vehicle already armed at start")
         elif typ == "COMMAND_ACK":
             if msg.command == 511 and self._pending_interval_ack(msg):
+                return
+            if msg.command == 512:      # our HOME_POSITION requests (ArduPilot: accepted, sent once home is set)
+                self.counters[f"home_request_result_{msg.result}"] += 1
                 return
             self.seq.on_ack(self.now(), msg.command, msg.result)
         elif typ == "PARAM_VALUE":
@@ -599,8 +631,8 @@ class Daemon:
             self.dialect = dialect_for(msg.autopilot)
             self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run,
                                  accel_budget=self.cfg.limits.max_feedforward_accel)
-            if self.r1 is None and self.home_geo is None:
-                self.seq.extra_wait = "home position (for the World Magnetic Model r1)"
+            if self._home_why() and not self.home_sel.decided:
+                self.seq.extra_wait = self.home_sel.waiting(self._home_why(), self.now())
         self._say(6, f"autopilot heartbeat from system {msg.get_srcSystem()} component "
                      f"{msg.get_srcComponent()} at {addr or self.url}: dialect {self.dialect.name}; link bound")
         self.link.heartbeat()
@@ -623,24 +655,67 @@ class Daemon:
             self._say(5, "GCS target ignored: not in the mission or hold phase")
 
     def _on_global(self, msg):
-        lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
-        if self.home_geo is None:
-            self.home_geo = (lat, lon, alt)
-            self._home_known()
-        if self.cfg.position.source != "global":
+        self.home_sel.on_global(self.now(), msg.lat, msg.lon, msg.alt)
+        self._home_progress()
+        h = self.home_geo
+        if self.cfg.position.source != "global" or h is None:
+            return   # no NED origin before a valid home (home.py): no position, so no arming
+        if msg.lat == 0 and msg.lon == 0:
+            self.counters["global_position_at_0_0"] += 1
             return
         import pymap3d
-        h = self.home_geo
+        lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
         n, e, d = pymap3d.geodetic2ned(lat, lon, alt, h[0], h[1], h[2])
         self._on_position(msg.time_boot_ms * 1e-3, (n, e, d), (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01))
 
+    # ---------------------------------------------------------------- home (home.py decides)
+    def _home_why(self) -> str:
+        """What the home is needed for ("" when the configuration gives everything)."""
+        why = []
+        if not self.cfg.magfield.vector:
+            why.append("for the World Magnetic Model r1")
+        if self.cfg.position.source == "global":
+            why.append('for the NED origin of position.source = "global"')
+        return " and ".join(why)
+
+    def _home_progress(self):
+        """Let the selector decide the fallback (time passes) and keep the wait note current."""
+        if self.home_sel.decided or not self._home_why():
+            return
+        s = self.seq
+        ready = s is not None and s.imu_seen and (s.p is not None or self.cfg.position.source == "global")
+        if self.home_sel.update(self.now(), ready):
+            self._home_known()
+        elif s is not None:
+            s.extra_wait = self.home_sel.waiting(self._home_why(), self.now())
+
+    def _request_home(self):
+        """MAV_CMD_REQUEST_MESSAGE(HOME_POSITION) once a second until a home is decided: PX4
+        answers at once (and streams it); ArduPilot accepts it but sends nothing before its home
+        is set, then sends it by itself (docs/ardupilot.md)."""
+        if self.home_sel.decided or not self._home_why() or self.dialect is None or not self.link.bound:
+            return
+        w = time.monotonic()
+        if self._home_req_wall is not None and w - self._home_req_wall < 1.0:
+            return
+        self._home_req_wall = w
+        c = self.dialect.cmd_request_message(242)
+        self.link.command_long(c.command, c.params)
+
     def _home_known(self):
+        h = self.home_sel.home
         if self.seq is not None and self.seq.extra_wait:
             self.seq.extra_wait = ""
         if self.r1 is None:
             self.r1 = self._resolve_r1()
-            self._say(6, f"r1 from the World Magnetic Model at {self.home_geo[0]:.5f}, "
-                         f"{self.home_geo[1]:.5f}: N {self.r1[0]:.4f} E {self.r1[1]:.4f} D {self.r1[2]:.4f} gauss")
+            self.r1_source = f"World Magnetic Model at {h.where}"
+            self._say(6, f"r1 from the {self.r1_source}: N {self.r1[0]:.4f} E {self.r1[1]:.4f} "
+                         f"D {self.r1[2]:.4f} gauss", gcs=True)
+        else:
+            self._say(6, f"home from {h.where}; r1 from the {self.r1_source}", gcs=True)
+        if hasattr(self, "_meta"):
+            self._meta["home"] = h.as_dict()
+            self._record_r1(force=True)
 
     def _on_position(self, t_s, p, v):
         if not all(math.isfinite(x) for x in (*p, *v)):
@@ -784,6 +859,8 @@ class Daemon:
                              "prior_source": self.step.estimator.prior_source,
                              "learned": self.step.estimator.hover_thrust if self.cfg.thrust.learn else None,
                              "converged": self.step.estimator.converged},
+            "r1_source": self.r1_source,
+            "home": None if self.home_sel.home is None else self.home_sel.home.as_dict(),
             "failsafe": self.failsafe_reaction,
             "failsafe_t": self.failsafe_t,
             "link": dict(self.link.stats) if self.link else {},

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512      # param1 = message id: both stacks answer it (docs/ardupilot.md)
 MAV_CMD_NAV_LAND = 21
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
@@ -23,6 +24,7 @@ ATTITUDE_QUATERNION = 31
 ATTITUDE_TARGET = 83
 EXTENDED_SYS_STATE = 245
 HOME_POSITION = 242
+GPS_RAW_INT = 24
 SYS_STATUS = 1
 
 
@@ -81,10 +83,17 @@ class Dialect:
         raise NotImplementedError
 
     def stream_requests(self, imu_hz: float, position_hz: float) -> list:
-        """(message id, rate Hz) pairs to request with MAV_CMD_SET_MESSAGE_INTERVAL."""
+        """(message id, rate Hz) pairs to request with MAV_CMD_SET_MESSAGE_INTERVAL.  GPS_RAW_INT:
+        its fix type decides whether a GLOBAL_POSITION_INT may be the home (``home.py``);
+        ArduPilot sends nothing unasked, PX4 streams it at 5 Hz on the onboard link anyway."""
         return [(HIGHRES_IMU, imu_hz), (LOCAL_POSITION_NED, position_hz),
                 (GLOBAL_POSITION_INT, min(position_hz, 10.0)), (EXTENDED_SYS_STATE, 5.0),
-                (HOME_POSITION, 1.0)]
+                (HOME_POSITION, 1.0), (GPS_RAW_INT, 5.0)]
+
+    @staticmethod
+    def cmd_request_message(msg_id: int) -> Command:
+        """MAV_CMD_REQUEST_MESSAGE: send ``msg_id`` once (HOME_POSITION until it arrives)."""
+        return Command.long(MAV_CMD_REQUEST_MESSAGE, msg_id, name=f"request {msg_id}")
 
     @staticmethod
     def cmd_interval(msg_id: int, hz: float) -> Command:

@@ -135,7 +135,8 @@ class Sequencer:
         self.hover_prior = None       # the thrust map's prior hover throttle, once decided
         self.hover_source = ""
         self.tracker: MissionTracker | None = None   # settling / final error: settling.py, not here
-        self.extra_wait = ""        # something else the service still waits for (e.g. home for WMM)
+        self.extra_wait = ""        # something else the service still waits for (the home for r1):
+                                    # WAIT_ESTIMATE holds, so nothing is armed, until it is ""
 
     # ---------------------------------------------------------------- inputs
     def on_heartbeat(self, t, base_mode, custom_mode):
@@ -346,14 +347,18 @@ class Sequencer:
                 else:
                     self._enter(Phase.IDLE, t)
             else:
+                estimate = self.p is not None and self.imu_seen
                 if t - self._last_wait_note >= 5.0:
                     self._last_wait_note = t
-                    what = ("position estimate" if self.imu_seen else "IMU and position streams") \
-                        if not (self.p is not None and self.imu_seen) else self.extra_wait
-                    self._note(5, f"waiting for the {what} ({t - self.phase_since:.0f} s"
+                    what = [] if estimate else [
+                        "the position estimate" if self.imu_seen else "the IMU and position streams"]
+                    if self.extra_wait:
+                        what.append(self.extra_wait)
+                    self._note(5, f"waiting for {'; and for '.join(what)} ({t - self.phase_since:.0f} s"
                                   f"{'; ArduPilot needs tens of seconds' if self.d.name == 'ardupilot' else ''})")
                 if t - self.phase_since > seq.estimate_timeout_s:
-                    self._finish(Phase.ERROR, 4, "no position estimate")
+                    self._finish(Phase.ERROR, 4, "no position estimate" if not estimate
+                                 else f"still waiting for {self.extra_wait}")
         elif ph is Phase.CONFIGURE:
             self._streams(out, t)
             todo = [(n, bits) for n, bits in self.d.params_to_set.items() if n not in self._param_verified]
