@@ -12,6 +12,7 @@ import os
 import socket
 import threading
 import time
+import types
 
 import pytest
 
@@ -210,7 +211,7 @@ def test_imu_dropout_failsafe_reaction_time():
     assert code == 2, out
     reason, delay = d.failsafe_reaction
     assert reason == "imu_stale"
-    assert 0.05 < delay <= 0.07, delay   # 50 ms timeout, detected on the next position sample
+    assert 0.3 < delay <= 0.32, delay   # 300 ms timeout, detected on the next position sample (50 Hz)
     # the autopilot was asked for AUTO.LOITER
     assert fake.mode_changes[-1][1:] == (4, 3)
     assert "FAILSAFE imu_stale" in out
@@ -255,7 +256,7 @@ def test_position_loss_failsafe_reaction_time():
     assert code == 2, out
     reason, delay = d.failsafe_reaction
     assert reason == "position_stale"
-    assert 0.3 < delay <= 0.31, delay
+    assert 0.5 < delay <= 0.51, delay   # 500 ms timeout, detected on the next IMU sample
     assert fake.mode_changes[-1][1:] == (4, 3)
 
 
@@ -384,3 +385,120 @@ def test_an_armed_vehicle_is_not_taken_over():
     d._dispatch(hb, None, 0)
     assert d.seq.phase is Phase.ERROR and d.seq.exit_code == 6
     assert d.seq.tick(0.0).commands == []
+
+
+# ---- the watchdog does not judge a stream while its samples wait unread (issue 11 item 5) ------
+class QueuedLink:
+    """The daemon in real time (its watchdog clock advances with a clock of the test's), flying
+    (HOLD), fed over a real UDP socket by a scripted PX4: ``live(t1)`` streams IMU (250 Hz) and
+    position (50 Hz) with the daemon reading each sample as it comes; ``queue(t1)`` sends the
+    same while the daemon is not scheduled (the samples wait in its socket)."""
+
+    def __init__(self, cfg):
+        from vtol_offboard.autopilot.sequence import Phase
+        from vtol_offboard.service import NullRecorder
+        self.wall = 100.0
+        d = self.d = Daemon(cfg.with_(link={"lockstep": False}, magfield={"vector": (0.2, 0.0, 0.45)}),
+                            "udpin:127.0.0.1:0", [Waypoint(0, 0, -3, 30.0)], console=Console(stream=io.StringIO()))
+        d.monotonic = lambda: self.wall
+        d.rec = NullRecorder()
+        d._meta = {}
+        d._stop = types.SimpleNamespace(is_set=lambda: False, set=lambda: None)
+        from vtol_offboard.link import Link
+        d.link = Link(d.url)
+        self.port = d.link.conn.port.getsockname()[1]
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.mav = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.t = 0.0
+        self._send(self.mav.heartbeat_encode(2, 12, 129, custom_mode(6), 4))    # PX4, armed, OFFBOARD
+        d._on_readable()
+        self.live(0.2)                     # samples and position: then fly (HOLD) from here
+        s = d.seq
+        s.armed, s.in_control_mode = True, True
+        s.home = (0.0, 0.0, 0.0)
+        s._enter(Phase.HOLD, d.now())
+        d._make_controller()
+        self.live(1.0)
+        assert s.phase is Phase.HOLD and s.commanding
+
+    def close(self):
+        self.d.link.close()
+        self.sock.close()
+
+    def _send(self, msg):
+        self.sock.sendto(msg.pack(self.mav), ("127.0.0.1", self.port))
+
+    def _sample(self, imu=True, pos=True):
+        self.t = round(self.t + 0.004, 6)
+        k = round(self.t / 0.004)
+        if imu:
+            self._send(self.mav.highres_imu_encode(int(self.t * 1e6), 0.0, 0.0, -9.81, 0, 0, 0, 0.2, 0.0, 0.45,
+                                                   0, 0, 0, 0, 0x1FF))
+        if pos and k % 5 == 0:
+            self._send(self.mav.local_position_ned_encode(int(self.t * 1e3), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+    def live(self, t1, imu=True, pos=True):
+        while self.t < t1 - 1e-9 and self.d.failsafe_reaction is None:
+            self._sample(imu, pos)
+            self.wall += 0.004
+            self.d._on_readable()
+            if round(self.t / 0.004) % 3 == 0:     # the 10 ms supervisor, in between
+                self.d._supervise()
+
+    def queue(self, t1):
+        while self.t < t1 - 1e-9:
+            self._sample()
+            self.wall += 0.004
+
+
+@pytest.fixture
+def queued():
+    made = []
+
+    def make(cfg=None):
+        q = QueuedLink(cfg or Config())
+        made.append(q)
+        return q
+    yield make
+    for q in made:
+        q.close()
+
+
+@pytest.mark.parametrize("imu_timeout, stall", [(0.05, 0.064), (None, 0.45)])
+def test_samples_waiting_in_the_socket_are_read_before_the_watchdog_judges(queued, imu_timeout, stall):
+    """The real false trip of 2026-12-15 (PX4 SIH): "imu_stale: no fresh IMU for 62 ms" with 12
+    fresh samples already in the socket, the supervisor's timer having run before the reader.
+    Replayed with the 50 ms timeout of then (16 samples queued over 64 ms), and with the default
+    timeout and a stall longer than it: the supervisor reads them first, no failsafe."""
+    cfg = Config() if imu_timeout is None else Config().with_(failsafe={"imu_timeout_s": imu_timeout})
+    q = queued(cfg)
+    d = q.d
+    assert stall > d.cfg.failsafe.imu_timeout_s
+    q.queue(q.t + stall)                  # the daemon is not scheduled; the stack goes on
+    assert d.now() - d.last_imu_t > d.cfg.failsafe.imu_timeout_s   # what the old supervisor judged
+    d._supervise()                        # the timer runs first after the stall
+    assert d.failsafe_reaction is None and d.seq.commanding, d.failsafe_reaction
+    assert d.last_imu_us == round(q.t * 1e6) and d.counters["supervisor_drains"] >= 1
+    q.live(q.t + 0.5)
+    assert d.failsafe_reaction is None
+
+
+@pytest.mark.parametrize("dead", ["imu", "position", "everything"])
+def test_a_dead_stream_still_trips_within_its_threshold(queued, dead):
+    """Nothing waiting: the IMU stream stops (position goes on), the position stream stops (IMU
+    goes on), or everything does (the wall clock alone moves on): the failsafe fires within its
+    threshold plus one supervisor period (10 ms) or one sample of the live stream."""
+    q = queued()
+    d = q.d
+    fs = d.cfg.failsafe
+    if dead == "everything":
+        while d.failsafe_reaction is None and q.wall < 200:
+            q.wall += 0.01
+            d._supervise()
+    else:
+        q.live(q.t + 2.0, imu=dead != "imu", pos=dead != "position")
+    reason, age = d.failsafe_reaction
+    want, limit = ("position_stale", fs.position_timeout_s) if dead == "position" else ("imu_stale", fs.imu_timeout_s)
+    assert reason == want and limit < age <= limit + 0.012, (reason, age)
+    assert not d.seq.commanding

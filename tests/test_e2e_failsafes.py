@@ -39,20 +39,21 @@ def failsafe_checks(f, reason, exit_code=2):
     return f.summary["failsafe_t"]
 
 
-def test_imu_dropout_failsafe_within_50ms(tmp_path):
+def test_imu_dropout_failsafe_within_300ms(tmp_path):
     with hover(tmp_path, ["--fault", f"imu_drop@{T_FAULT}:2"]) as f:
         f.wait(60)
         t = failsafe_checks(f, "imu_stale")
         reaction = t - T_FAULT
-        # > 50 ms without IMU, seen at the next position sample (50 Hz): 50..75 ms
-        assert 0.050 <= reaction <= 0.075, (reaction, f.report())
+        # > 300 ms without IMU (failsafe.imu_timeout_s), seen at the next position sample (50 Hz)
+        assert 0.300 <= reaction <= 0.325, (reaction, f.report())
         # the autopilot was asked to hold and confirmed it
         assert f.texts(r"autopilot in AUTO.LOITER"), f.report()
 
 
-def test_position_loss_failsafe_within_300ms(tmp_path):
+def test_position_loss_failsafe_within_500ms(tmp_path):
     # GPS lost for good at 10 s: the estimate dead-reckons, then LOCAL_POSITION_NED stops after
-    # EKF2_NOAID_TOUT (5 s); the daemon must stop commanding within 300 ms of the last sample.
+    # EKF2_NOAID_TOUT (5 s); the daemon must stop commanding within 500 ms of the last sample
+    # (failsafe.position_timeout_s), seen at the next IMU sample.
     with hover(tmp_path, ["--fault", "gps_loss@10"]) as f:
         f.wait(60)
         t = failsafe_checks(f, "position_stale")
@@ -60,7 +61,7 @@ def test_position_loss_failsafe_within_300ms(tmp_path):
         last_pos = max(m["time_boot_ms"] for m in log.messages["/mavlink/in/LOCAL_POSITION_NED"]
                        if m["time_boot_ms"] * 1e-3 <= t) * 1e-3
         reaction = t - last_pos
-        assert 0.300 <= reaction <= 0.310, (reaction, f.report())
+        assert 0.500 <= reaction <= 0.510, (reaction, f.report())
         assert 14.9 < last_pos < 15.3, last_pos
 
 

@@ -135,14 +135,33 @@ def test_gps_glitch_20m_is_a_position_jump_failsafe(tmp_path):
     assert log_events(log, r"autopilot in AUTO.LOITER")
 
 
-def test_imu_dropout_100ms_is_an_imu_failsafe(tmp_path):
+def test_imu_dropout_100ms_continues_under_the_imu_timeout(tmp_path):
+    # 100 ms without HIGHRES_IMU is shorter than failsafe.imu_timeout_s (0.3 s: real stacks deliver
+    # gaps up to 213 ms, docs/failsafes.md): no failsafe; the law does not step over the gap
+    # (MAX_STEP_DT 0.1 s), the autopilot flies the last setpoint meanwhile
     with fly(tmp_path, ["--fault", f"imu_drop@{T}:0.1"]) as f:
-        assert f.wait(60) == 2, f.report()
-        assert f.summary["failsafe"][0] == "imu_stale", f.report()
-        assert 0.050 <= f.summary["failsafe_t"] - T <= 0.075
+        assert f.wait(90) == 0, f.report()
+        assert f.summary["failsafe"] is None, f.report()
+        assert max_dev(f, T, T + 3) < 0.3, f.report()
+        # the watchdog saw the gap (it looks at each position sample, 20 ms apart) and let it be
+        assert 0.08 <= f.summary["watchdog_max_age_s"]["imu"] < 0.3, f.summary["watchdog_max_age_s"]
+        assert f.console_lines(r"^IMU gap of 10\d ms: no step over it"), f.report()
     log, rep = story(f)
     imu = stream_times(log, "/mavlink/in/HIGHRES_IMU")
     assert np.diff(imu).max() >= 0.1                    # the gap itself is in the log
+    assert not any("FAILSAFE" in e["text"] for e in rep["failsafes"])
+
+
+def test_imu_dropout_400ms_is_an_imu_failsafe(tmp_path):
+    with fly(tmp_path, ["--fault", f"imu_drop@{T}:0.4"]) as f:
+        assert f.wait(60) == 2, f.report()
+        assert f.summary["failsafe"][0] == "imu_stale", f.report()
+        # > 300 ms without IMU, seen at the next position sample (50 Hz); latched: the stream
+        # coming back 100 ms later does not resume the flight
+        assert 0.300 <= f.summary["failsafe_t"] - T <= 0.325, f.summary["failsafe_t"]
+    log, rep = story(f)
+    imu = stream_times(log, "/mavlink/in/HIGHRES_IMU")
+    assert np.diff(imu).max() >= 0.3                    # the gap itself is in the log
     assert any("FAILSAFE imu_stale" in e["text"] for e in rep["failsafes"])
 
 

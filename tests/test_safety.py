@@ -53,3 +53,16 @@ def test_finite_command():
     assert not finite_command((0, 0, 0), math.inf)
     assert not finite_command((0, 0, 0), 1.5)
     assert not finite_command((0, 0), 0.5)
+
+
+def test_default_timeouts_come_from_the_real_streams():
+    """docs/failsafes.md: healthy real stacks showed arrival gaps up to 213 ms on this loaded
+    machine (none on their own clocks over 28 ms); the defaults keep a margin over that and still
+    fire well before PX4's own offboard-loss failsafe (COM_OF_LOSS_T, 1 s)."""
+    from vtol_offboard.config import Config
+    f = Config().failsafe
+    worst_gap = 0.213
+    assert 1.4 * worst_gap <= f.imu_timeout_s < 1.0 / 3, f.imu_timeout_s
+    assert 2.0 * worst_gap <= f.position_timeout_s < 1.0, f.position_timeout_s
+    m = SafetyMonitor()
+    assert (m.imu_timeout_s, m.position_timeout_s) == (f.imu_timeout_s, f.position_timeout_s)

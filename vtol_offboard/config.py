@@ -91,8 +91,11 @@ class ReferenceConfig:
 
 @dataclass(frozen=True)
 class FailsafeConfig:
-    imu_timeout_s: float = 0.05
-    position_timeout_s: float = 0.3
+    # from the real stacks' streams on a loaded 2-core machine (docs/failsafes.md): arrival gaps
+    # up to 213 ms on healthy stacks; a dead stream is still caught well before PX4's own
+    # offboard-loss failsafe (COM_OF_LOSS_T 1 s) and ArduPilot's GUID_TIMEOUT (3 s)
+    imu_timeout_s: float = 0.3
+    position_timeout_s: float = 0.5
     action: str = "hold"          # "hold" (AUTO.LOITER / LOITER) or "land"
     reenter_offboard: bool = False
     max_setpoint_errors: int = 5  # consecutive rejected samples (InvalidMeasurement) tolerated

@@ -7,8 +7,10 @@ The service applies the decision: stop commanding, ask the autopilot to hold or 
 GCS (STATUSTEXT) and the console.
 
 Failsafes (issue 4):
-- IMU stale (no fresh HIGHRES_IMU for ``imu_timeout_s``, default 50 ms)
-- position stale (no position for ``position_timeout_s``, default 300 ms)
+- IMU stale (no fresh HIGHRES_IMU for ``imu_timeout_s``, default 300 ms)
+- position stale (no position for ``position_timeout_s``, default 500 ms)
+  (defaults from the real stacks' streams: docs/failsafes.md; the service reads what is waiting
+  on the link before it asks, so a stall of the daemon itself is not a stale stream)
 - a non-finite value anywhere (measurement, reference or command)
 - geofence breach
 - pilot takeover: the autopilot left OFFBOARD/GUIDED while we were commanding
@@ -84,7 +86,7 @@ class SafetyMonitor:
     """The failsafe policy.  ``check`` is pure given the configuration; the first failsafe that
     fires is latched by the caller (``latched``), never re-decided into "OK"."""
 
-    def __init__(self, *, imu_timeout_s=0.05, position_timeout_s=0.3, heartbeat_timeout_s=3.0,
+    def __init__(self, *, imu_timeout_s=0.3, position_timeout_s=0.5, heartbeat_timeout_s=3.0,
                  action="hold", geofence=None, max_bad_samples=5, position_jump_m=1.0):
         self.imu_timeout_s = float(imu_timeout_s)
         self.position_timeout_s = float(position_timeout_s)

@@ -27,6 +27,7 @@ import asyncio
 import collections
 import dataclasses
 import math
+import select
 import signal
 import sys
 import time
@@ -138,6 +139,7 @@ class Daemon:
         self._stream_tries = 0
         self._stream_started_t = None
         # clocks
+        self.monotonic = time.monotonic   # the wall clock now() advances with (a test's own clock)
         self._vt = None          # vehicle time, s
         self._vt_wall = None     # wall time at the last vehicle-time update
         self._vt_first = None    # vehicle time of the first sample (the flight's duration from it)
@@ -146,6 +148,7 @@ class Daemon:
         self._failsafe_t = None
         self.failsafe_reaction = None   # (reason, vehicle-time delay from the last good sample)
         self.failsafe_t = None          # vehicle time when the first failsafe fired
+        self.watchdog_max_age = {"imu": 0.0, "position": 0.0}   # s, while commanding
         self.pos_check = PositionConsistency()
         self.rebooted = False
         self._superseded = False        # this IMU sample has a newer one in the same read
@@ -181,7 +184,7 @@ class Daemon:
             if self._vt is None:
                 self._vt_first = vt
             self._vt = vt
-            self._vt_wall = time.monotonic()
+            self._vt_wall = self.monotonic()
         return vt
 
     def now(self) -> float:
@@ -189,7 +192,7 @@ class Daemon:
             return 0.0
         if self.cfg.link.lockstep:
             return self._vt
-        return self._vt + (time.monotonic() - self._vt_wall)
+        return self._vt + (self.monotonic() - self._vt_wall)
 
     def _vnow(self):
         """The vehicle clock for the recorder and the settling meter: ``now()``, never below the
@@ -377,6 +380,10 @@ class Daemon:
     def _supervise(self):
         if self.seq is None:
             return
+        # What is already waiting on the link is read before any watchdog judges it: after a
+        # stall of this process the timer can run before the reader, with fresh samples
+        # unread in the socket (docs/failsafes.md, "Stream gaps on the real stacks").
+        self._drain_link()
         self._check_safety()
         self._request_streams()
         self._request_home()
@@ -386,6 +393,22 @@ class Daemon:
         if self.seq.finished and not self._stop.is_set():
             self.exit_code = self.seq.exit_code
             self._stop.set()
+
+    def _drain_link(self):
+        """Process what is already readable on the link (never blocks; a read takes at most
+        1000 messages, so a long backlog takes a few); False when nothing was waiting."""
+        drained = False
+        for _ in range(5):
+            try:
+                if not select.select([self.link.fileno()], [], [], 0)[0]:
+                    break
+            except (OSError, ValueError):
+                break
+            drained = True
+            self._on_readable()
+        if drained:
+            self.counters["supervisor_drains"] += 1
+        return drained
 
     def _stream_list(self):
         """(message id, Hz) to request: the dialect's streams, the autopilot HEARTBEAT rate and,
@@ -438,6 +461,12 @@ class Daemon:
         if s is None or s.finished:
             return
         now = self.now()
+        if s.commanding:   # the largest ages the watchdogs saw: the thresholds' margin, in the summary
+            w = self.watchdog_max_age
+            if self.last_imu_t is not None:
+                w["imu"] = max(w["imu"], now - self.last_imu_t)
+            if self.last_pos_t is not None:
+                w["position"] = max(w["position"], now - self.last_pos_t)
         d = self.safety.check(SafetyInputs(
             now=now, commanding=s.commanding, last_imu=self.last_imu_t, last_position=self.last_pos_t,
             position=self.p, in_control_mode=s.in_control_mode, wall_now=time.monotonic(),
@@ -863,6 +892,7 @@ class Daemon:
             "home": None if self.home_sel.home is None else self.home_sel.home.as_dict(),
             "failsafe": self.failsafe_reaction,
             "failsafe_t": self.failsafe_t,
+            "watchdog_max_age_s": dict(self.watchdog_max_age),
             "link": dict(self.link.stats) if self.link else {},
             "counters": dict(self.counters),
             "recorder_dropped": getattr(self.rec, "dropped", 0),
