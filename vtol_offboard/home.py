@@ -25,8 +25,8 @@ import collections
 from dataclasses import dataclass
 
 GPS_FIX_3D = 3
-FIX_NAMES = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS fix", 5: "RTK float fix",
-             6: "RTK fixed fix", 7: "static fix", 8: "PPP fix"}
+FIX_NAMES = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS fix", 5: "RTK float",
+             6: "RTK fixed", 7: "static fix", 8: "PPP fix"}
 
 HOME_POSITION = "HOME_POSITION"
 GLOBAL_POSITION_INT = "GLOBAL_POSITION_INT"
@@ -174,6 +174,8 @@ class HomeSelector:
             if t is not None and self._ready_since is not None and self._valid_since is not None:
                 start = max(self._valid_since, self._ready_since)
                 text += f" within {max(0.0, self.wait_s - (t - start)):.0f} s"
+            else:
+                text += f" within {self.wait_s:g} s once nothing else is missing"
             parts.append(text)
         for kind, n in sorted(self.rejected.items()):
             if kind.startswith("HOME_POSITION"):
