@@ -446,9 +446,9 @@ class QueuedLink:
             if round(self.t / 0.004) % 3 == 0:     # the 10 ms supervisor, in between
                 self.d._supervise()
 
-    def queue(self, t1):
+    def queue(self, t1, imu=True):
         while self.t < t1 - 1e-9:
-            self._sample()
+            self._sample(imu)
             self.wall += 0.004
 
 
@@ -484,15 +484,20 @@ def test_samples_waiting_in_the_socket_are_read_before_the_watchdog_judges(queue
     assert d.failsafe_reaction is None
 
 
-@pytest.mark.parametrize("dead", ["imu", "position", "everything"])
+@pytest.mark.parametrize("dead", ["imu", "position", "everything", "imu, read as a backlog"])
 def test_a_dead_stream_still_trips_within_its_threshold(queued, dead):
     """Nothing waiting: the IMU stream stops (position goes on), the position stream stops (IMU
     goes on), or everything does (the wall clock alone moves on): the failsafe fires within its
-    threshold plus one supervisor period (10 ms) or one sample of the live stream."""
+    threshold plus one supervisor period (10 ms) or one sample of the live stream.  The IMU stops
+    and 0.6 s of position samples wait unread: the watchdog judges at each sample's own time, so
+    the reaction is the same, not the length of the backlog."""
     q = queued()
     d = q.d
     fs = d.cfg.failsafe
-    if dead == "everything":
+    if dead == "imu, read as a backlog":
+        q.queue(q.t + 0.6, imu=False)
+        d._supervise()
+    elif dead == "everything":
         while d.failsafe_reaction is None and q.wall < 200:
             q.wall += 0.01
             d._supervise()
@@ -500,5 +505,6 @@ def test_a_dead_stream_still_trips_within_its_threshold(queued, dead):
         q.live(q.t + 2.0, imu=dead != "imu", pos=dead != "position")
     reason, age = d.failsafe_reaction
     want, limit = ("position_stale", fs.position_timeout_s) if dead == "position" else ("imu_stale", fs.imu_timeout_s)
-    assert reason == want and limit < age <= limit + 0.012, (reason, age)
+    slack = 0.02 if dead.endswith("backlog") else 0.012    # the next position sample: 20 ms
+    assert reason == want and limit < age <= limit + slack, (reason, age)
     assert not d.seq.commanding

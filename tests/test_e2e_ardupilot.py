@@ -64,11 +64,12 @@ def test_r1_waits_for_the_gps_fix_and_home_position(tmp_path):
 
     with E2EFlight(target="0,0,-2", hold=0.0, land=True, log_dir=tmp_path, autopilot="ardupilot",
                    config={"reference": {"takeoff_altitude_m": 2.0}},
-                   sitl_args=["--gps-fix-delay", "4", "--ekf-delay", "5", "--arm-delay", "5.5",
+                   sitl_args=["--gps-fix-delay", "6", "--ekf-delay", "7", "--arm-delay", "7.5",
                               "--speed", "3"]) as f:
         code = f.wait(90)
         rep = f.report()
         assert code == 0, rep
+        # the wait note (every 5 s of vehicle time: the one at 5 s falls before the fix at 6 s)
         assert f.console_lines(r"waiting for .*HOME_POSITION or a 3D GPS fix \(for the World Magnetic Model r1\); "
                                r"GLOBAL_POSITION_INT is at 0, 0 \(no fix yet\)"), rep
         assert len(f.console_lines(r"^r1 from the World Magnetic Model")) == 1, rep

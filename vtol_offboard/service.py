@@ -759,6 +759,10 @@ class Daemon:
         self.last_pos_t = self.now()
         if self.seq is not None:
             self.seq.on_position(t, p, v)
+            if self.seq.commanding:
+                # the IMU watchdog at this sample's time, not at the end of its batch: a backlog
+                # read at once would otherwise notice a dead IMU stream as late as the batch ends
+                self._check_safety()
 
     def _on_imu(self, msg, t_ns):
         """The shell around ``ControlStep.sample``: decode, check, step, send, record."""
