@@ -211,7 +211,7 @@ def test_imu_dropout_failsafe_reaction_time():
     assert code == 2, out
     reason, delay = d.failsafe_reaction
     assert reason == "imu_stale"
-    assert 0.3 < delay <= 0.32, delay   # 300 ms timeout, detected on the next position sample (50 Hz)
+    assert 0.3 < delay <= 0.32 + 1e-9, delay   # 300 ms timeout, detected on the next position sample (50 Hz)
     # the autopilot was asked for AUTO.LOITER
     assert fake.mode_changes[-1][1:] == (4, 3)
     assert "FAILSAFE imu_stale" in out
