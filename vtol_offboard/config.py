@@ -68,9 +68,11 @@ class GeofenceConfig:
 @dataclass(frozen=True)
 class MagConfig:
     vector: tuple | None = None   # r1 NED (any unit); None: the WMM at home
-    home_lat_deg: float | None = None   # None: from the autopilot (GLOBAL_POSITION_INT / HOME_POSITION)
+    home_lat_deg: float | None = None   # None: from the autopilot (HOME_POSITION, else a valid GLOBAL_POSITION_INT)
     home_lon_deg: float | None = None
     home_alt_m: float = 0.0
+    home_wait_s: float = 3.0      # wait this long for HOME_POSITION, once only the home is missing and the
+                                  # GPS has a 3D fix, before taking the home from GLOBAL_POSITION_INT (home.py)
 
 
 @dataclass(frozen=True)
@@ -89,8 +91,11 @@ class ReferenceConfig:
 
 @dataclass(frozen=True)
 class FailsafeConfig:
-    imu_timeout_s: float = 0.05
-    position_timeout_s: float = 0.3
+    # from the real stacks' streams on a loaded 2-core machine (docs/failsafes.md): arrival gaps
+    # up to 213 ms on healthy stacks; a dead stream is still caught well before PX4's own
+    # offboard-loss failsafe (COM_OF_LOSS_T 1 s) and ArduPilot's GUID_TIMEOUT (3 s)
+    imu_timeout_s: float = 0.3
+    position_timeout_s: float = 0.5
     action: str = "hold"          # "hold" (AUTO.LOITER / LOITER) or "land"
     reenter_offboard: bool = False
     max_setpoint_errors: int = 5  # consecutive rejected samples (InvalidMeasurement) tolerated
@@ -298,6 +303,8 @@ def _check_value(section, k, key, v):
             return float(_num(key, v, lo=-90.0, hi=90.0))
         if k == "home_lon_deg":
             return float(_num(key, v, lo=-180.0, hi=180.0))
+        if k == "home_wait_s":
+            return float(_num(key, v, lo=0.0, hi=600.0))
         return float(_num(key, v))
     if s == "reference":
         return float(_num(key, v, lo=0.0, lo_open=True))
