@@ -436,15 +436,25 @@ def test_integral_gain_validation():
     Gains(kp=4, kv=4, ki=0.0, ki_bound=2.0).validate()   # the bound only counts with ki > 0
 
 
-def test_gamma2_schedule_reaches_the_paper_gain_for_large_v_tilde_and_is_off_at_floor_one():
-    from vtol_offboard.equations import gamma2_scheduled
+def test_beta_schedule_reaches_the_paper_gains_for_large_v_tilde_and_is_off_at_floor_one():
+    from vtol_offboard.equations import beta_schedule
 
-    assert gamma2_scheduled(0.3, (5.0, 0, 0), 1.0, 1.2) == 0.3          # floor 1: constant (35)
-    assert gamma2_scheduled(0.3, (0.0, 0, 0), 0.15, 1.2) == pytest.approx(0.045)
-    assert gamma2_scheduled(0.3, (0.6, 0, 0), 0.15, 1.2) == pytest.approx(0.3 * (0.15 + 0.85 * 0.5))
-    assert gamma2_scheduled(0.3, (0.0, 3.0, 0), 0.15, 1.2) == pytest.approx(0.3)
+    assert beta_schedule((5.0, 0, 0), 1.0, 1.2) == 1.0                   # floor 1: constant (35)
+    assert beta_schedule((0.0, 0, 0), 0.15, 1.2) == pytest.approx(0.15)
+    assert beta_schedule((0.6, 0, 0), 0.15, 1.2) == pytest.approx(0.15 + 0.85 * 0.5)
+    assert beta_schedule((0.0, 3.0, 0), 0.15, 1.2) == pytest.approx(1.0)
+    # near equilibrium the whole beta shrinks by the factor, both terms alike (their balance kept)
+    rng = np.random.default_rng(9)
+    r1 = np.array([0.2, 0.0, 0.45])
+    for _ in range(20):
+        p, v, p_ref = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        b1, b2 = rng.normal(size=3), rng.normal(size=3) * 8
+        v_hat = v - rng.normal(size=3) * 0.05                                 # |v_tilde| small
+        full = ObserverFreeController(Gains(gamma2_floor=1.0, ki=0.0), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
+        sched = ObserverFreeController(Gains(ki=0.0), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
+        k = beta_schedule(v - v_hat, Gains().gamma2_floor, Gains().gamma2_vtilde)
+        np.testing.assert_allclose(sched.beta, k * np.asarray(full.beta), rtol=1e-12, atol=1e-12)
     # the fast law with the schedule off is the paper's law to the last bit
-    rng = np.random.default_rng(7)
     for _ in range(50):
         args = (0.004, rng.normal(size=3), rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 8,
                 rng.normal(size=3))

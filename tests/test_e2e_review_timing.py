@@ -69,14 +69,14 @@ def test_lockstep_flight_reviews_on_the_vehicle_clock_and_agrees_with_the_daemon
         assert (a is None and b is None) or (a is not None and b is not None and abs(a - b) <= TOL_S), \
             (settle_review, settle_daemon)
     # the long transits of the demo cannot settle before their planned trajectory ends (11.6 m at
-    # reference.max_speed 2 m/s, max_accel 1 m/s^2: 6.9 s); the 7x fast-forward read ~1-2 s
+    # reference.max_speed 3 m/s, max_accel 2.5 m/s^2: 5.5 s); the 7x fast-forward read ~0.8 s
     from vtol_offboard.config import Config
     from vtol_offboard.trajectory import TrajectoryLimits, plan
     r = Config().reference
     leg = plan((0, 0, -5), (0, 0, 0), (0, 0, 0), (10, 5, -8),
                TrajectoryLimits(r.max_speed, r.max_vertical_speed, r.max_accel, r.max_jerk))
     # (the band, 2 % of 11.6 m, is entered a little before the reference stops)
-    assert settle_daemon[1] is not None and settle_daemon[1] > 0.75 * leg.duration > 5.0, (settle_daemon, leg.duration)
+    assert settle_daemon[1] is not None and settle_daemon[1] > 0.75 * leg.duration > 3.0, (settle_daemon, leg.duration)
     assert rep["control"]["final_error_m"] == pytest.approx(s["final_error_m"], abs=TOL_M)
     assert s["final_error_m"] < 2 * 0.2, s   # a hold stays within 2 x reference.arrive_radius_m
     mission_steps = [st for st in rep["steps"] if st["phase"] == "mission"]

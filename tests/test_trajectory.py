@@ -359,7 +359,8 @@ def test_mission_with_drag_and_budget_slows_down_and_says_so():
 def test_waypoint_speed_in_missions():
     wps = mission_from_dict({"waypoint": [{"n": 1, "e": 2, "alt": 5, "speed": 8}, {"n": 0, "e": 0, "d": -4}]})
     assert wps == [Waypoint(1, 2, -5, 0.0, 8.0), Waypoint(0, 0, -4, 0.0, None)]
-    for bad, why in ((0, "> 0"), (-3.0, "> 0"), (math.nan, "finite"), ("fast", "finite"), (True, "finite")):
-        with pytest.raises(ValueError, match=rf"waypoint\[0\]\.speed: must be a finite number.*{why}"
-                           if why == "> 0" else rf"waypoint\[0\]\.speed: must be a finite number"):
+    for bad, why in ((0, "range"), (-3.0, "range"), (15.5, "range"), (math.nan, "finite"), ("fast", "finite"),
+                     (True, "finite")):
+        with pytest.raises(ValueError, match=r"waypoint\[0\]\.speed: must be a finite number in \(0, 15\] m/s"
+                           if why == "range" else rf"waypoint\[0\]\.speed: must be a finite number"):
             mission_from_dict({"waypoint": [{"n": 1, "e": 2, "d": -1, "speed": bad}]})

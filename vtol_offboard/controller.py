@@ -307,10 +307,12 @@ class ObserverFreeController:
         Rt_y = ty + 2.0 * ccy - 2.0 * eta * cy
         Rt_z = tz + 2.0 * ccz - 2.0 * eta * cz
         gk = gamma2 * k1
-        if self._g2s is not None:     # gamma2 scheduled on |v_tilde| (docs/gains.md)
+        if self._g2s is not None:     # beta's gains scheduled on |v_tilde| (docs/gains.md)
             lo, vs = self._g2s
             nt = math.sqrt(tx * tx + ty * ty + tz * tz)
-            gk *= lo + (1.0 - lo) * (nt / vs if nt < vs else 1.0)
+            sg = lo + (1.0 - lo) * (nt / vs if nt < vs else 1.0)
+            gk *= sg
+            gamma1 *= sg
         bx = gamma1 * (Rr_y * m3 - Rr_z * m2) + gk * (Rt_y * az - Rt_z * ay)
         by = gamma1 * (Rr_z * m1 - Rr_x * m3) + gk * (Rt_z * ax - Rt_x * az)
         bz = gamma1 * (Rr_x * m2 - Rr_y * m1) + gk * (Rt_x * ay - Rt_y * ax)

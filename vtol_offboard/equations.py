@@ -103,18 +103,20 @@ def beta(R_d, r1, b1, v, v_hat, b2, k1: float, gamma1: float, gamma2: float) -> 
     return gamma1 * np.cross(R_d @ r1, b1) + gamma2 * k1 * np.cross(R_d @ (np.asarray(v) - v_hat), b2)
 
 
-def gamma2_scheduled(gamma2: float, v_tilde, floor: float, v_s: float) -> float:
-    """gamma_2 scheduled on |v_tilde|: gamma_2 (floor + (1 - floor) min(1, |v_tilde| / v_s)).
+def beta_schedule(v_tilde, floor: float, v_s: float) -> float:
+    """The factor on beta's gains (35), scheduled on |v_tilde|: floor + (1 - floor) min(1, |v_tilde| / v_s).
 
-    floor = 1 is the paper's constant gamma_2.  Near equilibrium (|v_tilde| small) the
-    accelerometer correction of beta (35) is weakened to floor x gamma_2, which keeps the attitude
-    loop slower than a real rate loop (docs/gains.md); a large attitude error makes v_tilde grow
-    (v_hat follows R_d^T b2 + g e3, v the true acceleration) and gives back the full gain.
+    floor = 1 is the paper's constant gamma_1, gamma_2.  Near equilibrium (|v_tilde| small) both
+    corrections of beta are weakened to floor x (gamma_1, gamma_2), which keeps the attitude loop
+    slower than a real rate loop and keeps their balance (a magnetometer disturbance tilts the
+    vehicle no more than with the paper's gains; docs/gains.md); a large attitude error makes
+    v_tilde grow (v_hat follows R_d^T b2 + g e3, v the true acceleration) and gives back the
+    full gains.
     """
     if floor >= 1.0:
-        return gamma2
+        return 1.0
     n = float(np.linalg.norm(v_tilde))
-    return gamma2 * (floor + (1.0 - floor) * min(1.0, n / v_s))
+    return floor + (1.0 - floor) * min(1.0, n / v_s)
 
 
 def body_rate(M, f_mu, v, R_d, b2, u_t: float, kv: float, beta_) -> np.ndarray:
@@ -162,8 +164,8 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     R_d = rotation_paper(eta_d, q_d)
     M = M_matrix(mu_d, g, u_t, eta_d)
     f_mu = f_mu_d_tracking(e_p, e_v, zeta, zeta_dot, mu_d, a_ref, j_ref, gains.kp, gains.kv, kI)
-    g2 = gamma2_scheduled(gains.gamma2, np.asarray(v, float) - v_hat, gains.gamma2_floor, gains.gamma2_vtilde)
-    beta_ = beta(R_d, r1, b1, v, v_hat, b2, gains.k1, gains.gamma1, g2)
+    sg = beta_schedule(np.asarray(v, float) - v_hat, gains.gamma2_floor, gains.gamma2_vtilde)
+    beta_ = beta(R_d, r1, b1, v, v_hat, b2, gains.k1, sg * gains.gamma1, sg * gains.gamma2)
     omega = body_rate(M, f_mu, e_v, R_d, b2, u_t, gains.kv, beta_)
     v_hat_next = v_hat + dt * v_hat_dot(v, v_hat, R_d, b2, beta_, gains.k1, g)
     return u_t, omega, v_hat_next

@@ -30,8 +30,9 @@ class Gains:
     is the delicate part: in beta (35) gamma2 is multiplied by k1 |b2|^2 (~ 15 x 96), and with the
     rate loop of PX4 SIH (27-31 ms dead time, half the step at 80 ms) the old gamma2 = 0.3,
     k1 = 20 limit-cycled at 1.9 Hz (tilt p50 12 deg), while a constant gamma2 of 0.1 or less lost
-    random upside-down starts on the iris.  So gamma2 is scheduled on |v_tilde|: 0.15 x 0.3 near
-    equilibrium, the full 0.3 for |v_tilde| >= 1.2 m/s (a large attitude error);
+    random upside-down starts on the iris.  So beta's gains are scheduled on |v_tilde|: x0.15 near
+    equilibrium, the full gamma1 = 3, gamma2 = 0.3 for |v_tilde| >= 1.2 m/s (a large attitude
+    error; both terms alike, so a magnetometer disturbance tilts no more than with constant gains);
     k1 = 15 (k1 = 10 lost seeds); ki = 0.5 with ki_bound = 1.5 m/s^2 removes the steady errors of
     wind (8 m/s on the iris: 1.3 m/s^2 of drag), weak rotors and accelerometer bias.
     """
@@ -50,9 +51,10 @@ class Gains:
     # already saturates, and integrating there would only wind up (docs/tracking.md).  2 m: 8 m/s
     # of wind on the iris (1.3 m/s^2 of drag) holds the vehicle 0.86 m off before the integral acts.
     ki_window_m: float = 2.0
-    # gamma2 scheduled on |v_tilde| = |v - v_hat| (a proxy of the attitude error: v_hat follows
-    # R_d^T b2 + g e3, v the true acceleration): gamma2 x gamma2_floor near equilibrium, the full
-    # gamma2 once |v_tilde| >= gamma2_vtilde [m/s].  gamma2_floor = 1 is the paper's constant gain.
+    # beta's gains (gamma1, gamma2) scheduled on |v_tilde| = |v - v_hat| (a proxy of the attitude
+    # error: v_hat follows R_d^T b2 + g e3, v the true acceleration): x gamma2_floor near
+    # equilibrium, the full gains once |v_tilde| >= gamma2_vtilde [m/s].  gamma2_floor = 1 is the
+    # paper's constant gains.  (Named after gamma2, the gain whose size the rate loop limits.)
     gamma2_floor: float = 0.15
     gamma2_vtilde: float = 1.2
 
