@@ -113,8 +113,10 @@ class FakePX4(threading.Thread):
             if self.leave_offboard_at is not None and p.t >= self.leave_offboard_at and self.offboard():
                 self.mode = custom_mode(3)
                 self.leave_at_t = p.t
-            if self.geofence_push_at is not None and p.t >= self.geofence_push_at:
-                p.external_force = (30.0, 0.0, 0.0)   # a strong wind pushing it out of the fence
+            if self.geofence_push_at is not None and p.t >= self.geofence_push_at and p.p[2] < -2.0:
+                # a strong wind pushing it out of the fence, once it flies (on the event, not on a
+                # time that a slow machine could put inside the lift-off ramp)
+                p.external_force = (30.0, 0.0, 0.0)
             p.step_n(4)
             k += 1
             imu = self.sens.imu(p)

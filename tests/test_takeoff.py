@@ -70,3 +70,19 @@ def test_bad_prior_is_refused():
     with pytest.raises(ValueError, match="hover_prior"):
         LiftoffRamp(TakeoffConfig(), 1.2)
     assert math.isnan(LiftoffRamp(TakeoffConfig(), 0.5).k_seed)
+
+
+def test_tipping_on_the_ground_ends_the_ramp_but_one_shaken_sample_does_not():
+    ramp = LiftoffRamp(TakeoffConfig(), 0.5)
+    ramp.step(DT, (0, 0, 0), (0, 0, 0), g, tilt_deg=50.0)          # one shaken sample
+    for _ in range(10):
+        ramp.step(DT, (0, 0, 0), (0, 0, 0), g, tilt_deg=2.0)
+    assert ramp.state is LiftoffState.RAMP
+    for _ in range(int(0.25 / DT) + 1):                             # 35 deg for a quarter second
+        th = ramp.step(DT, (0, 0, 0), (0, 0, 0), g, tilt_deg=35.0)
+    assert ramp.state is LiftoffState.FAILED and th == 0.0 and "tipping over" in ramp.reason
+    # a tilt once it climbs is the law's to handle, not the ramp's
+    ramp = LiftoffRamp(TakeoffConfig(), 0.5)
+    for _ in range(200):
+        ramp.step(DT, (0, 0, -0.5), (0, 0, 0.0), g, tilt_deg=35.0)
+    assert ramp.state is LiftoffState.RAMP

@@ -80,6 +80,7 @@ class LiftoffRamp:
         self._sf_high_t = -math.inf
         self._th_eff = 0.0
         self._at_top_since = None
+        self._tilt_s = 0.0
 
     def step(self, dt: float, p, v, specific_force_up: float, tilt_deg: float = 0.0) -> float:
         """Advance by dt (s) with the estimate p, v (NED), -b2_z (m/s^2) and the tilt the
@@ -91,7 +92,14 @@ class LiftoffRamp:
         if not (dt > 0.0 and math.isfinite(dt)):
             return self.thrust
         self.t += dt
-        if math.isfinite(tilt_deg) and tilt_deg > c.max_tilt_deg:
+        # tipping: the accelerometer's tilt (the vehicle still on the ground: not yet climbing)
+        # beyond the limit for a quarter of a second, not one shaken sample
+        still_down = self._z0 is None or (self._z0 - p[2]) < c.liftoff_height_m
+        if math.isfinite(tilt_deg) and tilt_deg > c.max_tilt_deg and still_down:
+            self._tilt_s += dt
+        else:
+            self._tilt_s = 0.0
+        if self._tilt_s >= 0.25:
             self.state = LiftoffState.FAILED
             self.reason = (f"tipping over on the ground: {tilt_deg:.0f} deg of tilt at thrust "
                            f"{self.thrust:.2f} (limit {c.max_tilt_deg:.0f} deg); a weak rotor or an "
