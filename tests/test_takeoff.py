@@ -83,6 +83,7 @@ def test_tipping_on_the_ground_ends_the_ramp_but_one_shaken_sample_does_not():
     assert ramp.state is LiftoffState.FAILED and th == 0.0 and "tipping over" in ramp.reason
     # a tilt once it climbs is the law's to handle, not the ramp's
     ramp = LiftoffRamp(TakeoffConfig(), 0.5)
+    ramp.step(DT, (0, 0, 0.0), (0, 0, 0.0), g)                      # the ramp starts on the ground
     for _ in range(200):
-        ramp.step(DT, (0, 0, -0.5), (0, 0, 0.0), g, tilt_deg=35.0)
+        ramp.step(DT, (0, 0, -0.5), (0, 0, 0.0), g, tilt_deg=35.0)  # 0.5 m up (no lift-off seen yet)
     assert ramp.state is LiftoffState.RAMP
