@@ -79,9 +79,10 @@ def test_nonfinite_imu_from_the_autopilot(tmp_path):
 
 
 def test_geofence_breach(tmp_path):
-    # fence: north at most 0.5 m (+0.3 m margin); a 12 m/s northerly gust pushes the vehicle out
+    # fence: north at most 0.5 m (+0.3 m margin); a 20 m/s northerly gust pushes the vehicle out
+    # (12 m/s no longer does: the integral and the lower attitude gain near equilibrium hold it in)
     cfg = {"geofence": {"north": [-50.0, 0.5], "margin_m": 0.3}}
-    with hover(tmp_path, ["--fault", f"wind_gust@{T_FAULT}:4=12"], config=cfg) as f:
+    with hover(tmp_path, ["--fault", f"wind_gust@{T_FAULT}:4=20"], config=cfg) as f:
         f.wait(60)
         t = failsafe_checks(f, "geofence")
         log = f.open_log()

@@ -89,3 +89,22 @@ def test_without_timeout_a_hold_waits_for_ever():
         sh.step(0.1)
         tr.update(i * 0.1, (0.0, 0.3, -5.0), sh)
     assert not tr.done and not tr.timeouts
+
+
+def test_hold_tolerance_widens_to_the_accuracy_the_autopilot_reports():
+    from vtol_offboard.autopilot.px4 import PX4
+    from vtol_offboard.autopilot.sequence import Sequencer
+    from vtol_offboard.config import Config
+
+    s = Sequencer(PX4(), Config(), [Waypoint(0, 0, -5, 1.0)])
+    assert s.hold_radius == pytest.approx(0.2)                     # nothing reported: the radius
+    s.on_position_accuracy(0.29)                                   # PX4 SIH's ESTIMATOR_STATUS
+    assert s.hold_radius == pytest.approx(1.5 * 0.29)
+    s.on_position_accuracy(0.05)                                   # a good estimate: the radius again
+    assert s.hold_radius == pytest.approx(0.2)
+    for bad in (math.nan, -1.0, 0.0, 1e3):                         # nonsense is ignored
+        s.on_position_accuracy(bad)
+        assert s.hold_radius == pytest.approx(0.2)
+    off = Sequencer(PX4(), Config().with_(reference={"accuracy_factor": 0.0}), [])
+    off.on_position_accuracy(0.29)
+    assert off.hold_radius == pytest.approx(0.2)

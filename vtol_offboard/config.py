@@ -81,7 +81,12 @@ class ReferenceConfig:
     max_vertical_speed: float = 1.0
     max_accel: float = 2.5        # m/s^2, of the trajectory (fed forward to the law)
     max_jerk: float = 5.0         # m/s^3, of the jerk-limited trajectory
-    arrive_radius_m: float = 0.2  # a waypoint's hold time starts within this distance
+    arrive_radius_m: float = 0.2  # a waypoint's hold counts within this distance of the estimate
+                                  # (restarts beyond twice it), or within accuracy_factor x the
+                                  # position accuracy the autopilot reports, if that is larger
+    accuracy_factor: float = 1.5  # x PX4's ESTIMATOR_STATUS pos_horiz_accuracy (PX4 SIH: 0.29 m,
+                                  # its own controller holds p50 0.48 m): a tolerance the estimate
+                                  # can meet; 0: the radius alone
     waypoint_timeout_s: float = 30.0   # after the reference reached a waypoint, the hold must be
                                        # done within its hold time + this; else the mission goes on (or lands)
                                        # with a warning, and the exit code says so
@@ -307,6 +312,8 @@ def _check_value(section, k, key, v):
             return float(_num(key, v, lo=0.0, hi=600.0))
         return float(_num(key, v))
     if s == "reference":
+        if k == "accuracy_factor":
+            return float(_num(key, v, lo=0.0, hi=10.0))
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "failsafe":
         if k == "action":

@@ -625,6 +625,8 @@ class Daemon:
             self.seq.on_param(name.rstrip("\x00"), msg.param_value)
         elif typ == "EXTENDED_SYS_STATE":
             self.seq.on_landed_state(msg.landed_state)
+        elif typ == "ESTIMATOR_STATUS":
+            self.seq.on_position_accuracy(msg.pos_horiz_accuracy)
         elif typ == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
             self.seq.on_statustext(text.rstrip("\x00"))
@@ -888,6 +890,7 @@ class Daemon:
             "thrust_saturations": self.step.saturations,
             "rate_clips": self.step.rate_clips,
             "warnings": list(s.warnings) if s else [],
+            "hold_radius_m": s.hold_radius if s else None,
             "hover_thrust": {"prior": self.step.estimator.prior.hover_thrust,
                              "prior_source": self.step.estimator.prior_source,
                              "learned": self.step.estimator.hover_thrust if self.cfg.thrust.learn else None,

@@ -15,7 +15,7 @@ Definitions
   does not make a window of its own).  Consecutive waypoints at the same position are one
   window; so are a mission's last waypoint and the hold after it (land = false).
 - Its *size* is |target - p| at its first step; its *band* is max(band_frac * size, band_min):
-  2 % of the step and at least ``reference.arrive_radius_m`` (0.2 m by default), the tolerance
+  2 % of the step and at least ``reference.arrive_radius_m`` (0.5 m by default), the tolerance
   within which the daemon counts a waypoint as reached.  The daemon writes the two numbers into
   the log's metadata ("settling"), so ``review`` uses the flight's own.
 - *Settling time*: from the window's first step to the first step after which |p - target|
@@ -37,7 +37,7 @@ import math
 from dataclasses import dataclass
 
 BAND_FRAC = 0.02
-BAND_MIN_M = 0.2          # = the default reference.arrive_radius_m
+BAND_MIN_M = 0.2          # for a log that does not record its band (the arrival radius of logs before 2026-12-15)
 FINAL_PHASES = ("mission", "hold")
 
 

@@ -127,6 +127,9 @@ class Sequencer:
                                        accel=r.max_accel, jerk=r.max_jerk)
         self.planner = Planner((0.0, 0.0, 0.0), self.limits, accel_budget=accel_budget)
         self.ground_contact_s = 0.0  # the control step's accelerometer ground contact (fed in)
+        self.pos_accuracy = None     # m, the autopilot's own horizontal position accuracy, if it says
+        self.hold_radius = cfg.reference.arrive_radius_m
+        self._radius_said = None
         self.warnings: list = []    # holds given up (exit code 8): for the summary
         self.notices: list = []     # the planner slowed a leg down (said once each)
         self._abort = None          # (exit code, reason) once disarmed after a failed take-off
@@ -172,6 +175,16 @@ class Sequencer:
 
     def on_imu(self, t):
         self.imu_seen = True
+
+    def on_position_accuracy(self, horizontal_m: float) -> None:
+        """The autopilot's own estimate of its horizontal position accuracy (PX4
+        ESTIMATOR_STATUS.pos_horiz_accuracy): a hold tolerance tighter than that cannot be met."""
+        if horizontal_m is not None and math.isfinite(horizontal_m) and 0.0 < horizontal_m < 50.0:
+            self.pos_accuracy = float(horizontal_m)
+            r = self.cfg.reference
+            self.hold_radius = max(r.arrive_radius_m, r.accuracy_factor * self.pos_accuracy)
+            if self.tracker is not None and self.phase is Phase.MISSION:
+                self.tracker.radius = self.hold_radius
 
     def on_landed_state(self, state):
         self.landed_state = int(state)
@@ -511,8 +524,13 @@ class Sequencer:
                     self.warnings.append(w)
                     self._note(4, w)
                 self._note(6, f"take-off done at D {self.p[2]:.2f}")
-                self.tracker = MissionTracker(self.waypoints, self.cfg.reference.arrive_radius_m,
+                self.tracker = MissionTracker(self.waypoints, self.hold_radius,
                                               timeout_s=self.cfg.reference.waypoint_timeout_s)
+                if self.hold_radius > self.cfg.reference.arrive_radius_m:
+                    self._note(5, f"hold tolerance {self.hold_radius:.2f} m: the autopilot reports its "
+                                  f"position accurate to {self.pos_accuracy:.2f} m (x "
+                                  f"{self.cfg.reference.accuracy_factor:g}; reference.arrive_radius_m "
+                                  f"{self.cfg.reference.arrive_radius_m:.2f} m)")
                 self._enter(Phase.MISSION, t)
         elif ph is Phase.MISSION:
             i = self.tracker.index
@@ -521,7 +539,7 @@ class Sequencer:
             if len(self.tracker.timeouts) > n_timeouts:
                 k, best, held = self.tracker.timeouts[-1]
                 w = (f"waypoint {k + 1}/{len(self.waypoints)}: hold not met within "
-                     f"{self.cfg.reference.arrive_radius_m:.2f} m after {self.cfg.reference.waypoint_timeout_s:.0f} s "
+                     f"{self.tracker.radius:.2f} m after {self.cfg.reference.waypoint_timeout_s:.0f} s "
                      f"(best {best:.2f} m, held {held:.1f} s of {self.waypoints[k].hold_s:.1f} s); going on")
                 self.warnings.append(w)
                 self._note(4, w)

@@ -53,7 +53,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("-o", "--output", metavar="FILE", help="with --recover: the output file")
     parser.add_argument("--band", type=float, default=None, metavar="M",
                         help="minimum settling band in metres (default: the flight's "
-                             "reference.arrive_radius_m, 0.2; the band is max(2%% of the step, this); "
+                             "reference.arrive_radius_m, 0.5; the band is max(2%% of the step, this); "
                              "another value no longer matches the daemon's summary)")
 
 
