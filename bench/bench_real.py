@@ -1,6 +1,6 @@
 """The real stacks' own position controllers as the anchor for the daemon (issue 11, item 3).
 
-    python -m bench real            # PX4 SIH and ArduCopter SITL, ~8 min
+    python -m bench real            # PX4 SIH and ArduCopter SITL, the step and the 40 m leg, ~16 min
     python -m bench.bench_real --kinds px4 --json out.json
 
 For each stack that is installed (``bench/real_stacks.py``), in one run and each on a fresh
@@ -15,6 +15,9 @@ instance 0 (the daemon's default configuration targets system 1 at 14540 / 5760)
    ``--hold 20`` (not 5) so that, once it has arrived, it is still holding through the same
    window as the native flight; it is stopped (SIGTERM: it hands over to the autopilot's hold)
    if it has not exited by the deadline.
+3. **the leg** (issue 13), both again: the 40 m leg to (40, 0, -8) at 5 m/s.  Native: a setpoint
+   moving at 5 m/s with the velocity as feedforward; daemon: ``--target 40,0,-8 --speed 5 --hold 5
+   --land``.  Arrival within 0.5 m, mean speed, overshoot, tilt (``real_metrics.leg_metrics``).
 
 All metrics (``bench/real_metrics.py``) are on the stack's clock (time_boot_ms / time_usec) over
 the same window for everyone: 15 s to 30 s after the goal was commanded.  The native
@@ -47,6 +50,9 @@ GOAL = (10.0, 5.0, -8.0)
 TAKEOFF_ALT = 5.0
 KINDS = ("px4", "arducopter")
 MASK_POSITION_ONLY = 0x0FF8     # ignore velocity, acceleration, yaw, yaw rate (bits 3..11)
+MASK_POSITION_VELOCITY = 0x0FC0  # ignore acceleration, force, yaw, yaw rate (bits 6..11)
+LEG_GOAL = (40.0, 0.0, -8.0)     # issue 13: the 40 m leg at 5 m/s
+LEG_SPEED = 5.0
 DAEMON_DEADLINE_S = {"px4": 150.0, "arducopter": 210.0}   # wall, from the daemon's start
 STREAMS = ((32, 50.0), (30, 50.0), (83, 50.0), (245, 5.0))   # LOCAL_POSITION_NED, ATTITUDE,
                                                               # ATTITUDE_TARGET, EXTENDED_SYS_STATE
@@ -102,8 +108,8 @@ class _Recorder:
     def p(self):
         return np.array(self.pos[-1][1:]) if self.pos else None
 
-    def arrays(self, t_goal) -> RM.FlightArrays:
-        fa = RM.FlightArrays(goal=GOAL, t_goal=t_goal)
+    def arrays(self, t_goal, goal=GOAL) -> RM.FlightArrays:
+        fa = RM.FlightArrays(goal=tuple(goal), t_goal=t_goal)
         if self.pos:
             a = np.array(self.pos)
             fa.t_pos, fa.pos = a[:, 0], a[:, 1:4]
@@ -132,8 +138,13 @@ def _until(rec, cond, deadline_s, what, tick=None):
             tick()
 
 
-def fly_native(kind: str, instance: int = 0) -> dict:
-    """Fly the mission with the stack's own position controller; metrics and what happened."""
+def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = None) -> dict:
+    """Fly the mission with the stack's own position controller; metrics and what happened.
+
+    ``speed`` None: the goal is one position setpoint (a step).  Otherwise the leg: a setpoint
+    moving from where the vehicle is to ``goal`` at ``speed`` (m/s) with that velocity as
+    feedforward (type_mask position + velocity), the way a companion hands a native controller
+    a 5 m/s leg; then the goal itself."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
@@ -148,7 +159,7 @@ def fly_native(kind: str, instance: int = 0) -> dict:
             raise RuntimeError(f"no heartbeat from {st.url}")
         sysid, comp = st.sysid, 1
         last = {"hb": 0.0, "sp": 0.0, "req": 0.0}
-        sp = {"p": None}
+        sp = {"p": None, "leg": None}
 
         def cmd(command, *params):
             p = list(params) + [0.0] * (7 - len(params))
@@ -161,9 +172,17 @@ def fly_native(kind: str, instance: int = 0) -> dict:
                 last["hb"] = now
             if sp["p"] is not None and now - last["sp"] >= 0.05:
                 x, y, z = sp["p"]
+                mask, v = MASK_POSITION_ONLY, (0.0, 0.0, 0.0)
+                if sp["leg"] is not None:      # the moving setpoint, on the vehicle clock
+                    a, t0, length = sp["leg"]
+                    d = (np.asarray(goal) - a) / length
+                    s = min(speed * max(rec.t_vehicle - t0, 0.0), length)
+                    x, y, z = a + s * d
+                    v = tuple(speed * d) if s < length else (0.0, 0.0, 0.0)
+                    mask = MASK_POSITION_VELOCITY
                 conn.mav.set_position_target_local_ned_send(int((rec.t_vehicle or 0) * 1e3) & 0xFFFFFFFF,
-                                                            sysid, comp, 1, MASK_POSITION_ONLY,
-                                                            x, y, z, 0, 0, 0, 0, 0, 0, 0, 0)
+                                                            sysid, comp, 1, mask,
+                                                            x, y, z, *v, 0, 0, 0, 0, 0)
                 last["sp"] = now
 
         def request_streams():
@@ -226,13 +245,21 @@ def fly_native(kind: str, instance: int = 0) -> dict:
         except TimeoutError as exc:
             info["events"].append(("takeoff_timeout", rec.t_vehicle))
             _progress(f"{kind} native: {exc}; going on")
-        sp["p"] = GOAL
+        start = rec.p.copy()
+        t_goal = rec.t_vehicle
+        hold_until = t_goal + RM.BENCH_WINDOW_S[1]
+        if speed is not None:
+            length = float(np.linalg.norm(np.asarray(goal) - start))
+            sp["leg"] = (start, t_goal, length)
+            hold_until = t_goal + length / speed + 15.0
+        sp["p"] = tuple(goal)
         last["sp"] = 0.0
         tick()
-        t_goal = rec.t_vehicle
         info["events"].append(("goal", t_goal))
-        _progress(f"{kind} native: goal {GOAL} commanded at {t_goal:.1f} s; holding until +{RM.BENCH_WINDOW_S[1]:.0f} s")
-        _until(rec, lambda: rec.t_vehicle >= t_goal + RM.BENCH_WINDOW_S[1] + 0.5, 60, "the hold window", tick)
+        info["start"] = [float(x) for x in start]
+        _progress(f"{kind} native: goal {tuple(goal)} commanded at {t_goal:.1f} s"
+                  + (f" (a leg at {speed:g} m/s)" if speed else "") + f"; holding until +{hold_until - t_goal:.0f} s")
+        _until(rec, lambda: rec.t_vehicle >= hold_until + 0.5, 60 + (hold_until - t_goal), "the hold window", tick)
         _progress(f"{kind} native: landing")
         retry["t"] = -1e9
         land_mode = (4 << 16) | (6 << 24) if kind == "px4" else 9
@@ -248,8 +275,10 @@ def fly_native(kind: str, instance: int = 0) -> dict:
         info["events"].append(("disarmed", rec.t_vehicle))
         info["landed_state"] = rec.landed_state
         info["disarmed"] = True
-        fa = rec.arrays(t_goal)
+        fa = rec.arrays(t_goal, goal)
         info["metrics"] = RM.bench_metrics(fa)
+        if speed is not None:
+            info["leg"] = RM.leg_metrics(fa, start)
         tr, wr = rec.measured_rates()
         w = RM.window(tr, t_goal + RM.BENCH_WINDOW_S[0], t_goal + RM.BENCH_WINDOW_S[1])
         info["metrics"]["measured_rate_std_rad_s"] = RM.vector_std(wr[w])
@@ -263,9 +292,11 @@ def fly_native(kind: str, instance: int = 0) -> dict:
 
 
 # ------------------------------------------------------------------ daemon flight (shell)
-def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bool = False) -> dict:
+def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bool = False,
+               goal=GOAL, speed: float | None = None) -> dict:
     """``vtol-offboard run`` with the default configuration on a fresh stack; metrics from its log
-    (the log is deleted afterwards unless ``keep_logs``; then its path is in ``info["log"]``)."""
+    (the log is deleted afterwards unless ``keep_logs``; then its path is in ``info["log"]``).
+    ``speed``: ``--speed`` for the leg (issue 13), leg metrics from the mission's first sample."""
     from vtol_offboard.review.logfile import FlightLog
 
     _progress(f"{kind} daemon: starting instance {instance}")
@@ -275,8 +306,14 @@ def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bo
     try:
         summary = work / "summary.json"
         argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", st.url,
-                "--target", ",".join(f"{x:g}" for x in GOAL), "--hold", f"{hold_s:g}", "--land",
+                "--target", ",".join(f"{x:g}" for x in goal), "--hold", f"{hold_s:g}", "--land",
                 "--log-dir", str(work), "--summary-json", str(summary)]
+        if speed is not None:
+            argv += ["--speed", f"{speed:g}"]
+        if st.sysid != 1:               # another instance: the default configuration targets system 1
+            cfg = work / "instance.toml"
+            cfg.write_text(f"[link]\nsystem_id = {st.sysid}\ntarget_system = {st.sysid}\n")
+            argv += ["--config", str(cfg)]
         info["command"] = "vtol-offboard " + " ".join(argv[3:])
         code, out = run_daemon_process(argv, DAEMON_DEADLINE_S[kind], tag=f"{kind} daemon")
         info["exit_code"], info["console_tail"] = code, out[-15:]
@@ -286,8 +323,12 @@ def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bo
         if not logs:
             raise RuntimeError(f"the daemon wrote no log; console:\n" + "\n".join(out[-30:]))
         log = FlightLog.open(str(logs[-1]))
-        fa, spans = RM.daemon_arrays(log, GOAL)
+        fa, spans = RM.daemon_arrays(log, goal)
         info["spans"] = spans
+        if speed is not None and fa.t_goal is not None and len(fa.t_pos):
+            i0 = min(int(np.searchsorted(fa.t_pos, fa.t_goal)), len(fa.t_pos) - 1)
+            info["start"] = [float(x) for x in fa.pos[i0]]
+            info["leg"] = RM.leg_metrics(fa, fa.pos[i0])
         info["final"] = RM.final_state(log)
         info["metrics"] = RM.bench_metrics(fa)
         if log.has("/mavlink/in/ATTITUDE"):
@@ -409,6 +450,53 @@ def markdown(results: dict, skipped: dict, command: str) -> str:
             out.append(f"- native: landed and disarmed (landed_state {nat['landed_state']}); "
                        f"armed flight {nat.get('flight_s', 0):.0f} s")
         out.append("")
+    legs = leg_markdown(results)
+    if legs:
+        out += [legs, ""]
+    return "\n".join(out).rstrip() + "\n"
+
+
+LEG_ROWS = (("within 0.5 m of the goal after [s]", "arrival_s", "{:.1f}"),
+            ("mean speed over the leg [m/s]", "mean_speed_m_s", "{:.2f}"),
+            ("overshoot past the goal [m]", "overshoot_m", "{:.2f}"),
+            ("tilt p95 / max on the leg [deg]", ("tilt_p95_deg", "tilt_max_deg"), "{:.1f}"),
+            ("body-rate std on the leg, commanded [rad/s]", "rate_std_rad_s", "{:.3f}"))
+
+
+def leg_markdown(results: dict) -> str:
+    """The 40 m leg at 5 m/s (issue 13) for every stack that flew it; '' if none did."""
+    kinds = [k for k, r in results.items() if "native_leg" in r or "daemon_leg" in r]
+    if not kinds:
+        return ""
+    out = [f"### The {LEG_GOAL[0]:.0f} m leg at {LEG_SPEED:g} m/s", "",
+           f"From the take-off point (5 m up) to {LEG_GOAL}. Native: a setpoint moving at {LEG_SPEED:g} m/s "
+           "with that velocity as feedforward (SET_POSITION_TARGET_LOCAL_NED position + velocity, 20 Hz), "
+           f"then the goal. Daemon: `vtol-offboard run --connect URL --target "
+           f"{','.join(f'{x:g}' for x in LEG_GOAL)} --hold 5 --land --speed {LEG_SPEED:g}`. "
+           "Arrival: the first estimate within 0.5 m of the goal, from the leg's start; overshoot: "
+           "the largest excursion past the goal along the leg, up to 5 s after arrival.", ""]
+    head = "| metric | " + " | ".join(f"{k} native | {k} daemon" for k in kinds) + " |"
+    out += [head, "|---|" + "---|---|" * len(kinds)]
+
+    def cell(m, key, fmt):
+        if isinstance(key, tuple):
+            return " / ".join(_f(m.get(k), fmt) for k in key)
+        return _f(m.get(key), fmt)
+    for label, key, fmt in LEG_ROWS:
+        cells = []
+        for k in kinds:
+            for who in ("native_leg", "daemon_leg"):
+                cells.append(cell(results[k].get(who, {}).get("leg", {}), key, fmt))
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    out.append("")
+    for k in kinds:
+        for who in ("native_leg", "daemon_leg"):
+            r = results[k].get(who, {})
+            if "error" in r:
+                out.append(f"- {k} {who.replace('_', ' ')}: failed: {r['error']}")
+            elif "exit_code" in r:
+                out.append(f"- {k} daemon leg: exit {r['exit_code']}, ended in phase "
+                           f"`{r.get('summary', {}).get('phase')}`")
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -423,15 +511,20 @@ def write_anchor(results: dict, command: str, path: Path = ANCHOR) -> None:
     path.write_text(json.dumps(data, indent=2) + "\n")
 
 
-def measure(kinds=KINDS, instance: int = 0, keep_logs: bool = False) -> tuple[dict, dict]:
+def measure(kinds=KINDS, instance: int = 0, keep_logs: bool = False, legs: bool = True) -> tuple[dict, dict]:
     results, skipped = {}, {}
+    flights = [("native", fly_native), ("daemon", lambda k, i: fly_daemon(k, i, keep_logs=keep_logs))]
+    if legs:
+        flights += [("native_leg", lambda k, i: fly_native(k, i, goal=LEG_GOAL, speed=LEG_SPEED)),
+                    ("daemon_leg", lambda k, i: fly_daemon(k, i, hold_s=5.0, keep_logs=keep_logs,
+                                                           goal=LEG_GOAL, speed=LEG_SPEED))]
     for kind in kinds:
         why = unavailable_reason(kind)
         if why:
             skipped[kind] = why
             continue
         results[kind] = {}
-        for who, fly in (("native", fly_native), ("daemon", lambda k, i: fly_daemon(k, i, keep_logs=keep_logs))):
+        for who, fly in flights:
             try:
                 results[kind][who] = fly(kind, instance)
             except Exception as exc:  # noqa: BLE001 - a failed flight is a result, reported
@@ -443,7 +536,7 @@ def measure(kinds=KINDS, instance: int = 0, keep_logs: bool = False) -> tuple[di
 def run(quick: bool = False) -> str:
     kinds = ("px4",) if quick else KINDS
     command = "python -m bench real" + (" --quick" if quick else "")
-    results, skipped = measure(kinds)
+    results, skipped = measure(kinds, legs=not quick)
     if not quick:
         write_anchor(results, command)
     return markdown(results, skipped, command)
@@ -456,9 +549,11 @@ def main(argv=None) -> int:
     p.add_argument("--json", metavar="FILE", help="also write every result as JSON")
     p.add_argument("--anchor", action="store_true", help=f"update {ANCHOR.name} with the native results")
     p.add_argument("--keep-logs", action="store_true", help="keep the daemon's flight logs (paths in the JSON)")
+    p.add_argument("--no-legs", action="store_true",
+                   help=f"skip the {LEG_GOAL[0]:.0f} m leg at {LEG_SPEED:g} m/s (halves the run)")
     a = p.parse_args(argv)
-    command = "python -m bench.bench_real --kinds " + " ".join(a.kinds)
-    results, skipped = measure(a.kinds, keep_logs=a.keep_logs)
+    command = "python -m bench.bench_real --kinds " + " ".join(a.kinds) + (" --no-legs" if a.no_legs else "")
+    results, skipped = measure(a.kinds, keep_logs=a.keep_logs, legs=not a.no_legs)
     if a.anchor:
         write_anchor(results, command)
     if a.json:

@@ -122,6 +122,42 @@ def bench_metrics(fa: FlightArrays, window_after_goal=BENCH_WINDOW_S) -> dict:
     return hold_metrics(fa, fa.t_goal + window_after_goal[0], fa.t_goal + window_after_goal[1])
 
 
+LEG_ARRIVE_M = 0.5     # issue 13: "within 0.5 m of the target"
+
+
+def leg_metrics(fa: FlightArrays, start, *, radius: float = LEG_ARRIVE_M, after_s: float = 5.0) -> dict:
+    """One straight leg from ``start`` to ``fa.goal`` begun at ``fa.t_goal`` (vehicle s).
+
+    arrival_s: from t_goal to the first |p - goal| <= radius; mean_speed_m_s: |goal - start| /
+    arrival_s; overshoot_m: the largest excursion past the goal along the leg's direction,
+    max((p - goal) . d, 0) from t_goal to ``after_s`` after arrival; tilt p95 / max and the
+    commanded body-rate std from t_goal to arrival.  None where the flight never arrived."""
+    out = {"leg_m": None, "arrival_s": None, "mean_speed_m_s": None, "overshoot_m": None,
+           "tilt_p95_deg": None, "tilt_max_deg": None, "rate_std_rad_s": None}
+    if fa.t_goal is None or len(fa.t_pos) == 0:
+        return out
+    start, goal = np.asarray(start, dtype=float), np.asarray(fa.goal, dtype=float)
+    leg = float(np.linalg.norm(goal - start))
+    out["leg_m"] = leg
+    t = np.asarray(fa.t_pos, dtype=float)
+    after = t >= fa.t_goal
+    inside = after & (distance(fa.pos, goal) <= radius)
+    if not inside.any():
+        return out
+    t_arr = float(t[np.argmax(inside)])
+    out["arrival_s"] = t_arr - fa.t_goal
+    out["mean_speed_m_s"] = leg / out["arrival_s"] if out["arrival_s"] > 0 else None
+    d = (goal - start) / leg if leg > 0 else np.zeros(3)
+    w = after & (t <= t_arr + after_s)
+    out["overshoot_m"] = max(float(np.max((np.asarray(fa.pos)[w] - goal) @ d)), 0.0)
+    wa = window(fa.t_att, fa.t_goal, t_arr)
+    if np.any(wa):
+        tilt = tilt_deg(fa.roll[wa], fa.pitch[wa])
+        out["tilt_p95_deg"], out["tilt_max_deg"] = _pct(tilt, 95), float(np.max(tilt))
+    out["rate_std_rad_s"] = vector_std(fa.rate[window(fa.t_rate, fa.t_goal, t_arr)])
+    return out
+
+
 def ratio(daemon, native) -> float | None:
     """daemon / native, None when either is missing or native is 0."""
     if daemon is None or native is None or native == 0:

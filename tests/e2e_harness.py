@@ -88,6 +88,14 @@ def geodetic_to_ned(lat, lon, alt, home=HOME):
     return pymap3d.geodetic2ned(lat, lon, alt, home[0], home[1], home[2])
 
 
+# The stub's lockstep waits this long (wall s) for the daemon's setpoint before it free-runs.  Its
+# own default (0.2 s) suits an interactive session; on a loaded CI machine a daemon descheduled
+# for 0.2 s let the simulation run on under the last command, and a lockstep flight stopped being
+# the same flight (the flake hunt of issue 10 saw a hold's true error reach 0.229 m that way).
+# A daemon that stops sending on purpose (a failsafe) is still free-run, 2 s later.
+LOCKSTEP_TIMEOUT_S = 2.0
+
+
 class E2EFlight:
     """sitl_stub (lockstep) + the daemon subprocess + a GCS that sees the ground truth.
 
@@ -193,6 +201,8 @@ class E2EFlight:
                 "--gcs-remote", f"127.0.0.1:{gcs_remote}", "--duration", "900"]
         if self.lockstep:
             argv.append("--lockstep")
+            if "--lockstep-timeout" not in self.sitl_args:
+                argv += ["--lockstep-timeout", f"{LOCKSTEP_TIMEOUT_S:g}"]
         argv += self.sitl_args
         self.sitl = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
         deadline = time.monotonic() + ready_timeout
@@ -226,6 +236,12 @@ class E2EFlight:
                 self.sitl_stderr += self.sitl.stderr.read() or ""
             except ValueError:
                 pass
+
+    @property
+    def lockstep_timeouts(self) -> Optional[int]:
+        """How often the stub gave up waiting and free-ran (from its exit line; None before)."""
+        m = re.findall(r"lockstep_timeouts=(\d+)", self.sitl_stderr)
+        return sum(int(x) for x in m) if m else None
 
     def restart_sitl(self, extra_args: Sequence[str] = (), ready_timeout: float = 20.0) -> None:
         """Stop the stub and boot a fresh one on the same ports (the daemon sees the same

@@ -93,6 +93,21 @@ def test_bench_markdown_states_the_window_the_ratio_and_what_was_skipped():
     assert "| settling time into 0.25 m [s] | 8.0 | - | - |" in md
     assert "arducopter: not run (not found)" in md
     assert "its own hold phase never began" in md
+    assert "m leg at" not in md                       # no leg flown: no leg table
+
+
+def test_bench_markdown_tabulates_the_leg_beside_the_native_controller():
+    leg_n = {"arrival_s": 8.2, "mean_speed_m_s": 4.9, "overshoot_m": 0.12, "tilt_p95_deg": 15.0,
+             "tilt_max_deg": 21.0, "rate_std_rad_s": 0.2}
+    leg_d = dict(leg_n, arrival_s=9.9, overshoot_m=0.02)
+    res = {"px4": {"native_leg": {"leg": leg_n}, "daemon_leg": {"leg": leg_d, "exit_code": 8, "summary": {"phase": "land"}}},
+           "arducopter": {"native_leg": {"error": "TimeoutError: take-off"}}}
+    md = markdown(res, {}, "python -m bench real")
+    assert "### The 40 m leg at 5 m/s" in md
+    assert "| within 0.5 m of the goal after [s] | 8.2 | 9.9 | - | - |" in md
+    assert "| tilt p95 / max on the leg [deg] | 15.0 / 21.0 | 15.0 / 21.0 | - / - | - / - |" in md
+    assert "arducopter native leg: failed: TimeoutError: take-off" in md
+    assert "px4 daemon leg: exit 8" in md
 
 
 # ------------------------------------------------------------------ stream gaps
@@ -205,3 +220,26 @@ def test_acceptance_names_each_failure(tmp_path):
     assert failures == ["disarm was forced and the autopilot never said landed (landed_state=2)"]
     failures, _ = RM.acceptance("arducopter", 0, FlightLog.open(_record_flight(tmp_path / "c")), ANCHOR_OK, GOAL)
     assert failures == ["no native hold error for arducopter in the anchor: run `python -m bench real`"]
+
+
+def test_leg_metrics_on_a_known_leg():
+    """A leg flown at 5 m/s from (0, 0, -5) to (40, 0, -8), overshooting by 0.3 m and coming back."""
+    start, goal = np.array([0.0, 0.0, -5.0]), np.array([40.0, 0.0, -8.0])
+    length = float(np.linalg.norm(goal - start))
+    d = (goal - start) / length
+    t = np.arange(0.0, 20.0, 0.02)
+    s = np.minimum(5.0 * t, length) + 0.3 * np.sin(np.pi * np.clip(t - length / 5.0, 0, 2) / 2) ** 2 * (t < length / 5.0 + 2)
+    pos = start + s[:, None] * d
+    fa = RM.FlightArrays(goal=tuple(goal), t_goal=0.0, t_pos=t, pos=pos)
+    fa.t_att = t
+    fa.roll, fa.pitch = np.radians(np.where(t < 2, 20.0, 5.0)), np.zeros_like(t)
+    fa.t_rate, fa.rate = t, np.zeros((len(t), 3))
+    m = RM.leg_metrics(fa, start)
+    assert m["leg_m"] == pytest.approx(length)
+    assert m["arrival_s"] == pytest.approx((length - 0.5) / 5.0, abs=0.021)   # enters 0.5 m before the goal
+    assert m["mean_speed_m_s"] == pytest.approx(length / m["arrival_s"])
+    assert m["overshoot_m"] == pytest.approx(0.3, abs=0.005)
+    assert m["tilt_max_deg"] == pytest.approx(20.0, abs=0.01)
+    assert m["rate_std_rad_s"] == pytest.approx(0.0)
+    never = RM.FlightArrays(goal=tuple(goal), t_goal=0.0, t_pos=t, pos=np.tile(start, (len(t), 1)))
+    assert RM.leg_metrics(never, start)["arrival_s"] is None      # never within 0.5 m

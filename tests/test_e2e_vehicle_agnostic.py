@@ -190,7 +190,8 @@ def measure(f, case: Case, wall_s: float) -> dict:
     s = f.summary or {}
     out = {"case": case.id, "exit": f.exit_code, "phase": s.get("phase"), "reason": s.get("reason"),
            "wall_s": round(wall_s, 1), "flight_time_s": s.get("duration_s"),
-           "settle_s": (s.get("settle_times_s") or [None])[-1], "warnings": s.get("warnings")}
+           "settle_s": (s.get("settle_times_s") or [None])[-1], "warnings": s.get("warnings"),
+           "lockstep_timeouts": f.lockstep_timeouts}
     run, run_t0 = _longest_true_run(truth)
     out["longest_true_run_s"] = round(run, 2)
     out["max_alt_m"] = round(-min(x.p[2] for x in truth), 2) if truth else None

@@ -40,7 +40,7 @@ def test_sigterm_closes_the_log_and_hands_the_vehicle_to_the_autopilot_hold(tmp_
     assert res["loiter_after_s"] is not None and res["loiter_after_s"] < 0.5, res["modes_seen"]
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(400)   # ~70 s alone; >150 s beside a CPU-bound process per core (flake hunt)
 def test_memory_flat_over_five_simulated_minutes(tmp_path):
     res = reliability.run_memory(minutes=5.0, sample_every_s=30.0, warmup_s=60.0, workdir=str(tmp_path))
     assert res["exit_code"] == 0, res

@@ -62,6 +62,20 @@ def test_tracker_holds_then_advances():
     assert len(tr.settle_times) == 2
 
 
+def test_a_hold_restarts_when_the_vehicle_leaves_the_radius_even_slightly():
+    """ "5 s within 0.2 m": an excursion to 0.25 m at 3 s into the hold starts the 5 s again."""
+    s = ReferenceShaper((0, 0, -5))
+    tr = MissionTracker([Waypoint(0, 0, -5, 5.0)], arrive_radius=0.2)
+    t, done_at = 0.0, None
+    while t < 20.0 and done_at is None:
+        off = 0.25 if 3.0 <= t < 3.1 else 0.1
+        if tr.update(t, (off, 0.0, -5.0), s):
+            done_at = t
+        t = round(t + 0.01, 2)
+    assert done_at == pytest.approx(3.1 + 5.0, abs=0.011)
+    assert tr.settle_times == [pytest.approx(3.1, abs=0.011)]   # the entry that lasted
+
+
 def test_a_hold_that_cannot_be_met_times_out_and_the_mission_goes_on():
     # the vehicle hovers 0.3 m off the waypoint (a tolerance of 0.2 m is never met): after
     # timeout_s past the reference's arrival, the tracker gives the waypoint up and says so

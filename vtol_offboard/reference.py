@@ -247,8 +247,9 @@ class MissionTracker:
             if t - self._inside_since >= wp.hold_s:
                 self._next()
                 return self.done
-        elif self._inside_since is not None and err > 2.0 * self.radius:
-            # left the tolerance well: the hold restarts (the hold is "within the radius")
+        elif self._inside_since is not None and err > self.radius:
+            # left the tolerance: the hold restarts, so a completed hold was within the radius
+            # for all of hold_s (no hysteresis band: an operator's "5 s within 0.2 m" means that)
             self._inside_since = None
             self.settle_times.pop()
         if self.timeout_s is not None and self._reached is not None and t - self._reached > self.timeout_s + wp.hold_s:
