@@ -122,3 +122,19 @@ def test_hold_tolerance_widens_to_the_accuracy_the_autopilot_reports():
     off = Sequencer(PX4(), Config().with_(reference={"accuracy_factor": 0.0}), [])
     off.on_position_accuracy(0.29)
     assert off.hold_radius == pytest.approx(0.2)
+    # a hold starts again beyond the tolerance plus the stated uncertainty: 0.44 + 0.44 m on PX4 SIH
+    s.on_position_accuracy(0.29)
+    assert s.hold_margin == pytest.approx(1.5 * 0.29)
+    assert Sequencer(PX4(), Config(), []).hold_margin == 0.0        # nothing reported: strict
+
+
+def test_a_hold_restarts_only_beyond_the_margin_of_an_uncertain_estimate():
+    s = ReferenceShaper((0, 0, -5))
+    tr = MissionTracker([Waypoint(0, 0, -5, 5.0)], arrive_radius=0.44, restart_margin=0.44)
+    t, done_at = 0.0, None
+    while t < 20.0 and done_at is None:
+        off = 0.8 if 2.0 <= t < 2.1 else (1.0 if 4.0 <= t < 4.1 else 0.1)   # 0.8 m stays, 1.0 m restarts
+        if tr.update(t, (off, 0.0, -5.0), s):
+            done_at = t
+        t = round(t + 0.01, 2)
+    assert done_at == pytest.approx(4.1 + 5.0, abs=0.011)

@@ -193,11 +193,18 @@ class MissionTracker:
     is given up: the
     next waypoint starts and ``timeouts`` gets (index, best error [m], hold done [s]) so the
     caller can warn and report it.  None: wait for ever (the old behaviour).
+
+    A hold starts again when the error leaves ``arrive_radius + restart_margin``.  The margin is 0
+    (strict: a completed hold was inside the radius throughout) unless the caller knows the
+    estimate is uncertain: then it is that uncertainty, since an estimate that moves by its own
+    stated accuracy with the vehicle still says nothing about the vehicle.
     """
 
-    def __init__(self, waypoints, arrive_radius=0.2, timeout_s: float | None = None):
+    def __init__(self, waypoints, arrive_radius=0.2, timeout_s: float | None = None,
+                 restart_margin: float = 0.0):
         self.waypoints = list(waypoints)
         self.radius = float(arrive_radius)
+        self.restart_margin = float(restart_margin)
         self.timeout_s = timeout_s
         self.index = 0
         self._inside_since = None
@@ -247,9 +254,9 @@ class MissionTracker:
             if t - self._inside_since >= wp.hold_s:
                 self._next()
                 return self.done
-        elif self._inside_since is not None and err > self.radius:
+        elif self._inside_since is not None and err > self.radius + self.restart_margin:
             # left the tolerance: the hold restarts, so a completed hold was within the radius
-            # for all of hold_s (no hysteresis band: an operator's "5 s within 0.2 m" means that)
+            # (plus the estimate's stated uncertainty, if any) for all of hold_s
             self._inside_since = None
             self.settle_times.pop()
         if self.timeout_s is not None and self._reached is not None and t - self._reached > self.timeout_s + wp.hold_s:

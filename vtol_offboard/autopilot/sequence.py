@@ -185,6 +185,13 @@ class Sequencer:
             self.hold_radius = max(r.arrive_radius_m, r.accuracy_factor * self.pos_accuracy)
             if self.tracker is not None and self.phase is Phase.MISSION:
                 self.tracker.radius = self.hold_radius
+                self.tracker.restart_margin = self.hold_margin
+
+    @property
+    def hold_margin(self) -> float:
+        """How far beyond the hold tolerance the estimate may stray before a hold starts again:
+        the accuracy the autopilot reports (x accuracy_factor), 0 when it reports none."""
+        return self.cfg.reference.accuracy_factor * self.pos_accuracy if self.pos_accuracy else 0.0
 
     def on_landed_state(self, state):
         self.landed_state = int(state)
@@ -525,7 +532,8 @@ class Sequencer:
                     self._note(4, w)
                 self._note(6, f"take-off done at D {self.p[2]:.2f}")
                 self.tracker = MissionTracker(self.waypoints, self.hold_radius,
-                                              timeout_s=self.cfg.reference.waypoint_timeout_s)
+                                              timeout_s=self.cfg.reference.waypoint_timeout_s,
+                                              restart_margin=self.hold_margin)
                 if self.hold_radius > self.cfg.reference.arrive_radius_m:
                     self._note(5, f"hold tolerance {self.hold_radius:.2f} m: the autopilot reports its "
                                   f"position accurate to {self.pos_accuracy:.2f} m (x "
