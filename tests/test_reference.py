@@ -138,3 +138,35 @@ def test_a_hold_restarts_only_beyond_the_margin_of_an_uncertain_estimate():
             done_at = t
         t = round(t + 0.01, 2)
     assert done_at == pytest.approx(4.1 + 5.0, abs=0.011)
+
+
+def test_landing_descends_on_below_its_goal_until_the_ground_is_felt():
+    """PX4 SIH on the ground: the estimate sits 0.6 m under home (above the landing goal 1 m
+    under home), still reading a 0.2 m/s descent, and the land detector says in air.  The
+    reference must not stop there (the law would brake and hover on the ground for ever): it
+    goes on down until the accelerometer witness ends the descent."""
+    from vtol_offboard.autopilot.px4 import PX4
+    from vtol_offboard.autopilot.sequence import LAND_BELOW_M, Phase, Sequencer
+    from vtol_offboard.config import Config
+
+    s = Sequencer(PX4(), Config(), [Waypoint(0, 0, -5, 0.0)])
+    s.home = (0.0, 0.0, 0.1)
+    s.armed = True
+    s.landed_state = 2                                     # MAV_LANDED_STATE_IN_AIR
+    s.on_position(0.0, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0))
+    s._start_land(0.0)
+    assert s.phase is Phase.LAND and s.goal[2] == pytest.approx(0.1 + LAND_BELOW_M)
+    t, notes, lowest_goal = 0.0, [], s.goal[2]
+    while t < 40.0:
+        t = round(t + 0.02, 2)
+        s.step_reference(0.02)
+        s.on_position(t, (0.0, 0.0, min(s.planner.p[2], 0.7)), (0.0, 0.0, 0.2))   # stuck 0.6 m under home
+        notes += s.tick(t).notes
+        lowest_goal = max(lowest_goal, s.goal[2])
+    assert s.phase is Phase.LAND                           # no witness yet: still descending
+    assert lowest_goal > 0.1 + 3 * LAND_BELOW_M            # the goal went on down
+    assert sum("descending on until the ground is felt" in n[1] for n in notes) == 1   # said once
+    s.ground_contact_s = s.cfg.sequence.touchdown_s       # the accelerometer feels the ground
+    s.step_reference(0.02)
+    s.tick(t + 0.02)
+    assert s.phase is Phase.DISARM

@@ -117,6 +117,7 @@ class Sequencer:
         self._stream_tries = 0
         self._last_wait_note = -math.inf
         self._touch_since = None
+        self._land_extensions = 0    # how often the descent went on below its goal (LAND)
         self._detector_since = None
         self._failsafe: Decision | None = None
         self._fallback_cmd: Command | None = None
@@ -564,6 +565,17 @@ class Sequencer:
                 pass  # a GCS target holds until the operator ends it
         elif ph is Phase.LAND:
             h = self.home
+            if self.planner.at_goal:
+                # the reference reached LAND_BELOW_M under home and nothing has touched down: the
+                # ground is lower than the estimate says (PX4 SIH's height drifts 0.5 m down on
+                # the ground, while its velocity still reads a 0.2 m/s descent the law brakes).
+                # Descend on, as an autopilot's land mode does, until a witness sees the ground.
+                g = self.planner.goal
+                self.planner.set_goal((g[0], g[1], g[2] + LAND_BELOW_M))
+                self._land_extensions += 1
+                if self._land_extensions == 1:
+                    self._note(5, f"landing: no touchdown at D {g[2]:.2f} ({LAND_BELOW_M:g} m under home); "
+                                  f"descending on until the ground is felt")
             near_ground = self.p[2] > h[2] - 0.15
             still = self.v is not None and math.sqrt(sum(x * x for x in self.v)) < 0.15
             # Three witnesses of touchdown: the autopilot's land detector (EXTENDED_SYS_STATE; it
@@ -642,5 +654,6 @@ class Sequencer:
         # see; on contact the law's error grows, the thrust falls under the map's hover and the
         # accelerometer witness (ControlStep.contact_s) ends the descent
         self.planner.set_goal((g[0], g[1], self.home[2] + LAND_BELOW_M))
+        self._land_extensions = 0
         self._touch_since = None
         self._enter(Phase.LAND, t)
