@@ -679,7 +679,11 @@ def run_memory(minutes=30.0, seed=1, sample_every_s=30.0, workdir=None, warmup_s
     total = minutes * 60.0
     samples = []
     t0 = time.monotonic()
-    with Rig(workdir, ("--target", "0,0,-3", "--hold", f"{total:.0f}", "--land"), seed=seed) as rig:
+    # a hold restarts whenever the estimate leaves its tolerance: over minutes the 0.2 m default
+    # is left now and then, and a hold that starts again would outlast the run; this is a
+    # memory run, so the tolerance is 0.5 m
+    with Rig(workdir, ("--target", "0,0,-3", "--hold", f"{total:.0f}", "--land"), seed=seed,
+             config_extra="[reference]\narrive_radius_m = 0.5\n") as rig:
         st = 0.0
         while st <= total:
             st += sample_every_s

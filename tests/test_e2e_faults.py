@@ -24,9 +24,20 @@ T = 12.0
 HOLD = (0.0, 0.0, -5.0)
 
 
+# These flights judge a fault by the deviation it causes (< 0.5-0.6 m) and by the flight going
+# on; their hold straddles the fault.  A hold restarts whenever the estimate leaves the hold
+# tolerance, so the tolerance is told the same 0.5 m: a hold that rides through the fault within
+# what the test allows is a completed hold (with 0.2 m it would start again after every fault and
+# could run into the waypoint timeout, exit 8, which is not what these tests are about).
+FAULT_HOLD_RADIUS_M = 0.5
+
+
 def fly(tmp_path, sitl_args=(), config=None, hold=10.0, **kw):
+    cfg = {"reference": {"arrive_radius_m": FAULT_HOLD_RADIUS_M}}
+    for sec, table in (config or {}).items():
+        cfg.setdefault(sec, {}).update(table)
     return E2EFlight(target="0,0,-5", hold=hold, land=True, log_dir=tmp_path, sitl_args=list(sitl_args),
-                     config=config, **kw)
+                     config=cfg, **kw)
 
 
 def max_dev(f, t0, t1):

@@ -196,6 +196,9 @@ def test_write_then_read_same_values_valid_schemas_and_both_times(tmp_path, link
     for i, m in enumerate(msgs):
         rec.mavlink_in(m, T0 + i * 1000)
     rec.mavlink_out(out_cmd, T0 + 10_000)
+    out_text = common.MAVLink(None, 1, 191).statustext_encode(4, b"position stale")
+    out_text.pack(common.MAVLink(None, 1, 191))
+    rec.mavlink_out(out_text, T0 + 30_001)               # the daemon's event, as sent to the GCS
     rec.controller_state({"cmd": cmd, "p": (0, 0, -4), "v": (0, 0, 0), "thrust": 0.5, "sat_thrust": False,
                           "latency": 7e-5, "imu_time_usec": 123456, "bad": float("nan")}, T0 + 20_000)
     rec.event("warning", "position stale", T0 + 30_000)
@@ -236,8 +239,9 @@ def test_write_then_read_same_values_valid_schemas_and_both_times(tmp_path, link
     assert state["omega"] == pytest.approx(cmd.body_rate, rel=1e-8, abs=1e-12)
     assert state["p_ref"] == pytest.approx([1, 0, -5]) and state["eta_e"] == pytest.approx(cmd.q_d[0])
     logs = [_strict_loads(m.data) for m in by_topic["/log"]]
-    assert {(lg["level"], lg["message"], lg["name"]) for lg in logs} == {
-        (5, "Failsafe: position lost", "autopilot"), (3, "position stale", "vtol-offboard")}
+    assert sorted((lg["level"], lg["message"], lg["name"]) for lg in logs) == [
+        (3, "position stale", "vtol-offboard"), (5, "Failsafe: position lost", "autopilot")]   # each once
+    assert "/mavlink/out/STATUSTEXT" in by_topic
     assert json.loads(meta["vtol-offboard"]["gains"]) == {"kp": 2.0}
     assert "pymavlink" in json.loads(meta["vtol-offboard"]["versions"])
     assert meta["vehicle"]["autopilot_name"] == "MAV_AUTOPILOT_PX4" and meta["vehicle"]["sysid"] == "1"

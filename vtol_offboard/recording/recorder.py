@@ -435,10 +435,12 @@ class FlightRecorder:
             self._add_record(cid, t_ns, pub, enc(msg))
             self._json_counts[cid] += 1
             self.written += 1
-        if special == "STATUSTEXT":
-            src = "autopilot" if d == 0 else "vtol-offboard"
+        if special == "STATUSTEXT" and d == 0:
+            # the autopilot's words become /log entries; the daemon's own STATUSTEXTs are already
+            # there whole, as the events they carry (``event``), and in /mavlink/out/STATUSTEXT as
+            # sent (in 50-character chunks): a /log copy of each chunk only said everything twice
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
-            self._log(t_ns, pub, fx.severity_level(msg.severity), text.rstrip("\x00"), src)
+            self._log(t_ns, pub, fx.severity_level(msg.severity), text.rstrip("\x00"), "autopilot")
         return special
 
     def _log(self, t_ns: int, pub: int, level, text: str, name: str) -> None:

@@ -141,9 +141,9 @@ _PHASE_MARK_RE = re.compile(r"^phase: (\S.*)$")
 def phases(entries: list[dict], end_s: float) -> list[dict]:
     """Flight phases from the daemon's ``/log`` entries, each phase once.
 
-    The daemon says each phase three ways: the recorder's marker ``phase: <name>``
-    (``FlightRecorder.phase``), its console event and the STATUSTEXT it sends (both
-    ``phase <name>``).  The markers are used when the log has any; otherwise the looser
+    The daemon says each phase two ways: the recorder's marker ``phase: <name>``
+    (``FlightRecorder.phase``) and its console event ``phase <name>`` (logs written before
+    2026-12-20 also hold the STATUSTEXT it sent, in chunks).  The markers are used when the log has any; otherwise the looser
     wording; a repeat of the phase in progress is not a new phase."""
     own = [e for e in entries if e["source"] != "autopilot"]
     marks = [(e["t_s"], m.group(1).strip()) for e in own if (m := _PHASE_MARK_RE.match(e["text"]))]
