@@ -444,8 +444,8 @@ def markdown(results: dict, skipped: dict, command: str) -> str:
             own = dae.get("metrics_own_hold")
             out.append(f"- daemon: exit {dae['exit_code']}, ended in phase `{s.get('phase')}`"
                        + (f" ({s.get('reason')})" if s.get("reason") else "")
-                       + f"; at the end armed={fin.get('armed')}, landed_state={fin.get('landed_state')}; "
-                       + ("its own hold phase: " + _line(own) if own else "its own hold phase never began"))
+                       + f"; at the end armed={fin.get('armed')}, landed_state={fin.get('landed_state')}"
+                       + ("; its own hold phase: " + _line(own) if own else ""))
         if "landed_state" in nat:
             out.append(f"- native: landed and disarmed (landed_state {nat['landed_state']}); "
                        f"armed flight {nat.get('flight_s', 0):.0f} s")

@@ -92,7 +92,7 @@ def test_bench_markdown_states_the_window_the_ratio_and_what_was_skipped():
     assert "| hold error p50 [m] | 0.200 | 0.500 | 2.50x |" in md
     assert "| settling time into 0.25 m [s] | 8.0 | - | - |" in md
     assert "arducopter: not run (not found)" in md
-    assert "its own hold phase never began" in md
+    assert "daemon: exit 1, ended in phase `stopped` (SIGTERM); at the end armed=True" in md
     assert "m leg at" not in md                       # no leg flown: no leg table
 
 
