@@ -170,3 +170,17 @@ def test_landing_descends_on_below_its_goal_until_the_ground_is_felt():
     s.step_reference(0.02)
     s.tick(t + 0.02)
     assert s.phase is Phase.DISARM
+
+
+def test_a_waypoint_is_reached_only_with_the_reference_at_rest_on_it():
+    """Within 1 mm but still moving (a jerk-limited stop has ~0.02 m/s left there) is not
+    reached: the next leg would start from a moving reference."""
+    import types
+    pl = types.SimpleNamespace(distance_to_goal=0.0005, at_goal=False, set_goal=lambda *a, **k: None)
+    tr = MissionTracker([Waypoint(0, 0, -5, 0.0), Waypoint(1, 0, -5, 0.0)], arrive_radius=0.2)
+    for i in range(100):
+        assert not tr.update(i * 0.01, (0.0, 0.0, -5.0), pl)
+    assert tr.index == 0
+    pl.at_goal = True
+    tr.update(1.0, (0.0, 0.0, -5.0), pl)
+    assert tr.index == 1                     # at rest on it, inside the radius, hold 0: next

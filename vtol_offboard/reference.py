@@ -184,8 +184,8 @@ class MissionTracker:
     ``arrive_radius`` of the current one (with the reference there) for its hold time.
 
     ``update(t, p, planner)`` (t: vehicle time, s) returns True once the last hold is over.
-    The planner is anything with ``set_goal(goal[, speed])`` and ``distance_to_goal``
-    (``trajectory.Planner``, ``ReferenceShaper``).  ``settle_time`` records, per waypoint, the
+    The planner is anything with ``set_goal(goal[, speed])`` and ``at_goal`` (at rest on the
+    goal: ``trajectory.Planner``, ``ReferenceShaper``).  ``settle_time`` records, per waypoint, the
     time from its start until the vehicle first stayed inside the radius.
 
     Holds that end: ``timeout_s`` (plus the hold time) after the reference reached a waypoint, a
@@ -241,7 +241,9 @@ class MissionTracker:
             else:
                 planner.set_goal(wp.p)
         err = math.sqrt(sum((a - b) ** 2 for a, b in zip(p, wp.p)))
-        at_goal = planner.distance_to_goal < 1e-3
+        # at rest on the goal, not merely within 1 mm of it: a jerk-limited stop is still moving at
+        # ~0.02 m/s with 1 mm to go, and the next leg would start from a moving reference
+        at_goal = planner.at_goal
         if at_goal:
             if self._reached is None:
                 self._reached = t
