@@ -78,7 +78,7 @@ def test_lockstep_flight_reviews_on_the_vehicle_clock_and_agrees_with_the_daemon
     # (the band, 2 % of 11.6 m, is entered a little before the reference stops)
     assert settle_daemon[1] is not None and settle_daemon[1] > 0.75 * leg.duration > 3.0, (settle_daemon, leg.duration)
     assert rep["control"]["final_error_m"] == pytest.approx(s["final_error_m"], abs=TOL_M)
-    assert s["final_error_m"] < 2 * Config().reference.arrive_radius_m, s   # a hold stays within 2 x the radius
+    assert s["final_error_m"] < 2 * Config().reference.arrive_radius_m, s   # the hold ended inside the radius (loose bound)
     mission_steps = [st for st in rep["steps"] if st["phase"] == "mission"]
     assert [tuple(st["target"]) for st in mission_steps] == [w[:3] for w in DEMO_MISSION]
     # the summary recorded in the log says the same, and the table says they agree
