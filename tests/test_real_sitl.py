@@ -32,13 +32,11 @@ TARGET = (10.0, 5.0, -8.0)
 # (~42 s until it may arm); SIGTERM then (10 s grace).  Worst case, with the stacks' start and
 # stop, both stay under the 5 min budget (today's failing flights: 4 min).
 DEADLINE_S = {"px4": 90.0, "arducopter": 160.0}
-# What is not met reliably, measured (2026-12-15, default configuration): on PX4 SIH the
-# estimate wanders (velocity error 0.15-0.31 m/s, 4 s correlation) and the daemon's hold error
-# 15-30 s after the goal was p50 0.30, 0.42, 0.65, 0.78 m in four flights (ki = 0.5; 1.06 m with
-# ki = 0, 0.66 m with ki = 1), against 0.30-0.48 m for PX4's own controller: some flights meet
-# the 0.43 m hold tolerance (1.5 x the 0.29 m the stack reports) and exit 0, others time the
-# hold out and land with exit 8.  The ratio is in BENCHMARKS.md (`python -m bench real`).
-KNOWN_SHORTFALL = {"px4"}
+# Until 2026-12-20 PX4 SIH was a known shortfall here (hold error p50 0.30-0.78 m, some holds
+# timed out, exit 8): its estimate's velocity disagrees with the derivative of its own position
+# by 0.1-0.3 m/s for seconds, and the law settled (kv / kp) x that off the goal.  The daemon now
+# flies on the estimate's velocity blended with its position's derivative (vtol_offboard/
+# velocity.py): p50 0.32-0.34 m against PX4's own 0.39-0.49 m in the same bench runs, exit 0.
 
 
 def _case(kind: str, url: str, name: str):
@@ -59,9 +57,5 @@ def test_default_config_takes_off_holds_lands_and_exits_0(kind, url, real_stack,
     assert logs, f"{kind}: exit {code}, no flight log written; console:\n{console[-3000:]}"
     failures, got = RM.acceptance(kind, code, FlightLog.open(str(logs[-1])), anchor, TARGET)
     print(f"{kind}: measured {json.dumps(got, default=str)}")
-    if kind in KNOWN_SHORTFALL:
-        # not met reliably yet (KNOWN_SHORTFALL): the hold itself may time out (exit 8, the
-        # flight still lands) and its error ratio may exceed 1.1; everything else must hold
-        failures = [f for f in failures if not (f.startswith("exit code 8") or f.startswith("hold error p50"))]
     assert not failures, (f"{kind}: " + "; ".join(failures) + "\nmeasured: " + json.dumps(got, default=str)
                           + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:]))

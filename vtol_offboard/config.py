@@ -54,6 +54,11 @@ class StreamConfig:
 @dataclass(frozen=True)
 class PositionConfig:
     source: str = "local"         # "local" (LOCAL_POSITION_NED) or "global" (GLOBAL_POSITION_INT)
+    # the velocity the law damps on is the estimate's, corrected at low frequency to the
+    # derivative of the estimate's own position (vtol_offboard/velocity.py): rad/s of the
+    # crossover; 0 = the estimate's velocity as it is (the paper's measurement)
+    velocity_blend_rad_s: float = 3.0
+    velocity_blend_deadband_m_s: float = 0.1    # per axis: a smaller disagreement is left alone
 
 
 @dataclass(frozen=True)
@@ -289,6 +294,10 @@ def _check_value(section, k, key, v):
             return float(_num(key, v, lo=0.0, hi=1000.0))
         return float(_num(key, v, lo=1.0, hi=1000.0))
     if s == "position":
+        if k == "velocity_blend_rad_s":
+            return float(_num(key, v, lo=0.0, hi=50.0))
+        if k == "velocity_blend_deadband_m_s":
+            return float(_num(key, v, lo=0.0, hi=5.0))
         return _choice(key, v, ("local", "global"))
     if s == "geofence":
         if k == "enabled":

@@ -23,6 +23,7 @@ from .safety import finite_command
 from .takeoff import LiftoffRamp, LiftoffState, TakeoffConfig
 from .thrust import ThrustModel, curve
 from .thrust_estimator import HoverThrustEstimator, ThrustEstimatorConfig
+from .velocity import ComplementaryVelocity, VelocityBlendConfig
 
 ZERO3 = (0.0, 0.0, 0.0)
 MAX_STEP_DT = 0.1          # s: a longer IMU gap is not integrated over (the law restarts its dt)
@@ -285,13 +286,20 @@ class StepController:
     gating, rate clip) and not the bare law with the plant's true thrust map.
 
     The vehicle is in the air (campaigns start airborne) and the reference is the scenario's
-    p_ref, held constant between steps, or a ``reference(dt) -> Reference`` when given.
+    p_ref, held constant between steps, or a ``reference(dt) -> Reference`` when given.  The
+    velocity goes through the daemon's blend (``velocity.ComplementaryVelocity``, default
+    configuration; ``velocity_blend=None``: as given), updated when the estimate changes (the
+    campaigns hold it between its 50 Hz samples, as the link does).
     """
 
     def __init__(self, gains, r1, thrust_prior: ThrustModel, *, learn_thrust: bool = True,
-                 integrate: bool = True, max_body_rate: float = 6.0, reference=None, **kw):
+                 integrate: bool = True, max_body_rate: float = 6.0, reference=None,
+                 velocity_blend: VelocityBlendConfig | None = VelocityBlendConfig(), **kw):
         self.step = ControlStep(gains, thrust_prior, max_body_rate=max_body_rate,
                                 learn_thrust=learn_thrust, **kw)
+        self.blend = ComplementaryVelocity(velocity_blend) if velocity_blend is not None else None
+        self._pv = None
+        self._v = None
         self.r1 = r1
         self.integrate = integrate
         self._ref_at_rest = True
@@ -306,6 +314,12 @@ class StepController:
         if self._us == 0:   # the first sample only starts the clock: give it a predecessor
             self.step.sample(ImuReading(0, tuple(b2), tuple(b1)), mode="none")
         self._us += max(1, int(round(dt * 1e6)))
+        if self.blend is not None:
+            pv = (tuple(p), tuple(v))
+            if pv != self._pv:          # a new estimate sample
+                self._pv = pv
+                self._v = self.blend.update(self._us * 1e-6, p, v)
+            v = self._v
         ref_fn = self.reference or (lambda _dt: Reference(tuple(p_ref)))
         seen = []
 

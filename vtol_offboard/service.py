@@ -45,6 +45,7 @@ from .safety import PositionConsistency, Reason, SafetyInputs, SafetyMonitor
 from .settling import SettlingMeter
 from .settling import summary as settling_summary
 from .takeoff import LiftoffState
+from .velocity import ComplementaryVelocity, VelocityBlendConfig
 
 SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
 ACC_BITS, MAG_BITS = 0x7, 0x1C0
@@ -150,6 +151,9 @@ class Daemon:
         self.failsafe_t = None          # vehicle time when the first failsafe fired
         self.watchdog_max_age = {"imu": 0.0, "position": 0.0}   # s, while commanding
         self.pos_check = PositionConsistency()
+        self.v_est = None   # the estimate's own velocity; self.v is what the law flies on
+        self.vel_blend = ComplementaryVelocity(VelocityBlendConfig(
+            omega=cfg.position.velocity_blend_rad_s, c_dead=cfg.position.velocity_blend_deadband_m_s))
         self.rebooted = False
         self._superseded = False        # this IMU sample has a newer one in the same read
         self._capture = None            # sent messages held back for one control_step record
@@ -756,8 +760,10 @@ class Daemon:
             return
         t = self._vehicle_time("pos", t_s)
         self.pos_rate.add(t_s)
-        self.p, self.v = p, v
         self.pos_check.update(t_s, p, v)
+        self.v_est = v
+        v = self.vel_blend.update(t_s, p, v)
+        self.p, self.v = p, v
         self.last_pos_t = self.now()
         if self.seq is not None:
             self.seq.on_position(t, p, v)
@@ -794,6 +800,7 @@ class Daemon:
                 self._offsets.pop("imu", None)
                 self._offsets.pop("pos", None)
                 self.pos_check.reset()
+                self.vel_blend.reset()
                 if seq.commanding:
                     self.rebooted = True
                     self._check_safety()
@@ -843,7 +850,7 @@ class Daemon:
         self.last_cmd = cmd
         est = self.step.estimator
         goal, phase, t_v = seq.goal, seq.phase.value, self._vnow()
-        extra = {"p": self.p, "v": self.v, "b1": self.step.b1, "b2": acc,
+        extra = {"p": self.p, "v": self.v, "v_est": self.v_est, "b1": self.step.b1, "b2": acc,
                  "p_ref": ref.p, "v_ref": ref.v, "a_ref": ref.a, "j_ref": ref.j, "target": goal, "thrust": r.thrust,
                  "sat_thrust": r.sat_thrust, "sat_rate": r.sat_rate, "imu_time_usec": tus,
                  "latency": (t_out - t_ns) * 1e-9, "phase": phase, "integrate": r.integrated,
