@@ -5,8 +5,9 @@
 
 Each flight: the product's per-sample path (``control_step.StepController``) from a seeded
 start 3.6 m off the reference (3, 2, -101), 30 s, the position and velocity from the preset's
-estimate (``position_source="estimate"``).  Over the last 15 s: the median true error and the
-median error of the estimate the law saw, each averaged over the seeds (and the worst seed).
+estimate (``position_source="estimate"``).  Over the last 15 s: the median and the 99th percentile
+of the true error and the median error of the estimate the law saw, each averaged over the
+seeds (and the worst seed).
 A blend is ``omega:deadband`` (rad/s : m/s); ``0`` is the estimate's velocity as it is.  docs/gains.md (campaign 3) has the table.
 """
 from __future__ import annotations
@@ -26,8 +27,8 @@ from vtol_offboard.velocity import VelocityBlendConfig
 
 def hold_errors(vehicle: str, omega: float, seed: int, duration: float = 30.0, window: float = 15.0,
                 deadband: float | None = None):
-    """(median true error, median estimate error) over the last ``window`` s of one flight;
-    ``deadband`` None: the default's."""
+    """(median true error, 99th percentile of the true error, median estimate error) over the
+    last ``window`` s of one flight; ``deadband`` None: the default's."""
     veh = preset(vehicle)
     sc = Scenario(vehicle=veh, duration=duration, p_ref=(3.0, 2.0, -101.0), position_source="estimate")
     kw = {} if deadband is None else {"c_dead": deadband}
@@ -36,7 +37,8 @@ def hold_errors(vehicle: str, omega: float, seed: int, duration: float = 30.0, w
     tr = simulate(ctrl, sc, seed=seed)
     sel = tr.t > tr.t[-1] - window
     seen = np.linalg.norm(tr.p_seen - tr.p_ref, axis=1)
-    return float(np.median(tr.error[sel])), float(np.median(seen[sel]))
+    return (float(np.median(tr.error[sel])), float(np.percentile(tr.error[sel], 99)),
+            float(np.median(seen[sel])))
 
 
 def parse_blend(text: str) -> tuple[float, float]:
@@ -54,15 +56,15 @@ def parse_blend(text: str) -> tuple[float, float]:
 
 def table(vehicles, blends, seeds, progress=None) -> str:
     rows = ["| vehicle | omega [rad/s] : deadband [m/s] | true error p50, mean / worst seed [m] "
-            "| estimate error p50, mean / worst [m] |", "|---|---|---|---|"]
+            "| true error p99, mean / worst [m] | estimate error p50, mean / worst [m] |", "|---|---|---|---|---|"]
     for veh in vehicles:
         for om, dead in blends:
             res = np.array([hold_errors(veh, om, s, deadband=dead) for s in range(seeds)])
             name = "off" if om == 0 else f"{om:g} : {dead:g}"
             if progress:
-                progress(f"{veh} {name}: true {res[:, 0].mean():.3f} m, estimate {res[:, 1].mean():.3f} m")
-            rows.append(f"| {veh} | {name} | {res[:, 0].mean():.3f} / {res[:, 0].max():.3f} "
-                        f"| {res[:, 1].mean():.3f} / {res[:, 1].max():.3f} |")
+                progress(f"{veh} {name}: true {res[:, 0].mean():.3f} m, estimate {res[:, 2].mean():.3f} m")
+            rows.append(f"| {veh} | {name} | " + " | ".join(f"{res[:, i].mean():.3f} / {res[:, i].max():.3f}"
+                                                           for i in range(3)) + " |")
     return "\n".join(rows)
 
 

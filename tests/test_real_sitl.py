@@ -36,7 +36,7 @@ DEADLINE_S = {"px4": 90.0, "arducopter": 160.0}
 # timed out, exit 8): its estimate's velocity disagrees with the derivative of its own position
 # by 0.1-0.3 m/s for seconds, and the law settled (kv / kp) x that off the goal.  The daemon now
 # flies on the estimate's velocity blended with its position's derivative (vtol_offboard/
-# velocity.py): p50 0.32-0.34 m against PX4's own 0.39-0.49 m in the same bench runs, exit 0.
+# velocity.py): p50 0.22-0.34 m against PX4's own 0.30-0.49 m in the same bench runs, exit 0.
 
 
 def _case(kind: str, url: str, name: str):

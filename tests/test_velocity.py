@@ -126,7 +126,8 @@ def test_a_non_finite_sample_passes_through_and_leaves_the_state_alone():
 # ------------------------------------------------------------------ in closed loop, both ways
 def _mean_hold_errors(vehicle, omega, seeds=(0, 1, 2)):
     from bench.velocity_blend import hold_errors
-    return np.mean([hold_errors(vehicle, omega, s) for s in seeds], axis=0)   # (true, estimate)
+    true50, _, est50 = np.mean([hold_errors(vehicle, omega, s) for s in seeds], axis=0)
+    return true50, est50
 
 
 def test_on_the_px4_sih_preset_the_blend_halves_the_hold_error_on_the_estimate():
