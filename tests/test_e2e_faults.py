@@ -172,7 +172,13 @@ def test_imu_dropout_400ms_is_an_imu_failsafe(tmp_path):
         assert 0.300 <= f.summary["failsafe_t"] - T <= 0.325, f.summary["failsafe_t"]
     log, rep = story(f)
     imu = stream_times(log, "/mavlink/in/HIGHRES_IMU")
-    assert np.diff(imu).max() >= 0.3                    # the gap itself is in the log
+    # the gap itself is in the log: no sample from the fault to the failsafe.  (Not a diff across
+    # the gap: after the failsafe the daemon stops stepping the lockstep stub, which resumes the
+    # stream only after its lockstep timeout, 2 s of wall time; a daemon that has handed over and
+    # exited by then never records the stream's return: flake hunt run 6.)
+    fs_t = f.summary["failsafe_t"]
+    assert imu[imu <= T].size and not np.any((imu > T + 0.004) & (imu < fs_t)), (imu[imu > T - 0.02][:10], fs_t)
+    assert fs_t - imu[imu <= fs_t].max() >= 0.3
     assert any("FAILSAFE imu_stale" in e["text"] for e in rep["failsafes"])
 
 
