@@ -48,7 +48,7 @@ class StreamConfig:
     rate_tolerance: float = 0.8   # warn when a stream arrives slower than this fraction
     heartbeat_hz: float = 10.0    # autopilot HEARTBEAT rate asked for (mode changes seen sooner;
                                   # PX4 keeps 1 Hz, ArduPilot and sitl_stub honour it)
-    truth_hz: float = 0.0         # HIL_STATE_QUATERNION (simulator ground truth) to record; 0: off
+    truth_hz: float = 0.0         # simulator ground truth to record (PX4 SIH: HIL_STATE_QUATERNION, ArduPilot SITL: SIM_STATE); 0: off
 
 
 @dataclass(frozen=True)

@@ -416,13 +416,14 @@ class Daemon:
 
     def _stream_list(self):
         """(message id, Hz) to request: the dialect's streams, the autopilot HEARTBEAT rate and,
-        for evaluation against a simulator, HIL_STATE_QUATERNION (ground truth)."""
+        for evaluation against a simulator, its ground truth (``Dialect.truth_message``: PX4
+        SIH's HIL_STATE_QUATERNION, ArduPilot SITL's SIM_STATE)."""
         st = self.cfg.streams
         reqs = list(self.dialect.stream_requests(st.imu_hz, st.position_hz))
         if st.heartbeat_hz > 0 and st.heartbeat_hz != 1.0:
             reqs.append((0, st.heartbeat_hz))
         if st.truth_hz > 0:
-            reqs.append((115, st.truth_hz))
+            reqs.append((self.dialect.truth_message, st.truth_hz))
         return reqs
 
     def _request_streams(self):

@@ -27,6 +27,7 @@ class ArduPilot(Dialect):
     arm_retries_forever: bool = True
     params_to_set: dict = field(default_factory=lambda: {"GUID_OPTIONS": GUID_OPTIONS_THRUST})
     hover_params: tuple = ("MOT_THST_HOVER", "MOT_THST_EXPO")
+    truth_message: int = 108           # SIM_STATE (ArduPilot SITL's truth; it has no HIL_STATE_QUATERNION)
 
     def hover_prior(self, params: dict) -> tuple:
         """MOT_THST_HOVER: ArduCopter's hover throttle in its linearised thrust space (the motor

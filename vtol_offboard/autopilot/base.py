@@ -54,6 +54,7 @@ class Dialect:
     arm_retries_forever: bool = False  # ArduPilot: keep retrying while the estimator settles
     params_to_set: dict = field(default_factory=dict)   # name -> bits that must be set
     hover_params: tuple = ()           # parameters that give the thrust map's prior (read at start)
+    truth_message: int = 115           # the simulator's ground truth ([streams] truth_hz): HIL_STATE_QUATERNION
 
     def hover_prior(self, params: dict) -> tuple:
         """(hover throttle or None, where it came from) from the parameters read."""
