@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, fields, replace
 
 from .gains import GRAVITY, Gains
 from .takeoff import TakeoffConfig   # the [takeoff] section is the ramp's own dataclass
+from .gps_position import GpsConfig   # the [gps] section: the raw-GPS source's gate and filters
 
 
 class ConfigError(ValueError):
@@ -53,7 +54,9 @@ class StreamConfig:
 
 @dataclass(frozen=True)
 class PositionConfig:
-    source: str = "local"         # "local" (LOCAL_POSITION_NED) or "global" (GLOBAL_POSITION_INT)
+    source: str = "local"         # "local" (LOCAL_POSITION_NED), "global" (GLOBAL_POSITION_INT), both
+                                  # the autopilot's estimate; or "gps": GPS_RAW_INT and the barometer,
+                                  # no estimator at all ([gps], vtol_offboard/gps_position.py)
     # the velocity the law damps on is the estimate's, corrected at low frequency to the
     # derivative of the estimate's own position (vtol_offboard/velocity.py): rad/s of the
     # crossover; 0 = the estimate's velocity as it is (the paper's measurement)
@@ -168,6 +171,7 @@ class Config:
     sequence: SequenceConfig = field(default_factory=SequenceConfig)
     signing: SigningConfig = field(default_factory=SigningConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    gps: GpsConfig = field(default_factory=GpsConfig)
 
     def with_(self, **sections) -> "Config":
         """A copy with whole sections replaced or keys updated: ``with_(link={'lockstep': True})``."""
@@ -182,7 +186,7 @@ _SECTIONS = {
     "gains": Gains, "thrust": ThrustConfig, "takeoff": TakeoffConfig, "link": LinkConfig, "streams": StreamConfig,
     "position": PositionConfig, "geofence": GeofenceConfig, "magfield": MagConfig,
     "reference": ReferenceConfig, "failsafe": FailsafeConfig, "sequence": SequenceConfig,
-    "signing": SigningConfig, "limits": LimitsConfig,
+    "signing": SigningConfig, "limits": LimitsConfig, "gps": GpsConfig,
 }
 
 
@@ -298,7 +302,7 @@ def _check_value(section, k, key, v):
             return float(_num(key, v, lo=0.0, hi=50.0))
         if k == "velocity_blend_deadband_m_s":
             return float(_num(key, v, lo=0.0, hi=5.0))
-        return _choice(key, v, ("local", "global"))
+        return _choice(key, v, ("local", "global", "gps"))
     if s == "geofence":
         if k == "enabled":
             return _bool(key, v)
@@ -340,6 +344,22 @@ def _check_value(section, k, key, v):
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "limits":
         return float(_num(key, v, lo=0.0, lo_open=True, hi=20.0))
+    if s == "gps":
+        if k == "min_fix_type":
+            return _num(key, v, lo=2, hi=8, integer=True)
+        if k == "min_satellites":
+            return _num(key, v, lo=0, hi=64, integer=True)
+        if k in ("origin_fixes", "jump_fixes"):
+            return _num(key, v, lo=1, hi=1000, integer=True)
+        if k == "position_gain":
+            return float(_num(key, v, lo=0.0, lo_open=True, hi=1.0))
+        if k in ("latency_s", "jump_m"):
+            return float(_num(key, v, lo=0.0, hi=5.0 if k == "latency_s" else 100.0))
+        if k == "origin_s":
+            return float(_num(key, v, lo=0.0, hi=120.0))
+        if k == "stream_hz":
+            return float(_num(key, v, lo=1.0, hi=50.0))
+        return float(_num(key, v, lo=0.0, lo_open=True, hi=100.0))
     if s == "signing":
         if k == "allow_unsigned":
             return _bool(key, v)

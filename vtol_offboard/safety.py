@@ -8,7 +8,8 @@ GCS (STATUSTEXT) and the console.
 
 Failsafes (issue 4):
 - IMU stale (no fresh HIGHRES_IMU for ``imu_timeout_s``, default 300 ms)
-- position stale (no position for ``position_timeout_s``, default 500 ms)
+- position stale (no position for ``position_timeout_s``, default 500 ms; with the raw GPS as
+  the source, no fix that passes the gate: fix type, accuracy, satellites)
   (defaults from the real stacks' streams: docs/failsafes.md; the service reads what is waiting
   on the link before it asks, so a stall of the daemon itself is not a stale stream)
 - a non-finite value anywhere (measurement, reference or command)
@@ -76,6 +77,7 @@ class SafetyInputs:
     bad_samples: int = 0             # consecutive rejected samples
     position_jump: float = 0.0       # |innovation| of the position stream, m (PositionConsistency)
     rebooted: bool = False           # the autopilot's clock restarted while commanding
+    position_why: str = ""           # what the position source says is wrong (the raw GPS's gate)
 
 
 def _finite(p) -> bool:
@@ -122,7 +124,8 @@ class SafetyMonitor:
             return Decision(Reason.IMU_STALE, self.action, f"no fresh IMU for {age * 1e3:.0f} ms")
         if s.last_position is None or s.now - s.last_position > self.position_timeout_s:
             age = math.inf if s.last_position is None else s.now - s.last_position
-            return Decision(Reason.POSITION_STALE, self.action, f"no position for {age * 1e3:.0f} ms")
+            why = f" ({s.position_why})" if s.position_why else ""
+            return Decision(Reason.POSITION_STALE, self.action, f"no position for {age * 1e3:.0f} ms{why}")
         if s.position is not None:
             if not _finite(s.position):
                 return Decision(Reason.NON_FINITE, self.action, "non-finite position")
@@ -131,8 +134,9 @@ class SafetyMonitor:
                 return Decision(Reason.GEOFENCE, self.action,
                                 f"geofence breach at N {n:.1f} E {e:.1f} D {d:.1f} m")
         if self.position_jump_m > 0 and s.position_jump > self.position_jump_m:
+            why = f" ({s.position_why})" if s.position_why else ""
             return Decision(Reason.POSITION_JUMP, self.action,
-                            f"position jumped {s.position_jump:.1f} m against its velocity")
+                            f"position jumped {s.position_jump:.1f} m against its velocity{why}")
         if s.bad_samples > self.max_bad_samples:
             return Decision(Reason.BAD_SAMPLES, self.action,
                             f"{s.bad_samples} consecutive samples rejected by the controller")

@@ -38,7 +38,8 @@ from .autopilot.sequence import Phase, Sequencer
 from .config import Config, load_signing_key
 from . import config as config_mod
 from .control_step import ControlStep, ImuReading
-from .home import HomeSelector
+from .gps_position import GpsBaroPosition, decode_gps_raw
+from .home import Home, HomeSelector
 from .link import Link, RateMeter
 from .reference import Geofence
 from .safety import PositionConsistency, Reason, SafetyInputs, SafetyMonitor
@@ -49,6 +50,7 @@ from .velocity import ComplementaryVelocity, VelocityBlendConfig
 
 SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
 ACC_BITS, MAG_BITS = 0x7, 0x1C0
+ABS_PRESSURE_BIT, PRESSURE_ALT_BIT = 0x200, 0x800
 EXIT_INTERNAL_ERROR = 70   # EX_SOFTWARE: a bug; the log and the console have the traceback's place
 
 
@@ -114,6 +116,13 @@ class Daemon:
                                 a_ref_max=cfg.limits.max_feedforward_accel)
         self.fence = Geofence.from_config(cfg.geofence)
         self.safety = SafetyMonitor.from_config(cfg, self.fence)
+        # position.source = "gps": the raw GPS and the barometer, no autopilot estimate anywhere
+        # (gps_position.py); the failsafe lands, since the autopilot may have no position to hold
+        self.gps = None
+        if cfg.position.source == "gps":
+            self.gps = GpsBaroPosition(cfg.gps, on_ground=lambda: self.seq is None or not self.seq.armed)
+            if self.safety.action is not safety_mod.Action.LAND:
+                self.safety.action = safety_mod.Action.LAND
         self.seq: Sequencer | None = None
         self.dialect = None
         mf = cfg.magfield
@@ -222,7 +231,8 @@ class Daemon:
         self._meta = {
             "config": repr(cfg), "url": self.url, "waypoints": [w.__dict__ for w in self.waypoints],
             "land": self.land, "dry_run": self.dry_run, "gains": dict(cfg.gains.__dict__),
-            "settling": {"band_frac": self.settling.band_frac, "band_min_m": self.settling.band_min}}
+            "settling": {"band_frac": self.settling.band_frac, "band_min_m": self.settling.band_min},
+            "position_source": cfg.position.source}
         home = self.home_sel.home            # the configured home, if any
         if home is not None and self.r1 is None:
             self.r1 = self._resolve_r1()
@@ -243,6 +253,9 @@ class Daemon:
                      f"{cfg.link.component_id}; waiting for the autopilot heartbeat")
         if getattr(self.rec, "path", None):
             self._say(6, f"recording to {self.rec.path}")
+        self._say(6, f"position source: {self._position_source_text()}"
+                     + ("; failsafe and hand-over: land (the autopilot may have no position to hold)"
+                        if self.gps is not None else ""))
         if self.r1 is not None:
             self._say(6, f"r1 from the {self.r1_source}: N {self.r1[0]:.4f} E {self.r1[1]:.4f} D {self.r1[2]:.4f}")
         loop.add_reader(self.link.fileno(), self._on_readable)
@@ -420,6 +433,8 @@ class Daemon:
         SIH's HIL_STATE_QUATERNION, ArduPilot SITL's SIM_STATE)."""
         st = self.cfg.streams
         reqs = list(self.dialect.stream_requests(st.imu_hz, st.position_hz))
+        if self.gps is not None:   # the fixes are the position: as fast as the receiver gives them
+            reqs = [(mid, self.cfg.gps.stream_hz if mid == 24 else hz) for mid, hz in reqs]
         if st.heartbeat_hz > 0 and st.heartbeat_hz != 1.0:
             reqs.append((0, st.heartbeat_hz))
         if st.truth_hz > 0:
@@ -453,8 +468,9 @@ class Daemon:
         if self.now() - self._stream_started_t < 3.0:
             return
         self._rates_checked = True
+        pos = ("GPS_RAW_INT", self.cfg.gps.stream_hz) if self.gps is not None else ("position", self.cfg.streams.position_hz)
         for name, meter, want in (("HIGHRES_IMU", self.imu_rate, self.cfg.streams.imu_hz),
-                                  ("position", self.pos_rate, self.cfg.streams.position_hz)):
+                                  (pos[0], self.pos_rate, pos[1])):
             got = meter.rate
             if got is None or got < self.cfg.streams.rate_tolerance * want:
                 self._say(4, f"WARNING: {name} arrives at {got or 0:.0f} Hz, {want:.0f} Hz requested", gcs=True)
@@ -477,7 +493,8 @@ class Daemon:
             position=self.p, in_control_mode=s.in_control_mode, wall_now=time.monotonic(),
             last_heartbeat_wall=self.last_hb_wall if s.phase is not Phase.LINK_LOST else None,
             non_finite=self.non_finite, bad_samples=self.bad_samples,
-            position_jump=self.pos_check.value, rebooted=self.rebooted))
+            position_jump=self.pos_check.value if self.gps is None else self.gps.jump, rebooted=self.rebooted,
+            position_why=self.gps.why if self.gps is not None else ""))
         if not d.ok:
             last_good = {Reason.IMU_STALE: self.last_imu_t, Reason.POSITION_STALE: self.last_pos_t}.get(d.reason)
             if self.failsafe_reaction is None:
@@ -589,6 +606,9 @@ class Daemon:
         if typ == "LOCAL_POSITION_NED":
             if self.cfg.position.source == "local":
                 self._on_position(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        elif self.gps is not None and typ in ("GLOBAL_POSITION_INT", "HOME_POSITION", "ESTIMATOR_STATUS",
+                                              "EXTENDED_SYS_STATE"):
+            return      # the autopilot's estimator: recorded, never used with the raw GPS
         elif typ == "GLOBAL_POSITION_INT":
             self._on_global(msg)
         elif typ == "HOME_POSITION" and self._home_why():
@@ -604,6 +624,9 @@ class Daemon:
             else:
                 self._home_progress()
         elif typ == "GPS_RAW_INT":
+            if self.gps is not None:
+                self._on_gps_fix(msg)
+                return
             self.home_sel.on_gps_raw(self.now(), msg.fix_type, msg.satellites_visible)
             self._home_progress()
         elif typ == "HEARTBEAT":
@@ -664,7 +687,7 @@ class Daemon:
         self.link.bind(addr, msg.get_srcSystem(), msg.get_srcComponent())
         self.last_hb_wall = time.monotonic()
         if self.seq is None:
-            self.dialect = dialect_for(msg.autopilot)
+            self.dialect = dialect_for(msg.autopilot).for_position_source(self.cfg.position.source)
             self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run,
                                  accel_budget=self.cfg.limits.max_feedforward_accel)
             if self._home_why() and not self.home_sel.decided:
@@ -712,6 +735,8 @@ class Daemon:
             why.append("for the World Magnetic Model r1")
         if self.cfg.position.source == "global":
             why.append('for the NED origin of position.source = "global"')
+        if self.gps is not None and why:
+            return ""   # the raw GPS's own origin is the home (_on_gps_fix): nothing is asked
         return " and ".join(why)
 
     def _home_progress(self):
@@ -753,6 +778,56 @@ class Daemon:
             self._meta["home"] = h.as_dict()
             self._record_r1(force=True)
 
+    # ---------------------------------------------------------------- the raw GPS (gps_position.py)
+    def _on_gps_fix(self, msg):
+        """One GPS_RAW_INT with position.source = "gps": placed on the IMU clock at its arrival
+        (the source subtracts the receiver's latency), gated, and the origin taken from it."""
+        if self.step.last_us is None:
+            return      # no IMU clock yet to place it on
+        t = self.step.last_us * 1e-6
+        fix = decode_gps_raw(t, msg.fix_type, msg.lat, msg.lon, msg.alt, msg.eph, msg.vel, msg.cog,
+                             msg.satellites_visible, getattr(msg, "h_acc", 0) or 0)
+        had_origin = self.gps.origin is not None
+        used_before = self.gps.counters["used"]
+        self.gps.on_fix(fix)
+        self.pos_rate.add(t)
+        if self.gps.counters["used"] > used_before or (not had_origin and self.gps.origin is not None):
+            self.last_pos_t = self.now()
+        if not had_origin and self.gps.origin is not None:
+            lat, lon, alt = self.gps.origin
+            self.home_sel.home = self.home_sel.home or Home(lat, lon, alt, "GPS_RAW_INT", self.gps.origin_text())
+            self._say(6, f"position source: GPS_RAW_INT and the barometer, no autopilot estimate; origin "
+                         f"{self.gps.origin_text()}", gcs=True)
+            self._home_known()
+            if self.seq is not None and self.gps.scatter_m:
+                self.seq.on_position_accuracy(self.gps.scatter_m)
+        elif self.seq is not None and self.seq.phase is Phase.WAIT_ESTIMATE and self.gps.why:
+            self.seq.extra_wait = self.gps.why
+        if self.seq is not None and self.seq.commanding:
+            self._check_safety()
+
+    def _on_gps_imu(self, tus, acc, fu, msg):
+        """The IMU sample's part of the raw-GPS source: accelerometer and barometer in, then the
+        p, v the law flies on this sample (carried forward from the last fix)."""
+        baro = None
+        if fu & PRESSURE_ALT_BIT and math.isfinite(msg.pressure_alt):
+            baro = float(msg.pressure_alt)
+        elif fu & ABS_PRESSURE_BIT and math.isfinite(msg.abs_pressure) and msg.abs_pressure > 0:
+            baro = 44330.0 * (1.0 - (msg.abs_pressure / 1013.25) ** 0.190284)   # ISA, hPa -> m
+        t = tus * 1e-6
+        cmd = self.last_cmd if self.seq is not None and self.seq.setpoints == "control" else None
+        self.gps.on_imu(t, acc, baro, None if cmd is None else cmd.q_d)
+        smp = self.gps.sample(t)
+        if smp is None:
+            return
+        if self.seq is not None and self.seq.phase is Phase.WAIT_ESTIMATE and self.seq.extra_wait \
+                and not self.gps.why:
+            self.seq.extra_wait = ""
+        self.p, self.v = smp.p, smp.v
+        self.v_est = smp.v
+        if self.seq is not None:
+            self.seq.on_position(self.now(), smp.p, smp.v)
+
     def _on_position(self, t_s, p, v):
         if not all(math.isfinite(x) for x in (*p, *v)):
             if self.seq is not None and self.seq.commanding:
@@ -789,6 +864,8 @@ class Daemon:
         seq = self.seq
         prev = self.step.last_us
         mode = seq.setpoints
+        if self.gps is not None and (prev is None or tus > prev):
+            self._on_gps_imu(tus, acc, fu, msg)
         r = self.step.sample(ImuReading(tus, acc, mag if fu & MAG_BITS else None), mode=mode,
                              p=self.p, v=self.v, reference=seq.step_reference,
                              airborne=seq.airborne, integrate=seq.integrating)
@@ -904,6 +981,10 @@ class Daemon:
                              "learned": self.step.estimator.hover_thrust if self.cfg.thrust.learn else None,
                              "converged": self.step.estimator.converged},
             "r1_source": self.r1_source,
+            "position_source": self._position_source_text(),
+            "gps": None if self.gps is None else {
+                "origin": self.gps.origin, "scatter_m": self.gps.scatter_m, "latency_s": self.cfg.gps.latency_s,
+                "counters": dict(self.gps.counters), "why": self.gps.why},
             "home": None if self.home_sel.home is None else self.home_sel.home.as_dict(),
             "failsafe": self.failsafe_reaction,
             "failsafe_t": self.failsafe_t,
@@ -916,6 +997,12 @@ class Daemon:
             msg = f"end: {s.phase.value}" + (f" ({s.reason})" if s.reason else "") + f", exit {self.exit_code}"
             self.console.put(msg)
 
+
+    def _position_source_text(self) -> str:
+        src = self.cfg.position.source
+        return {"local": "LOCAL_POSITION_NED (the autopilot's estimate)",
+                "global": "GLOBAL_POSITION_INT (the autopilot's estimate)",
+                "gps": "GPS_RAW_INT and the barometer (no autopilot estimate)"}.get(src, src)
 
     def _record_summary(self):
         """The end-of-flight summary into the log (metadata "summary"), so a review can show

@@ -5,6 +5,7 @@ not climb rate, so the parameter is set (OR-ed into the current value) and read 
 arming.  Every stream rate starts at 0: all streams are requested.  LOCAL_POSITION_NED starts
 only once the EKF has an origin (~20 s) and arming is refused until GPS is used (~41 s):
 arming is retried every 2.5 s while the console says why.  Hold is LOITER (5), land LAND (9).
+With position.source = "gps" the daemon needs no EKF position: GUIDED_NOGPS (20) and LAND as hold.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from .base import (ATTITUDE, ATTITUDE_TARGET, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG
 
 MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
          7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS"}
-GUIDED, LOITER, LAND = 4, 5, 9
+GUIDED, LOITER, LAND, GUIDED_NOGPS = 4, 5, 9, 20
 GUID_OPTIONS_THRUST = 8
 
 
@@ -47,11 +48,21 @@ class ArduPilot(Dialect):
         return Command.long(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number,
                             name=MODES[number])
 
+    def for_position_source(self, source: str) -> "ArduPilot":
+        """With position.source = "gps": GUIDED_NOGPS (20), which takes SET_ATTITUDE_TARGET (and
+        GUID_OPTIONS) as GUIDED does but arms and flies without an EKF position; hold is LAND,
+        which lands without one (LOITER needs a position)."""
+        d = super().for_position_source(source)
+        if d.without_position:
+            import dataclasses
+            d = dataclasses.replace(d, control_mode="GUIDED_NOGPS")
+        return d
+
     def cmd_control_mode(self) -> Command:
-        return self._mode(GUIDED)
+        return self._mode(GUIDED_NOGPS if self.without_position else GUIDED)
 
     def cmd_hold(self) -> Command:
-        return self._mode(LOITER)
+        return self._mode(LAND if self.without_position else LOITER)
 
     def cmd_land(self) -> Command:
         return self._mode(LAND)

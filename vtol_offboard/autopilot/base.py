@@ -55,6 +55,15 @@ class Dialect:
     params_to_set: dict = field(default_factory=dict)   # name -> bits that must be set
     hover_params: tuple = ()           # parameters that give the thrust map's prior (read at start)
     truth_message: int = 115           # the simulator's ground truth ([streams] truth_hz): HIL_STATE_QUATERNION
+    # position.source = "gps": the autopilot may have no position at all, so nothing is asked of
+    # it that needs one: its hold (LOITER) becomes its land, and ArduPilot flies GUIDED_NOGPS
+    without_position: bool = False
+
+    def for_position_source(self, source: str) -> "Dialect":
+        """This dialect for a daemon whose position is ``source``: with "gps", one that asks
+        the autopilot for nothing that needs its own position estimate."""
+        import dataclasses
+        return dataclasses.replace(self, without_position=source == "gps")
 
     def hover_prior(self, params: dict) -> tuple:
         """(hover throttle or None, where it came from) from the parameters read."""

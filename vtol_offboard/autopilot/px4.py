@@ -52,6 +52,8 @@ class PX4(Dialect):
                             name="OFFBOARD")
 
     def cmd_hold(self) -> Command:
+        if self.without_position:    # position.source = "gps": LOITER needs PX4's own position
+            return self.cmd_land()
         return Command.long(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAIN_AUTO,
                             SUB_LOITER, name="AUTO.LOITER")
 

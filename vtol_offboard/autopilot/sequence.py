@@ -536,8 +536,10 @@ class Sequencer:
                                               timeout_s=self.cfg.reference.waypoint_timeout_s,
                                               restart_margin=self.hold_margin)
                 if self.hold_radius > self.cfg.reference.arrive_radius_m:
-                    self._note(5, f"hold tolerance {self.hold_radius:.2f} m: the autopilot reports its "
-                                  f"position accurate to {self.pos_accuracy:.2f} m (x "
+                    whose = ("the GPS fixes scatter by" if self.cfg.position.source == "gps"
+                             else "the autopilot reports its position accurate to")
+                    self._note(5, f"hold tolerance {self.hold_radius:.2f} m: {whose} "
+                                  f"{self.pos_accuracy:.2f} m (x "
                                   f"{self.cfg.reference.accuracy_factor:g}; reference.arrive_radius_m "
                                   f"{self.cfg.reference.arrive_radius_m:.2f} m)")
                 self._enter(Phase.MISSION, t)

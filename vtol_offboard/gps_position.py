@@ -1,0 +1,390 @@
+"""Position and velocity from the raw GPS and the barometer: ``[position] source = "gps"``.
+
+The paper's law needs the IMU and a GPS, nothing else.  This room turns what the receiver and
+the barometer say (GPS_RAW_INT; HIGHRES_IMU's ``pressure_alt`` and accelerometer) into the
+p, v in local NED the law flies on, with no input from the autopilot's estimator: no
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT, HOME_POSITION, ATTITUDE or ESTIMATOR_STATUS.
+Pure: samples and vehicle-clock times (s) in, a ``PositionSample`` out; no clock, no I/O.
+
+* **The fix gates the source** (``GpsConfig``): fix type >= ``min_fix_type`` (3D), horizontal
+  accuracy ``h_acc`` <= ``max_h_acc_m`` (HDOP x 1 m where the receiver reports no h_acc),
+  satellites >= ``min_satellites``.  A fix that fails is not used, and says why (``why``).
+* **The origin** is the receiver's own: the mean of the valid fixes over ``origin_s`` on the
+  ground (``origin_fixes`` at least); the barometer's reference is its mean over the same
+  samples.  Their horizontal scatter (RMS distance from the mean) is the receiver's noise as
+  measured on the spot: ``scatter_m`` (the hold tolerance grows to it, as it does to PX4's
+  stated accuracy for an estimate).
+* **Horizontal, between fixes and over the latency** (5-10 Hz fixes, 0.1-0.2 s late, against
+  a 250 Hz law whose v_hat (36) has a bandwidth k1 = 20 rad/s: a held, late velocity flips the
+  vehicle): the state is predicted at every IMU sample with a = g e3 + R_d^T b2, the very
+  acceleration v_hat integrates, using the law's own desired attitude R_d (no attitude is
+  estimated: where R differs from R_d, the fixes say so through v - v_hat, as in the paper).
+  Each fix is placed at its measurement time ``arrival - latency_s`` (the receiver's latency,
+  measured against the simulators' truth: docs/gps.md) and compared with the prediction kept
+  for that time; the innovation corrects the position by ``position_gain`` (white receiver
+  noise is averaged over about 1/gain fixes) and the velocity wholly, carried forward to now.
+* **A jump**: a fix farther than ``jump_m`` from where the velocity carried the anchor is
+  refused (counted); ``jump_fixes`` refused in a row is a jump (``jump`` > 0: the position-jump
+  failsafe reads it).  Constant-velocity prediction over 0.1-0.2 s errs by centimetres, so a
+  metre is many sigmas of any healthy receiver.
+* **Vertical**: a third-order complementary filter on down position, down velocity and an
+  acceleration bias: predicted with the vertical acceleration the accelerometer's *magnitude*
+  gives without any attitude (|b2| = |a - g e3|, so a_d = g - |b2| while the horizontal
+  acceleration is small against g; the bias state takes up the rest), corrected by the
+  barometer, poles at ``-baro_crossover_rad_s`` (triple).  GPS_RAW_INT has no vertical speed;
+  a differentiated barometer alone would put its noise straight into kv.
+
+Frames and units: NED metres about the origin (north, east, down), m/s; latitude and longitude
+in degrees, altitudes in metres AMSL (GPS) or as the autopilot's barometer reports them
+(``pressure_alt``: PX4 AMSL, ArduPilot relative to its ground calibration: only differences
+are used).
+"""
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+
+GRAVITY = 9.80665
+UNKNOWN_U16 = 65535
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    """``[gps]``: the gate, the origin, the filters (module docstring)."""
+
+    min_fix_type: int = 3           # 3D fix or better
+    max_h_acc_m: float = 3.0        # m: a fix stating worse is not used
+    min_satellites: int = 6
+    latency_s: float = 0.2          # s, receiver output behind the truth (docs/gps.md)
+    origin_s: float = 2.0           # s of valid fixes averaged on the ground for the origin
+    origin_fixes: int = 5           # and at least this many
+    position_gain: float = 0.3      # alpha of the horizontal filter, per fix (1 = the raw fix)
+    jump_m: float = 1.0             # m: a fix this far from the prediction is refused
+    jump_fixes: int = 2             # refused in a row: a jump (the position-jump failsafe)
+    baro_crossover_rad_s: float = 2.0
+    stream_hz: float = 10.0         # GPS_RAW_INT rate asked for
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """One GPS_RAW_INT, decoded.  ``t`` is its arrival on the vehicle clock (s); ``vel_ne`` is
+    None where the receiver states no course or speed; ``h_acc_m`` None where it states none."""
+
+    t: float
+    fix_type: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ne: tuple | None
+    satellites: int
+    h_acc_m: float | None
+    hdop: float | None
+
+
+def decode_gps_raw(t: float, fix_type, lat_e7, lon_e7, alt_mm, eph, vel_cm_s, cog_cdeg,
+                   satellites, h_acc_mm=0) -> GpsFix:
+    """GPS_RAW_INT's integers -> ``GpsFix``.  eph is HDOP x 100 (UINT16_MAX: unknown); vel
+    the ground speed in cm/s and cog the course over ground in centidegrees from north
+    (UINT16_MAX: unknown; a receiver at rest may state no course: then v = 0 if the speed is
+    below 0.1 m/s); h_acc (GPS_RAW_INT extension) in mm, 0 where absent."""
+    vel = None
+    if int(vel_cm_s) != UNKNOWN_U16:
+        speed = int(vel_cm_s) * 0.01
+        if int(cog_cdeg) != UNKNOWN_U16:
+            c = math.radians(int(cog_cdeg) * 0.01)
+            vel = (speed * math.cos(c), speed * math.sin(c))
+        elif speed < 0.1:
+            vel = (0.0, 0.0)
+    hdop = None if int(eph) == UNKNOWN_U16 else int(eph) * 0.01
+    h_acc = int(h_acc_mm) * 1e-3 if h_acc_mm and int(h_acc_mm) > 0 else None
+    return GpsFix(float(t), int(fix_type), int(lat_e7) * 1e-7, int(lon_e7) * 1e-7, int(alt_mm) * 1e-3,
+                  vel, int(satellites) if int(satellites) != 255 else 0, h_acc, hdop)
+
+
+def fix_problem(fix: GpsFix, cfg: GpsConfig) -> str:
+    """Why this fix cannot be flown on ("" when it can)."""
+    from .home import fix_name
+
+    if fix.fix_type < cfg.min_fix_type:
+        return f"{fix_name(fix.fix_type)} (fix type {fix.fix_type} < {cfg.min_fix_type})"
+    if fix.lat_deg == 0.0 and fix.lon_deg == 0.0:
+        return "position at 0, 0"
+    acc = fix.h_acc_m if fix.h_acc_m is not None else fix.hdop
+    if acc is None:
+        return "no horizontal accuracy (h_acc) or HDOP stated"
+    if acc > cfg.max_h_acc_m:
+        what = "h_acc" if fix.h_acc_m is not None else "HDOP"
+        return f"{what} {acc:.1f} m > gps.max_h_acc_m {cfg.max_h_acc_m:g}"
+    if fix.satellites < cfg.min_satellites:
+        return f"{fix.satellites} satellites < {cfg.min_satellites}"
+    if fix.vel_ne is None:
+        return "no ground speed or course"
+    return ""
+
+
+@dataclass(frozen=True)
+class PositionSample:
+    """What the law flies on at time ``t``: p, v in NED (m, m/s)."""
+
+    t: float
+    p: tuple
+    v: tuple
+
+
+class VerticalFilter:
+    """Down position, down velocity and acceleration bias from the barometer and |b2| (module
+    docstring).  ``predict(dt, acc)`` at every IMU sample, ``correct(z_baro)`` at every fresh
+    barometer sample.  Continuous-time poles at ``-omega`` (triple): gains 3 w, 3 w^2, w^3."""
+
+    def __init__(self, omega: float = 2.0, g: float = GRAVITY):
+        self.omega = float(omega)
+        self.g = float(g)
+        self.z = None
+        self.w = 0.0
+        self.b = 0.0
+        self._dt_acc = 0.0      # time integrated since the last correction
+
+    def reset(self, z0: float) -> None:
+        self.z, self.w, self.b, self._dt_acc = float(z0), 0.0, 0.0, 0.0
+
+    @staticmethod
+    def down_acceleration(acc, g: float = GRAVITY) -> float:
+        """a_d = g - |b2|: the vertical acceleration (NED, down positive) of a vehicle whose
+        horizontal acceleration is small against g, from the specific force's magnitude alone."""
+        return g - math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
+
+    def predict(self, dt: float, acc) -> None:
+        if self.z is None or not dt > 0.0:
+            return
+        a = self.down_acceleration(acc, self.g) - self.b
+        self.z += self.w * dt + 0.5 * a * dt * dt
+        self.w += a * dt
+        self._dt_acc += dt
+
+    def correct(self, z_meas: float, dt: float | None = None) -> None:
+        if self.z is None:
+            self.reset(z_meas)
+            return
+        h = self._dt_acc if dt is None else dt
+        h = min(max(h, 1e-3), 0.2)
+        self._dt_acc = 0.0
+        w = self.omega
+        e = z_meas - self.z
+        self.z += 3.0 * w * h * e
+        self.w += 3.0 * w * w * h * e
+        self.b -= w * w * w * h * e
+
+
+def ned_of(lat_deg: float, lon_deg: float, alt_m: float, origin: tuple) -> tuple:
+    """Geodetic -> local NED about ``origin`` (lat, lon deg, alt m), with pymap3d."""
+    import pymap3d
+
+    n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, origin[0], origin[1], origin[2])
+    return (float(n), float(e), float(d))
+
+
+def inertial_acceleration(q_d, b2, g: float = GRAVITY) -> tuple:
+    """a = g e3 + R_d^T b2 (eq. 12 solved for v_dot with the law's *desired* attitude for R):
+    the acceleration the law's own adaptive state v_hat integrates (eq. 36), NED m/s^2.
+    q_d = (eta, q1, q2, q3) inertial to body (eq. 3: R x = x + 2 S(q)^2 x - 2 eta S(q) x, so
+    R^T x flips the sign of the eta term); b2 the specific force, FRD m/s^2."""
+    eta, qx, qy, qz = q_d
+    bx, by, bz = b2
+    cx, cy, cz = qy * bz - qz * by, qz * bx - qx * bz, qx * by - qy * bx          # q x b
+    ccx, ccy, ccz = qy * cz - qz * cy, qz * cx - qx * cz, qx * cy - qy * cx       # q x (q x b)
+    return (bx + 2.0 * ccx + 2.0 * eta * cx, by + 2.0 * ccy + 2.0 * eta * cy,
+            bz + 2.0 * ccz + 2.0 * eta * cz + g)
+
+
+class GpsBaroPosition:
+    """The whole source: feed ``on_fix`` (each GPS_RAW_INT), ``on_imu`` (each HIGHRES_IMU:
+    accelerometer, ``baro_alt`` when its pressure field is fresh, and the attitude the law last
+    asked for), then ``sample(t)``.  ``ready``: the origin is decided; ``why`` says what is
+    missing or wrong; ``last_fix_t`` / ``last_baro_t`` feed the position watchdog.
+
+    Horizontal prediction between fixes and over the receiver's latency: the horizontal part
+    of ``inertial_acceleration`` with the law's last q_d (what v_hat (36) integrates; zero
+    while no command is flown, |a| capped at ``MAX_PREDICT_ACCEL``).  A fix measured at
+    t_m = arrival - latency is compared with the prediction *at t_m* (kept for ``HISTORY_S``):
+    the innovation corrects the position by ``position_gain`` and the velocity wholly (Doppler
+    velocity is the receiver's best output), carried forward to now.  So v_tilde = v - v_hat in
+    (35) sees the receiver's velocity against the law's own past prediction, not a stale fix
+    against a fresh v_hat."""
+
+    HISTORY_S = 1.0
+    MAX_PREDICT_ACCEL = 2.0 * GRAVITY
+
+    def __init__(self, cfg: GpsConfig | None = None, *, on_ground=lambda: True):
+        self.cfg = cfg or GpsConfig()
+        self.on_ground = on_ground       # the origin is only taken while this says so
+        self.vertical = VerticalFilter(self.cfg.baro_crossover_rad_s)
+        self.origin = None               # (lat, lon, alt) of the NED origin
+        self.baro_ref = None             # the barometer altitude at the origin
+        self.scatter_m = None            # RMS horizontal distance of the origin fixes from their mean
+        self.origin_n = 0
+        self._origin_fixes = []          # (t, lat, lon, alt)
+        self._origin_baro = []
+        self._h = None                   # [t, pn, pe, vn, ve]: the horizontal state now
+        self._hist = collections.deque()  # [t, pn, pe, vn, ve] of past samples (mutable: corrected)
+        self.last_fix_t = None           # arrival time of the last fix used
+        self.last_baro_t = None
+        self.last_imu_t = None
+        self.why = "no GPS_RAW_INT yet"
+        self.refused_in_row = 0
+        self.jump = 0.0                  # m: the refused fix's distance, once jump_fixes in a row
+        self.counters = {"fixes": 0, "used": 0, "invalid": 0, "refused_jump": 0}
+        self.last_fix: GpsFix | None = None
+        self.innovation = (0.0, 0.0, 0.0, 0.0)   # the last used fix's (dpn, dpe, dvn, dve)
+
+    # ------------------------------------------------------------------ inputs
+    def on_fix(self, fix: GpsFix) -> None:
+        cfg = self.cfg
+        self.counters["fixes"] += 1
+        self.last_fix = fix
+        problem = fix_problem(fix, cfg)
+        if problem:
+            self.counters["invalid"] += 1
+            self.why = f"GPS: {problem}"
+            if self.origin is None:
+                self._origin_fixes.clear()
+                self._origin_baro.clear()
+            return
+        if self.origin is None:
+            self._collect_origin(fix)
+            return
+        t_m = fix.t - cfg.latency_s
+        n, e, _ = ned_of(fix.lat_deg, fix.lon_deg, fix.alt_m, self.origin)
+        vn, ve = fix.vel_ne
+        past = self._at(t_m)
+        dt_m = t_m - past[0]            # > 0 only when t_m is newer than the state (no IMU since)
+        qn, qe = past[1] + past[3] * dt_m, past[2] + past[4] * dt_m
+        dn, de = n - qn, e - qe
+        dist = math.hypot(dn, de)
+        if cfg.jump_m > 0.0 and dist > cfg.jump_m:
+            self.counters["refused_jump"] += 1
+            self.refused_in_row += 1
+            if self.refused_in_row >= cfg.jump_fixes:
+                self.jump = dist
+            self.why = f"GPS: fix {dist:.1f} m from where the prediction carried the position"
+            return
+        k = cfg.position_gain
+        cpn, cpe, cvn, cve = k * dn, k * de, vn - past[3], ve - past[4]
+        self.innovation = (dn, de, cvn, cve)
+        for h in self._hist:
+            if h[0] >= t_m:
+                a = h[0] - t_m
+                h[1] += cpn + cvn * a
+                h[2] += cpe + cve * a
+                h[3] += cvn
+                h[4] += cve
+        self.refused_in_row = 0
+        self.jump = 0.0
+        self.counters["used"] += 1
+        self.last_fix_t = fix.t
+        self.why = ""
+
+    def _at(self, t: float) -> list:
+        """The horizontal state kept at the newest time <= t (the oldest kept if none)."""
+        best = None
+        for h in reversed(self._hist):
+            if h[0] <= t:
+                best = h
+                break
+        if best is None:
+            best = self._hist[0] if self._hist else self._h
+        return best
+
+    def on_imu(self, t: float, acc, baro_alt: float | None = None, q_d=None) -> None:
+        """One HIGHRES_IMU: its time (vehicle clock, s), specific force (FRD, m/s^2), the
+        barometer altitude (m, up) when fresh in this sample, and the law's last desired
+        attitude q_d (None while no command is flown)."""
+        dt = None if self.last_imu_t is None else t - self.last_imu_t
+        if dt is not None:
+            if 0.0 < dt < 0.1:
+                self.vertical.predict(dt, acc)
+            elif dt >= 0.1 and self.vertical.z is not None and baro_alt is not None and self.baro_ref is not None:
+                self.vertical.reset(-(baro_alt - self.baro_ref))   # a gap: restart on the barometer
+        self.last_imu_t = t
+        h = self._h
+        if h is not None and t > h[0]:
+            dt_h = t - h[0]
+            an = ae = 0.0
+            if q_d is not None and dt_h < 0.1:
+                an, ae, _ = inertial_acceleration(q_d, acc)
+                na = math.hypot(an, ae)
+                if na > self.MAX_PREDICT_ACCEL:
+                    an, ae = an * self.MAX_PREDICT_ACCEL / na, ae * self.MAX_PREDICT_ACCEL / na
+            self._h = h = [t, h[1] + h[3] * dt_h + 0.5 * an * dt_h * dt_h,
+                           h[2] + h[4] * dt_h + 0.5 * ae * dt_h * dt_h, h[3] + an * dt_h, h[4] + ae * dt_h]
+            self._hist.append(h)
+            while self._hist and self._hist[0][0] < t - self.HISTORY_S:
+                self._hist.popleft()
+        if baro_alt is None or not math.isfinite(baro_alt):
+            return
+        self.last_baro_t = t
+        if self.origin is None:
+            self._origin_baro.append(float(baro_alt))
+            return
+        self.vertical.correct(-(float(baro_alt) - self.baro_ref))
+
+    def _collect_origin(self, fix: GpsFix) -> None:
+        if not self.on_ground():
+            self.why = "GPS: the origin is taken on the ground only"
+            return
+        self._origin_fixes.append((fix.t, fix.lat_deg, fix.lon_deg, fix.alt_m))
+        span = fix.t - self._origin_fixes[0][0]
+        n = len(self._origin_fixes)
+        if span < self.cfg.origin_s or n < self.cfg.origin_fixes or not self._origin_baro:
+            self.why = (f"GPS: averaging the origin on the ground ({n} fixes over {span:.1f} s of "
+                        f"{self.cfg.origin_s:g} s)")
+            return
+        lat = sum(f[1] for f in self._origin_fixes) / n
+        lon = sum(f[2] for f in self._origin_fixes) / n
+        alt = sum(f[3] for f in self._origin_fixes) / n
+        self.origin = (lat, lon, alt)
+        self.baro_ref = sum(self._origin_baro) / len(self._origin_baro)
+        d2 = []
+        for _, la, lo, al in self._origin_fixes:
+            n_, e_, _ = ned_of(la, lo, al, self.origin)
+            d2.append(n_ * n_ + e_ * e_)
+        self.scatter_m = math.sqrt(sum(d2) / len(d2))
+        self.origin_n = n
+        self.vertical.reset(0.0)
+        self._h = [fix.t, 0.0, 0.0, fix.vel_ne[0], fix.vel_ne[1]]
+        self._hist.clear()
+        self._hist.append(self._h)
+        self.last_fix_t = fix.t
+        self.why = ""
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def ready(self) -> bool:
+        return self.origin is not None and self._h is not None and self.vertical.z is not None
+
+    def sample(self, t: float) -> PositionSample | None:
+        """p, v at vehicle time ``t``: the horizontal state (carried on with its velocity past
+        its last IMU sample), the vertical filter (down); None before the origin."""
+        if not self.ready:
+            return None
+        ta, pn, pe, vn, ve = self._h
+        h = t - ta if t > ta else 0.0
+        return PositionSample(t, (pn + vn * h, pe + ve * h, self.vertical.z), (vn, ve, self.vertical.w))
+
+    def last_time(self) -> float | None:
+        """The older of the last fix used and the last barometer sample (the watchdog's input)."""
+        if self.last_fix_t is None or self.last_baro_t is None:
+            return None
+        return min(self.last_fix_t, self.last_baro_t)
+
+    def origin_text(self) -> str:
+        if self.origin is None:
+            return ""
+        lat, lon, alt = self.origin
+        f = self.last_fix
+        fixname = ""
+        if f is not None:
+            from .home import fix_name
+            fixname = f", {fix_name(f.fix_type)}, {f.satellites} satellites"
+        return (f"mean of {self.origin_n} fixes at {lat:.6f}, {lon:.6f}, {alt:.1f} m{fixname}; "
+                f"scatter {self.scatter_m:.2f} m")
