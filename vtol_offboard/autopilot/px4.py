@@ -51,6 +51,17 @@ class PX4(Dialect):
         return Command.long(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAIN_OFFBOARD,
                             name="OFFBOARD")
 
+    def for_position_source(self, source: str) -> "PX4":
+        """With position.source = "gps": OFFBOARD first, then arm.  PX4 refuses to arm in a
+        mode it cannot fly, and the mode it boots in (AUTO.LOITER) needs its own position;
+        OFFBOARD with body-rate setpoints needs only its attitude (measured on PX4 SIH with
+        EKF2_GPS_CTRL = 0: arming refused in AUTO.LOITER, granted in OFFBOARD)."""
+        d = super().for_position_source(source)
+        if d.without_position:
+            import dataclasses
+            d = dataclasses.replace(d, arm_before_mode=False)
+        return d
+
     def cmd_hold(self) -> Command:
         if self.without_position:    # position.source = "gps": LOITER needs PX4's own position
             return self.cmd_land()
