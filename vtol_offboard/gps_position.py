@@ -35,9 +35,9 @@ Pure: samples and vehicle-clock times (s) in, a ``PositionSample`` out; no clock
   a differentiated barometer alone would put its noise straight into kv.
 
 Frames and units: NED metres about the origin (north, east, down), m/s; latitude and longitude
-in degrees, altitudes in metres AMSL (GPS) or as the autopilot's barometer reports them
-(``pressure_alt``: PX4 AMSL, ArduPilot relative to its ground calibration: only differences
-are used).
+in degrees, altitudes in metres AMSL (GPS) or the ISA pressure altitude of HIGHRES_IMU's raw
+``abs_pressure`` (not ``pressure_alt``: ArduPilot's jumps by the field elevation when its EKF
+sets an origin); only differences from the origin's reference are used.
 """
 from __future__ import annotations
 
@@ -174,6 +174,12 @@ class VerticalFilter:
         self.z += 3.0 * w * h * e
         self.w += 3.0 * w * w * h * e
         self.b -= w * w * w * h * e
+
+
+def pressure_altitude(p_hpa: float) -> float:
+    """ISA pressure altitude (m) of a static pressure (hPa): 44330.77 (1 - (p / 1013.25)^0.190263).
+    Only differences are used (the origin's reference), so the sea-level pressure cancels."""
+    return 44330.77 * (1.0 - (float(p_hpa) / 1013.25) ** 0.190263)
 
 
 def ned_of(lat_deg: float, lon_deg: float, alt_m: float, origin: tuple) -> tuple:

@@ -38,7 +38,7 @@ from .autopilot.sequence import Phase, Sequencer
 from .config import Config, load_signing_key
 from . import config as config_mod
 from .control_step import ControlStep, ImuReading
-from .gps_position import GpsBaroPosition, decode_gps_raw
+from .gps_position import GpsBaroPosition, decode_gps_raw, pressure_altitude
 from .home import Home, HomeSelector
 from .link import Link, RateMeter
 from .reference import Geofence
@@ -809,11 +809,13 @@ class Daemon:
     def _on_gps_imu(self, tus, acc, fu, msg):
         """The IMU sample's part of the raw-GPS source: accelerometer and barometer in, then the
         p, v the law flies on this sample (carried forward from the last fix)."""
+        # the raw pressure, not pressure_alt: ArduPilot's pressure_alt jumps by the field
+        # elevation (488 m on its SITL) once its EKF sets an origin, an estimator's doing
         baro = None
-        if fu & PRESSURE_ALT_BIT and math.isfinite(msg.pressure_alt):
+        if fu & ABS_PRESSURE_BIT and math.isfinite(msg.abs_pressure) and msg.abs_pressure > 0:
+            baro = pressure_altitude(msg.abs_pressure)
+        elif fu & PRESSURE_ALT_BIT and math.isfinite(msg.pressure_alt):
             baro = float(msg.pressure_alt)
-        elif fu & ABS_PRESSURE_BIT and math.isfinite(msg.abs_pressure) and msg.abs_pressure > 0:
-            baro = 44330.0 * (1.0 - (msg.abs_pressure / 1013.25) ** 0.190284)   # ISA, hPa -> m
         t = tus * 1e-6
         cmd = self.last_cmd if self.seq is not None and self.seq.setpoints == "control" else None
         self.gps.on_imu(t, acc, baro, None if cmd is None else cmd.q_d)

@@ -31,6 +31,9 @@ MAV_RESULT = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsuppo
 MAV_LANDED_STATE_ON_GROUND = 1
 
 
+GPS_DISARM_WAIT_S = 3.0   # position.source = "gps": zero thrust this long before the first disarm
+
+
 class Phase(str, Enum):
     WAIT_HEARTBEAT = "wait_heartbeat"
     WAIT_ESTIMATE = "wait_estimate"
@@ -450,6 +453,9 @@ class Sequencer:
                     self._finish(Phase.DONE, 0, "landed and disarmed")
             elif self.landed_state not in (0, MAV_LANDED_STATE_ON_GROUND) and t - self.phase_since < 3.0:
                 pass  # zero thrust now: let the autopilot's land detector agree before asking
+            elif self.cfg.position.source == "gps" and t - self.phase_since < GPS_DISARM_WAIT_S:
+                pass  # not read with the raw GPS (EXTENDED_SYS_STATE is the estimator's): give
+                      # its land detector the time it takes (PX4 SIH ~2 s, ArduCopter ~4 s)
             else:
                 force = self._tries >= seq.command_retries
                 if not self._command(out, self.d.cmd_arm(False, force=force), t,

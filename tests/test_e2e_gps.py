@@ -1,0 +1,94 @@
+"""position.source = "gps" end to end (issue 18): the daemon flies sitl_stub in lockstep on
+GPS_RAW_INT and the barometer alone, judged on the simulator's truth; a GPS lost or jumping in
+flight is a failsafe within its documented time that hands the vehicle to the autopilot's LAND
+(docs/failsafes.md), and nothing non-finite is ever sent."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from e2e_harness import E2EFlight, log_events
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
+
+GPS = {"position": {"source": "gps"}}
+GOAL = (10.0, 5.0, -8.0)
+T = 12.0                  # fault time (s, simulation): in the hold at (0, 0, -5)
+HOLD = (0.0, 0.0, -5.0)
+
+
+def hold_window_truth(f, log, goal):
+    """Truth positions over the daemon's last hold at ``goal`` (the 5 s before the landing began)."""
+    land = [m for m in log.messages["/log"] if m["message"] == "phase land"]
+    assert land, f.report()
+    t_land = log.t("/log")[log.messages["/log"].index(land[0])]
+    pts = f.truth_between(t_land - 5.0, t_land)
+    assert len(pts) > 50, f.report()
+    return ([math.dist(s.p[:2], goal[:2]) for s in pts], [abs(s.p[2] - goal[2]) for s in pts])
+
+
+def all_setpoints_finite(log):
+    for m in log.messages["/mavlink/out/SET_ATTITUDE_TARGET"]:
+        vals = (m["body_roll_rate"], m["body_pitch_rate"], m["body_yaw_rate"], m["thrust"])
+        if not all(x is not None and math.isfinite(x) for x in vals):
+            return False
+    return True
+
+
+@pytest.mark.parametrize("autopilot,mode", [("px4", "OFFBOARD"), ("ardupilot", "GUIDED_NOGPS")])
+def test_gps_source_flies_the_mission_on_the_raw_gps(tmp_path, autopilot, mode):
+    with E2EFlight(target="10,5,-8", hold=5, land=True, log_dir=tmp_path, autopilot=autopilot,
+                   config=GPS) as f:
+        code = f.wait(120)
+        assert code == 0, f.report()
+        assert f.console_lines(rf"mode {mode} confirmed"), f.report()
+        assert f.console_lines(r"^position source: GPS_RAW_INT and the barometer"), f.report()
+        s = f.summary
+        assert s["position_source"].startswith("GPS_RAW_INT") and s["gps"]["counters"]["used"] > 100, s
+        assert s["home"]["source"] == "GPS_RAW_INT", s["home"]
+    log = f.open_log()
+    horiz, vert = hold_window_truth(f, log, GOAL)
+    # truth, the whole 5 s hold (the stub's receiver: 0.2 m white noise per axis and fix, the
+    # origin the mean of ~20 of them; with the estimate the same flight holds 0.2 m)
+    assert max(horiz) < 0.3 and sorted(horiz)[len(horiz) // 2] < 0.2, (max(horiz), sorted(horiz)[len(horiz) // 2])
+    assert max(vert) < 0.25, max(vert)
+    assert all_setpoints_finite(log)
+    # nothing from the autopilot's estimator entered: the law's p is not LOCAL_POSITION_NED's
+    # (the stub's estimate differs from the raw fixes it is made of), yet both stay near the truth
+    assert "LOCAL_POSITION_NED" not in log.metadata_json("vtol-offboard", "position_source", "")
+
+
+def test_gps_loss_in_gps_mode_is_a_failsafe_that_lands(tmp_path):
+    with E2EFlight(target="0,0,-5", hold=10, land=True, log_dir=tmp_path, config={
+            **GPS, "reference": {"arrive_radius_m": 0.5}}, sitl_args=["--fault", f"gps_loss@{T}"]) as f:
+        code = f.wait(120)
+        assert code == 2, f.report()
+        s = f.summary
+        assert s["failsafe"][0] == "position_stale", s["failsafe"]
+        reaction = s["failsafe"][1]           # vehicle time from the last fix used to the failsafe
+        assert 0.5 <= reaction <= 0.52, reaction       # failsafe.position_timeout_s, seen at an IMU sample
+        assert T <= s["failsafe_t"] <= T + 0.5 + 0.3, s["failsafe_t"]   # + the receiver's latency and a fix period
+        assert "no fix" in s["reason"], s["reason"]
+        # handed to the autopilot's LAND (its hold would need the position it may not have);
+        # the landing itself is the autopilot's: tests/test_real_sitl.py watches PX4 SIH do it
+        assert f.texts(r"autopilot in AUTO.LAND"), f.report()
+        assert s["failsafe_t"] < min(x.t for x in f.texts(r"autopilot in AUTO.LAND"))
+    log = f.open_log()
+    assert all_setpoints_finite(log)
+    assert log_events(log, r"FAILSAFE position_stale")
+
+
+def test_gps_jump_in_gps_mode_is_a_position_jump_failsafe(tmp_path):
+    with E2EFlight(target="0,0,-5", hold=10, land=True, log_dir=tmp_path, config={
+            **GPS, "reference": {"arrive_radius_m": 0.5}}, sitl_args=["--fault", f"gps_glitch@{T}:3=20"]) as f:
+        code = f.wait(120)
+        assert code == 2, f.report()
+        s = f.summary
+        assert s["failsafe"][0] == "position_jump", s["failsafe"]
+        # two fixes refused in a row (gps.jump_fixes), 10 Hz, after the receiver's delay
+        assert s["failsafe_t"] - T <= 0.45, s["failsafe_t"]
+        assert s["gps"]["counters"]["refused_jump"] >= 2
+        pts = f.truth_between(T, s["failsafe_t"])
+        assert max(math.dist(p.p, HOLD) for p in pts) < 0.5     # the law never followed the jump
+    assert all_setpoints_finite(f.open_log())
