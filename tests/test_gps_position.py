@@ -269,3 +269,48 @@ def test_pressure_altitude_is_isa():
     # ISA: 1 hPa is about 8.3 m near sea level, 954.6 hPa at 500 m
     assert G.pressure_altitude(954.61) == pytest.approx(500.0, abs=1.0)
     assert G.pressure_altitude(1012.25) - G.pressure_altitude(1013.25) == pytest.approx(8.3, abs=0.1)
+
+
+def test_between_fixes_hold_keeps_the_last_fix():
+    src, t = _source(between_fixes="hold", position_gain=1.0)
+    src.on_imu(t + 0.004, (0.0, 0.0, -G.GRAVITY), 488.0, None)
+    src.on_fix(_fix(t + 0.004, 0.8, 0.0, 2.0, 0.0))
+    for k in range(2, 25):
+        src.on_imu(t + 0.004 * k, (3.0, 0.0, -G.GRAVITY), 488.0, (1.0, 0.0, 0.0, 0.0))
+    s = src.sample(t + 0.1)
+    assert s.p[0] == pytest.approx(0.8, abs=0.01) and s.v[0] == pytest.approx(2.0, abs=0.01)
+
+
+def test_the_autopilots_stamp_places_the_fix_and_a_repeat_is_skipped():
+    src, t = _source()
+    f = _fix(t + 0.1)
+    stamped = G.GpsFix(**{**f.__dict__, "t_stamp": t + 0.1 - 0.117})
+    assert src.measured_at(stamped) == pytest.approx(t + 0.1 - 0.117)       # ArduCopter SITL's age
+    src.cfg = G.GpsConfig(latency_s=0.04)
+    assert src.measured_at(stamped) == pytest.approx(t + 0.1 - 0.157)       # + the receiver's own
+    other_clock = G.GpsFix(**{**f.__dict__, "t_stamp": 1.7e9})              # UNIX time: not this clock
+    assert src.measured_at(other_clock) == pytest.approx(t + 0.1 - 0.04)
+    assert src.counters["stamp_implausible"] == 1
+    src.on_imu(t + 0.1, (0.0, 0.0, -G.GRAVITY), 488.0, None)
+    src.on_fix(stamped)
+    n = src.counters["used"]
+    again = G.GpsFix(**{**stamped.__dict__, "t": t + 0.2})                  # the same fix, sent again
+    src.on_fix(again)
+    assert src.counters["used"] == n and src.counters["repeated"] == 1
+
+
+def test_abs_pressure_in_pascals_is_read_as_hpa():
+    assert G.pressure_hpa(95595.0) == pytest.approx(955.95)       # PX4 SIH sends Pa
+    assert G.pressure_hpa(955.98) == pytest.approx(955.98)        # ArduPilot and MAVLink: hPa
+    h = [G.pressure_altitude(G.pressure_hpa(p)) for p in (95595.0, 95583.0)]
+    assert h[1] - h[0] == pytest.approx(1.0, abs=0.05)            # 12 Pa is about 1 m there
+
+
+def test_a_barometer_that_disagrees_with_the_gps_height_is_seen():
+    src, t = _source()
+    for k in range(1, 101):                 # 10 s; the barometer reads 3 m higher than the GPS
+        for j in range(25):
+            src.on_imu(t + (k - 1) * 0.1 + j * 0.004, (0.0, 0.0, -G.GRAVITY), 491.0)
+        src.on_fix(_fix(t + k * 0.1))
+    assert src.alt_disagreement == pytest.approx(-3.0, abs=0.5)
+    assert abs(src.alt_disagreement) > src.ALT_CHECK_WARN_M

@@ -359,6 +359,10 @@ def _check_value(section, k, key, v):
             return float(_num(key, v, lo=0.0, hi=120.0))
         if k == "stream_hz":
             return float(_num(key, v, lo=1.0, hi=50.0))
+        if k == "timestamp":
+            return _choice(key, v, ("autopilot", "arrival"))
+        if k == "between_fixes":
+            return _choice(key, v, ("predict", "velocity", "hold"))
         return float(_num(key, v, lo=0.0, lo_open=True, hi=100.0))
     if s == "signing":
         if k == "allow_unsigned":

@@ -19,10 +19,14 @@ Pure: samples and vehicle-clock times (s) in, a ``PositionSample`` out; no clock
   vehicle): the state is predicted at every IMU sample with a = g e3 + R_d^T b2, the very
   acceleration v_hat integrates, using the law's own desired attitude R_d (no attitude is
   estimated: where R differs from R_d, the fixes say so through v - v_hat, as in the paper).
-  Each fix is placed at its measurement time ``arrival - latency_s`` (the receiver's latency,
-  measured against the simulators' truth: docs/gps.md) and compared with the prediction kept
+  Each fix is placed at its measurement time (``measured_at``: GPS_RAW_INT's own stamp on the
+  autopilot's clock where it is plausible, else its arrival, less ``latency_s``, the receiver's
+  own delay; measured against the simulators' truth in docs/gps.md: PX4 SIH 0 ms, ArduCopter
+  SITL 155 ms, of which its stamp shows 117) and compared with the prediction kept
   for that time; the innovation corrects the position by ``position_gain`` (white receiver
   noise is averaged over about 1/gain fixes) and the velocity wholly, carried forward to now.
+* **A repeat** (ArduPilot sends each 5 Hz fix twice when asked for 10 Hz: same stamp, same
+  position) is not a new measurement: skipped, counted.
 * **A jump**: a fix farther than ``jump_m`` from where the velocity carried the anchor is
   refused (counted); ``jump_fixes`` refused in a row is a jump (``jump`` > 0: the position-jump
   failsafe reads it).  Constant-velocity prediction over 0.1-0.2 s errs by centimetres, so a
@@ -56,7 +60,10 @@ class GpsConfig:
     min_fix_type: int = 3           # 3D fix or better
     max_h_acc_m: float = 3.0        # m: a fix stating worse is not used
     min_satellites: int = 6
-    latency_s: float = 0.2          # s, receiver output behind the truth (docs/gps.md)
+    timestamp: str = "autopilot"    # a fix's time: "autopilot" (GPS_RAW_INT time_usec, on the clock of
+                                    # HIGHRES_IMU: ArduCopter SITL's is 117 ms old on arrival, PX4
+                                    # SIH's 3 ms), else its arrival; an implausible stamp falls back
+    latency_s: float = 0.0          # s, the receiver's own delay before that time (docs/gps.md)
     origin_s: float = 2.0           # s of valid fixes averaged on the ground for the origin
     origin_fixes: int = 5           # and at least this many
     position_gain: float = 0.3      # alpha of the horizontal filter, per fix (1 = the raw fix)
@@ -64,6 +71,9 @@ class GpsConfig:
     jump_fixes: int = 2             # refused in a row: a jump (the position-jump failsafe)
     baro_crossover_rad_s: float = 2.0
     stream_hz: float = 10.0         # GPS_RAW_INT rate asked for
+    between_fixes: str = "predict"  # "predict" (module docstring), "velocity" (carried on with the
+                                    # fix's velocity, latency too) or "hold" (the last fix as it is):
+                                    # the latter two are kept to measure what the prediction buys
 
 
 @dataclass(frozen=True)
@@ -80,10 +90,11 @@ class GpsFix:
     satellites: int
     h_acc_m: float | None
     hdop: float | None
+    t_stamp: float | None = None     # GPS_RAW_INT time_usec (s) on the autopilot's clock
 
 
 def decode_gps_raw(t: float, fix_type, lat_e7, lon_e7, alt_mm, eph, vel_cm_s, cog_cdeg,
-                   satellites, h_acc_mm=0) -> GpsFix:
+                   satellites, h_acc_mm=0, time_usec=None) -> GpsFix:
     """GPS_RAW_INT's integers -> ``GpsFix``.  eph is HDOP x 100 (UINT16_MAX: unknown); vel
     the ground speed in cm/s and cog the course over ground in centidegrees from north
     (UINT16_MAX: unknown; a receiver at rest may state no course: then v = 0 if the speed is
@@ -99,7 +110,8 @@ def decode_gps_raw(t: float, fix_type, lat_e7, lon_e7, alt_mm, eph, vel_cm_s, co
     hdop = None if int(eph) == UNKNOWN_U16 else int(eph) * 0.01
     h_acc = int(h_acc_mm) * 1e-3 if h_acc_mm and int(h_acc_mm) > 0 else None
     return GpsFix(float(t), int(fix_type), int(lat_e7) * 1e-7, int(lon_e7) * 1e-7, int(alt_mm) * 1e-3,
-                  vel, int(satellites) if int(satellites) != 255 else 0, h_acc, hdop)
+                  vel, int(satellites) if int(satellites) != 255 else 0, h_acc, hdop,
+                  None if not time_usec else int(time_usec) * 1e-6)
 
 
 def fix_problem(fix: GpsFix, cfg: GpsConfig) -> str:
@@ -176,6 +188,14 @@ class VerticalFilter:
         self.b -= w * w * w * h * e
 
 
+def pressure_hpa(abs_pressure: float) -> float:
+    """HIGHRES_IMU abs_pressure in hPa, as MAVLink specifies: PX4 SIH sends pascals (95595 at
+    488 m, docs/gps.md).  Air pressure in hPa is below 1100 anywhere a multirotor flies and in Pa
+    above 10000, so the unit is told by the value."""
+    p = float(abs_pressure)
+    return p * 0.01 if p > 2000.0 else p
+
+
 def pressure_altitude(p_hpa: float) -> float:
     """ISA pressure altitude (m) of a static pressure (hPa): 44330.77 (1 - (p / 1013.25)^0.190263).
     Only differences are used (the origin's reference), so the sea-level pressure cancels."""
@@ -239,13 +259,40 @@ class GpsBaroPosition:
         self.why = "no GPS_RAW_INT yet"
         self.refused_in_row = 0
         self.jump = 0.0                  # m: the refused fix's distance, once jump_fixes in a row
-        self.counters = {"fixes": 0, "used": 0, "invalid": 0, "refused_jump": 0}
+        self.counters = {"fixes": 0, "used": 0, "invalid": 0, "refused_jump": 0, "repeated": 0,
+                         "stamp_implausible": 0}
+        self.latency = None              # s: arrival - measurement time of the last fix used
         self.last_fix: GpsFix | None = None
         self.innovation = (0.0, 0.0, 0.0, 0.0)   # the last used fix's (dpn, dpe, dvn, dve)
+        # barometer height minus GPS height, low-passed over ALT_CHECK_TAU_S: the GPS's 0.5 m
+        # altitude noise is too coarse to fly on, but it sees a barometer that drifts or is
+        # read in the wrong unit (the service warns beyond ALT_CHECK_WARN_M)
+        self.alt_disagreement = 0.0
 
     # ------------------------------------------------------------------ inputs
+    ALT_CHECK_TAU_S = 5.0
+    ALT_CHECK_WARN_M = 2.0
+    STAMP_WINDOW_S = (-0.05, 1.0)    # a stamp this far from the arrival (s) is on another clock
+
+    def measured_at(self, fix: GpsFix) -> float:
+        """The fix's measurement time on the IMU clock: its autopilot stamp where plausible
+        (``timestamp = "autopilot"``), else its arrival; less ``latency_s``."""
+        t = fix.t
+        if self.cfg.timestamp == "autopilot" and fix.t_stamp is not None:
+            age = fix.t - fix.t_stamp
+            if self.STAMP_WINDOW_S[0] <= age <= self.STAMP_WINDOW_S[1]:
+                t = min(fix.t_stamp, fix.t)
+            else:
+                self.counters["stamp_implausible"] += 1
+        return t - self.cfg.latency_s
+
     def on_fix(self, fix: GpsFix) -> None:
         cfg = self.cfg
+        last = self.last_fix
+        if (last is not None and fix.t_stamp is not None and fix.t_stamp == last.t_stamp
+                and fix.lat_deg == last.lat_deg and fix.lon_deg == last.lon_deg):
+            self.counters["repeated"] += 1      # ArduPilot sends each 5 Hz fix twice at 10 Hz
+            return
         self.counters["fixes"] += 1
         self.last_fix = fix
         problem = fix_problem(fix, cfg)
@@ -259,7 +306,8 @@ class GpsBaroPosition:
         if self.origin is None:
             self._collect_origin(fix)
             return
-        t_m = fix.t - cfg.latency_s
+        t_m = self.measured_at(fix) if cfg.between_fixes != "hold" else fix.t
+        self.latency = fix.t - t_m
         n, e, _ = ned_of(fix.lat_deg, fix.lon_deg, fix.alt_m, self.origin)
         vn, ve = fix.vel_ne
         past = self._at(t_m)
@@ -274,6 +322,11 @@ class GpsBaroPosition:
                 self.jump = dist
             self.why = f"GPS: fix {dist:.1f} m from where the prediction carried the position"
             return
+        if self.vertical.z is not None:
+            down_gps = -(fix.alt_m - self.origin[2])
+            prev_t = self.last_fix_t if self.last_fix_t is not None else fix.t
+            a = min(1.0, max(fix.t - prev_t, 0.0) / self.ALT_CHECK_TAU_S)
+            self.alt_disagreement += a * ((self.vertical.z - down_gps) - self.alt_disagreement)
         k = cfg.position_gain
         cpn, cpe, cvn, cve = k * dn, k * de, vn - past[3], ve - past[4]
         self.innovation = (dn, de, cvn, cve)
@@ -316,7 +369,10 @@ class GpsBaroPosition:
         if h is not None and t > h[0]:
             dt_h = t - h[0]
             an = ae = 0.0
-            if q_d is not None and dt_h < 0.1:
+            mode = self.cfg.between_fixes
+            if mode == "hold":
+                dt_h = 0.0          # the last fix as it is, until the next
+            if q_d is not None and dt_h < 0.1 and mode == "predict":
                 an, ae, _ = inertial_acceleration(q_d, acc)
                 na = math.hypot(an, ae)
                 if na > self.MAX_PREDICT_ACCEL:
@@ -374,7 +430,7 @@ class GpsBaroPosition:
         if not self.ready:
             return None
         ta, pn, pe, vn, ve = self._h
-        h = t - ta if t > ta else 0.0
+        h = t - ta if t > ta and self.cfg.between_fixes != "hold" else 0.0
         return PositionSample(t, (pn + vn * h, pe + ve * h, self.vertical.z), (vn, ve, self.vertical.w))
 
     def last_time(self) -> float | None:

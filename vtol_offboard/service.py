@@ -38,7 +38,7 @@ from .autopilot.sequence import Phase, Sequencer
 from .config import Config, load_signing_key
 from . import config as config_mod
 from .control_step import ControlStep, ImuReading
-from .gps_position import GpsBaroPosition, decode_gps_raw, pressure_altitude
+from .gps_position import GpsBaroPosition, decode_gps_raw, pressure_altitude, pressure_hpa
 from .home import Home, HomeSelector
 from .link import Link, RateMeter
 from .reference import Geofence
@@ -786,7 +786,7 @@ class Daemon:
             return      # no IMU clock yet to place it on
         t = self.step.last_us * 1e-6
         fix = decode_gps_raw(t, msg.fix_type, msg.lat, msg.lon, msg.alt, msg.eph, msg.vel, msg.cog,
-                             msg.satellites_visible, getattr(msg, "h_acc", 0) or 0)
+                             msg.satellites_visible, getattr(msg, "h_acc", 0) or 0, msg.time_usec)
         had_origin = self.gps.origin is not None
         used_before = self.gps.counters["used"]
         self.gps.on_fix(fix)
@@ -803,6 +803,11 @@ class Daemon:
                 self.seq.on_position_accuracy(self.gps.scatter_m)
         elif self.seq is not None and self.seq.phase is Phase.WAIT_ESTIMATE and self.gps.why:
             self.seq.extra_wait = self.gps.why
+        if abs(self.gps.alt_disagreement) > self.gps.ALT_CHECK_WARN_M and not self.counters["baro_gps_warned"]:
+            self.counters["baro_gps_warned"] += 1
+            self._say(4, f"WARNING: the barometer's height and the GPS's disagree by "
+                         f"{self.gps.alt_disagreement:+.1f} m (low-passed over "
+                         f"{self.gps.ALT_CHECK_TAU_S:g} s): the height flown is the barometer's", gcs=True)
         if self.seq is not None and self.seq.commanding:
             self._check_safety()
 
@@ -813,7 +818,7 @@ class Daemon:
         # elevation (488 m on its SITL) once its EKF sets an origin, an estimator's doing
         baro = None
         if fu & ABS_PRESSURE_BIT and math.isfinite(msg.abs_pressure) and msg.abs_pressure > 0:
-            baro = pressure_altitude(msg.abs_pressure)
+            baro = pressure_altitude(pressure_hpa(msg.abs_pressure))
         elif fu & PRESSURE_ALT_BIT and math.isfinite(msg.pressure_alt):
             baro = float(msg.pressure_alt)
         t = tus * 1e-6
@@ -985,8 +990,9 @@ class Daemon:
             "r1_source": self.r1_source,
             "position_source": self._position_source_text(),
             "gps": None if self.gps is None else {
-                "origin": self.gps.origin, "scatter_m": self.gps.scatter_m, "latency_s": self.cfg.gps.latency_s,
-                "counters": dict(self.gps.counters), "why": self.gps.why},
+                "origin": self.gps.origin, "scatter_m": self.gps.scatter_m, "latency_s": self.gps.latency,
+                "counters": dict(self.gps.counters), "why": self.gps.why,
+                "baro_minus_gps_height_m": self.gps.alt_disagreement},
             "home": None if self.home_sel.home is None else self.home_sel.home.as_dict(),
             "failsafe": self.failsafe_reaction,
             "failsafe_t": self.failsafe_t,

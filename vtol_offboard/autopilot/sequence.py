@@ -244,7 +244,8 @@ class Sequencer:
             return
         self.reason = why
         if self.armed and self.phase in CONTROL_PHASES | IDLE_PHASES:
-            self._note(5, f"{why}: handing the vehicle to the autopilot's hold")
+            what = "land (it may have no position to hold)" if self.d.without_position else "hold"
+            self._note(5, f"{why}: handing the vehicle to the autopilot's {what}")
             self._fallback_cmd = self.d.cmd_hold()
             self._enter(Phase.STOPPING, t)
         else:

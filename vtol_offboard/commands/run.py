@@ -8,7 +8,9 @@ DESCRIPTION = """Fly the vehicle with the observer-free controller through MAVLi
 
 URL as pymavlink takes it: udpin:127.0.0.1:14540 (PX4 SITL / onboard link), udpout:HOST:PORT,
 tcp:HOST:PORT, /dev/ttyACM0,921600.  With --land: exit 0 after landing and disarming, non-zero
-on any failsafe or error.  Without --land: hold at the target until Ctrl-C / SIGTERM, then hand
+on any failsafe or error.  --position-source gps flies on the raw GPS and barometer with no
+autopilot estimate (an autopilot with no position: PX4 EKF2_GPS_CTRL = 0, ArduCopter
+GUIDED_NOGPS).  Without --land: hold at the target until Ctrl-C / SIGTERM, then hand
 the vehicle to the autopilot's hold mode.  --dry-run connects, streams and records, never arms.
 Exit codes: 0 ok, 1 stopped before landing with --land, 2 failsafe, 3 link lost, 4 sequence
 error (refused/timeout), 5 no autopilot, 6 vehicle already armed, 7 take-off failed (no
@@ -29,6 +31,12 @@ def add_arguments(p):
                         "fly it within its bounds the planner slows down and says so")
     p.add_argument("--land", action="store_true", help="land and disarm after the mission, then exit")
     p.add_argument("--config", metavar="FILE", help="TOML configuration (see examples/vtol-offboard.toml)")
+    p.add_argument("--position-source", choices=("local", "global", "gps"), default=None,
+                   help="where p and v come from (overrides [position] source): local = "
+                        "LOCAL_POSITION_NED, global = GLOBAL_POSITION_INT (both the autopilot's "
+                        "estimate), gps = GPS_RAW_INT and the barometer with no autopilot estimate "
+                        "at all (ArduPilot then flies GUIDED_NOGPS; failsafes land; README 'Flying "
+                        "without the autopilot's estimator')")
     p.add_argument("--log-dir", default="logs", metavar="DIR", help="where the MCAP/tlog go (default logs/)")
     p.add_argument("--dry-run", action="store_true", help="connect, stream and log; never arm")
     p.add_argument("--lockstep", action="store_true",
@@ -54,6 +62,8 @@ def build(args):
     cfg = config_mod.load(args.config)
     if args.lockstep:
         cfg = cfg.with_(link={"lockstep": True})
+    if getattr(args, "position_source", None):
+        cfg = cfg.with_(position={"source": args.position_source})
     if args.hold is not None and (args.hold < 0 or args.hold != args.hold):
         raise ValueError(f"--hold must be >= 0 seconds, got {args.hold}")
     waypoints = []
