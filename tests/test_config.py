@@ -37,7 +37,7 @@ def test_example_config_is_valid():
     ("[thrust]\nhover_thrust = 1.2\n", "thrust.hover_thrust", "must be < 1"),
     ("[thrust]\nmodel = 'cubic'\n", "thrust.model", "must be one of"),
     ("[streams]\nimu_hz = 'fast'\n", "streams.imu_hz", "must be a number"),
-    ("[position]\nsource = 'gps'\n", "position.source", "must be one of"),
+    ("[position]\nsource = 'rtk'\n", "position.source", "must be one of"),
     ("[geofence]\nnorth = [10, -10]\n", "geofence.north", "min must be below max"),
     ("[magfield]\nvector = [0, 0]\n", "magfield.vector", "three numbers"),
     ("[failsafe]\naction = 'panic'\n", "failsafe.action", "must be one of"),

@@ -59,6 +59,30 @@ def test_gps_source_flies_the_mission_on_the_raw_gps(tmp_path, autopilot, mode):
     assert "LOCAL_POSITION_NED" not in log.metadata_json("vtol-offboard", "position_source", "")
 
 
+@pytest.mark.parametrize("vehicle,autopilot,mode", [("px4-sih", "px4", "OFFBOARD"),
+                                                   ("arducopter", "ardupilot", "GUIDED_NOGPS")])
+def test_gps_source_flies_where_the_autopilot_has_no_position(tmp_path, vehicle, autopilot, mode):
+    """The measured presets (their receivers as the real stacks': PX4 SIH 8 Hz white 0.2 m, no
+    delay; ArduCopter 5 Hz, noiseless, 155 ms late and each fix sent twice) with the stub's
+    autopilot told it has no position (EKF2_GPS_CTRL = 0 / EK3_SRC1_POSXY = VELXY = 0): its own
+    controller could not fly, the daemon flies on the raw GPS, judged on the truth."""
+    with E2EFlight(target="10,5,-8", hold=5, land=True, log_dir=tmp_path, autopilot=autopilot,
+                   config=GPS, sitl_args=["--vehicle", vehicle, "--no-position-estimate"]) as f:
+        code = f.wait(150)
+        assert code == 0, f.report()
+        assert f.console_lines(rf"mode {mode} confirmed"), f.report()
+        s = f.summary
+        if vehicle == "arducopter":
+            assert s["gps"]["counters"]["repeated"] > 100, s["gps"]     # each fix came twice
+    log = f.open_log()
+    horiz, vert = hold_window_truth(f, log, GOAL)
+    med = sorted(horiz)[len(horiz) // 2]
+    # the issue's bounds on the real stacks: PX4 SIH p50 <= 0.45 m, ArduCopter <= 0.15 m
+    assert med <= (0.45 if autopilot == "px4" else 0.15), (med, max(horiz))
+    assert max(vert) < 0.35, max(vert)
+    assert all_setpoints_finite(log)
+
+
 def test_gps_loss_in_gps_mode_is_a_failsafe_that_lands(tmp_path):
     with E2EFlight(target="0,0,-5", hold=10, land=True, log_dir=tmp_path, config={
             **GPS, "reference": {"arrive_radius_m": 0.5}}, sitl_args=["--fault", f"gps_loss@{T}"]) as f:
