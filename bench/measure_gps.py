@@ -396,9 +396,24 @@ def _ardu_experiments(rec) -> dict:
         rec.setpoint = lambda: rec.conn.mav.set_attitude_target_send(
             0, rec.sysid, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, thr[0])
         rec.run(3.0)
-        thr[0] = 0.39
-        rec.mark("exp: thrust 0.39 for 3 s")
+        thr[0] = 0.36
+        rec.mark("exp: thrust 0.36 for 3 s")
         rec.run(3.0)
+        rec.mark("exp: LOITER in flight without a position")
+        _cmd(rec, 176, 1, 5)
+        ex["loiter_in_flight_ack"] = _ack(rec, 176)
+        rec.run(1.5)
+        ex["mode_after_loiter_in_flight"] = rec.mode
+        rec.mark("exp: GUIDED in flight without a position")
+        _cmd(rec, 176, 1, 4)
+        ex["guided_in_flight_ack"] = _ack(rec, 176)
+        rec.run(1.5)
+        ex["mode_after_guided_in_flight"] = rec.mode
+        rec.mark("exp: ALT_HOLD in flight without a position")
+        _cmd(rec, 176, 1, 2)
+        ex["althold_in_flight_ack"] = _ack(rec, 176)
+        rec.run(1.5)
+        ex["mode_after_althold_in_flight"] = rec.mode
         rec.mark("exp: LAND without a position")
         _cmd(rec, 176, 1, 9)
         ex["land_ack"] = _ack(rec, 176)

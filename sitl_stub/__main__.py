@@ -33,7 +33,19 @@ faults (--fault, repeatable): KIND[.TARGET]@START[:DURATION][=VALUE[,VALUE,VALUE
 """ + FAULT_HELP + """
   Also at run time through parameters SIM_FLT_GPS_LOSS, SIM_FLT_GPS_JUMP, SIM_FLT_MAG_DIST,
   SIM_FLT_IMU_DROP, SIM_FLT_ACC_BIAS, SIM_FLT_LOSS_PCT, SIM_FLT_LAT_MS, SIM_FLT_GUST, SIM_FLT_ROTOR,
-  SIM_FLT_SAG (a steady battery sag [%] while set).
+  SIM_FLT_SAG (a steady battery sag [%] while set), SIM_FLT_GPS_EPH (eph [m] while > 0),
+  SIM_FLT_GPS_FIX (fix_type while >= 0).
+
+no position estimate (--no-position-estimate, or the parameters at run time; docs/gps.md):
+  px4        EKF2_GPS_CTRL = 0: LOCAL_POSITION_NED / GLOBAL_POSITION_INT keep coming with the
+             horizontal position held, ESTIMATOR_STATUS flags 229 with NaN horizontal ratios;
+             arming in a position mode denied ("Arming denied: Resolve system health failures
+             first"), OFFBOARD on attitude/rate setpoints arms.
+  ardupilot  EK3_SRC1_POSXY = EK3_SRC1_VELXY = 0: no LOCAL_POSITION_NED (after 15 s of dead
+             reckoning when set in flight), GLOBAL_POSITION_INT with the GPS's lat/lon; GUIDED
+             arming refused ("Arm: Need Position Estimate"), GUIDED_NOGPS (mode 20) arms and
+             takes SET_ATTITUDE_TARGET, LAND works.
+  px4 MAV_CMD_INJECT_FAILURE is never acknowledged and changes nothing, as on PX4 SIH.
 
 vehicles (--vehicle):
   iris, x500   idealised: hover 0.5, fresh magnetometer on every sample, no losses, a smooth estimate.
@@ -114,6 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "the EKF origin and home wait for it (default 0; real SITL ~10)")
     ap.add_argument("--arm-delay", type=float, default=None, metavar="S",
                     help="ardupilot: s until arming checks pass (default 3; real SITL ~41)")
+    ap.add_argument("--no-position-estimate", action="store_true",
+                    help="the autopilot's estimator has no horizontal aiding from the start: px4 "
+                         "EKF2_GPS_CTRL=0, ardupilot EK3_SRC1_POSXY=EK3_SRC1_VELXY=0 (docs/gps.md); "
+                         "GPS_RAW_INT and the baro keep coming")
     ap.add_argument("--no-mag-quirk", action="store_true", help="ardupilot: send HIGHRES_IMU magnetometer in gauss")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
     ap.add_argument("--signing-key", metavar="FILE", default=None,
@@ -148,7 +164,8 @@ def main(argv=None) -> int:
                         seed=args.seed, imu_rate=args.imu_rate, hover_thrust=args.hover_thrust,
                         faults=list(args.fault), wind=tuple(args.wind), turbulence=args.turbulence,
                         noiseless=args.noiseless, ekf_origin_delay=args.ekf_delay,
-                        arm_ready_delay=args.arm_delay, gps_fix_delay=args.gps_fix_delay, mag_quirk=False if args.no_mag_quirk else None)
+                        arm_ready_delay=args.arm_delay, gps_fix_delay=args.gps_fix_delay, mag_quirk=False if args.no_mag_quirk else None,
+                        no_position_estimate=args.no_position_estimate)
     sim = Simulation(sim_cfg)
     for kv in args.param:
         name, _, val = kv.partition("=")

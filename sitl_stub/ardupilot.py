@@ -19,6 +19,13 @@ Facts from docs/ardupilot.md (ArduCopter master of 2025-07-21 over pymavlink):
   * GUID_TIMEOUT (3 s) after the last attitude/rate command: level and hold altitude.
   * LAND disarms by itself on touchdown. MAV_CMD_NAV_TAKEOFF(param7 = altitude above home)
     in GUIDED climbs there.
+  * No position source (EK3_SRC1_POSXY = EK3_SRC1_VELXY = 0, `--no-position-estimate`;
+    measured, docs/gps.md): LOCAL_POSITION_NED dead-reckons for 15 s after the last fused fix,
+    then stops; GLOBAL_POSITION_INT goes on with the GPS's lat/lon; arming in GUIDED, LOITER,
+    RTL is refused ("Arm: Need Position Estimate", MAV_RESULT_FAILED); those modes are accepted
+    on the ground but refused in the air ("Mode change to LOITER failed: requires position");
+    GUIDED_NOGPS arms and takes SET_ATTITUDE_TARGET as GUIDED does (GUID_OPTIONS included);
+    LAND and ALT_HOLD work without a position.
 Pure like vehicle.py: steps on simulation time only.
 """
 from __future__ import annotations
@@ -201,8 +208,11 @@ class ArduCopterVehicle(Px4Vehicle):
         if mode not in MODE_NAMES:
             return MAV_RESULT_UNSUPPORTED
         inp = self.last_inputs
-        if mode in NEEDS_POSITION and not self.position_ok(inp):
-            self.text(MAV_SEVERITY_CRITICAL, "Mode change failed: requires position")
+        # ArduCopter checks a mode's position needs only while armed (Copter::set_mode:
+        # ignore_checks = !armed); arming in it is refused instead.  Measured without a position
+        # source (docs/gps.md): LOITER accepted on the ground; in the air ACK 4 and this text.
+        if mode in NEEDS_POSITION and not self.position_ok(inp) and self.armed:
+            self.text(MAV_SEVERITY_CRITICAL, f"Mode change to {MODE_NAMES[mode]} failed: requires position")
             return MAV_RESULT_FAILED
         self.mode = mode
         self.nav_state = MODE_NAMES[mode]

@@ -12,6 +12,8 @@ kind           value                                       target               
 =============  ==========================================  =====================  =========
 gps_loss       (none)                                      -                      -
 gps_glitch     jump [m]: north, or north,east,down         -                      10 north
+gps_eph        reported eph = h_acc [m], fixes that bad    -                      5
+gps_fix        GPS_RAW_INT fix_type reported (0..6)        -                      2
 mag_dist       added field [gauss]: x, or x,y,z (body FRD) -                      0.3 x
 imu_drop       (none): no HIGHRES_IMU, IMU unhealthy        -                      -
 imu_nan        (none): NaN in HIGHRES_IMU xacc             -                      -
@@ -25,6 +27,11 @@ battery_sag    loss of thrust [%] of every rotor, reached  -                    
                linearly over DURATION, then kept
 =============  ==========================================  =====================  =========
 
+A degraded GPS (gps_eph) reports eph = h_acc = VALUE m (HDOP and v_acc scaled alike) and its
+fixes carry an extra white error of that size (horizontal rms VALUE, vertical std v_acc); a
+fix-type drop (gps_fix) only changes GPS_RAW_INT's fix_type (the fixes keep their position and
+rate, as a receiver in 2D or with no fix may), and below 3 the estimator stops fusing the GPS
+(the estimate dead-reckons, LOCAL_POSITION_NED turns invalid after EKF2_NOAID_TOUT).
 A gust with a DURATION has the (1 - cos) shape (peak at mid-gust); without one it is a step.
 A battery sag is a voltage sag: the thrust per unit command of all four rotors falls
 linearly from 100 % at START to (100 - VALUE) % at START + DURATION and stays there (the
@@ -33,6 +40,7 @@ hovers rises to hover / (1 - VALUE/100); neither the rate loop nor MPC_THR_HOVER
 PX4 quad-X motor order: 1 front-right, 2 back-left, 3 front-left, 4 back-right.
 
 Examples: ``gps_loss@10:2`` (GPS lost at t = 10 s for 2 s), ``gps_glitch@5:3=20,0,0``,
+``gps_eph@10:5=5`` (eph 5 m for 5 s), ``gps_fix@10:5=2`` (a 2D fix for 5 s),
 ``packet_loss.gcs@2:5=50``, ``rotor_loss.2@8=25`` (rotor 2 at 75 % from t = 8 s on),
 ``battery_sag@0:60=15`` (thrust per unit command 15 % lower after the first minute).
 
@@ -52,6 +60,8 @@ LINKS = ("companion", "gcs")
 _KINDS: Dict[str, Tuple[Tuple[float, ...], bool, Optional[Tuple[str, ...]], Optional[str]]] = {
     "gps_loss": ((), False, None, None),
     "gps_glitch": ((10.0, 0.0, 0.0), True, None, None),
+    "gps_eph": ((5.0,), False, None, None),
+    "gps_fix": ((2.0,), False, None, None),
     "mag_dist": ((0.3, 0.0, 0.0), True, None, None),
     "imu_drop": ((), False, None, None),
     "imu_nan": ((), False, None, None),
@@ -136,6 +146,10 @@ def parse_fault(text: str) -> Fault:
             raise FaultSyntaxError(f"{text!r}: VALUE of {kind} is one number")
     else:
         value = default
+    if kind == "gps_eph" and not value[0] > 0.0:
+        raise FaultSyntaxError(f"{text!r}: VALUE of gps_eph is an accuracy in m, > 0")
+    if kind == "gps_fix" and (value[0] != int(value[0]) or not 0 <= value[0] <= 6):
+        raise FaultSyntaxError(f"{text!r}: VALUE of gps_fix is a GPS_FIX_TYPE 0..6")
     if kind == "battery_sag" and not 0.0 <= value[0] < 100.0:
         raise FaultSyntaxError(f"{text!r}: VALUE of battery_sag is a loss of thrust in [0, 100) %")
     return Fault(kind=kind, start=start, duration=duration, value=value, target=target)
@@ -147,6 +161,8 @@ class ActiveFaults:
 
     gps_lost: bool = False
     gps_offset: Vec3 = (0.0, 0.0, 0.0)
+    gps_eph: float = 0.0          # m, degraded accuracy (0: healthy)
+    gps_fix: Optional[int] = None  # reported fix type (None: the receiver's own)
     mag_offset: Vec3 = (0.0, 0.0, 0.0)
     imu_dropped: bool = False
     imu_nan: bool = False
@@ -165,6 +181,10 @@ class ActiveFaults:
             out.append("gps_loss")
         if any(self.gps_offset):
             out.append("gps_glitch")
+        if self.gps_eph > 0.0:
+            out.append("gps_eph")
+        if self.gps_fix is not None:
+            out.append("gps_fix")
         if any(self.mag_offset):
             out.append("mag_dist")
         if self.imu_dropped:
@@ -220,6 +240,10 @@ class FaultSchedule:
                 a.gps_lost = True
             elif k == "gps_glitch":
                 a.gps_offset = _add(a.gps_offset, f.vec3())
+            elif k == "gps_eph":
+                a.gps_eph = max(a.gps_eph, f.value[0])
+            elif k == "gps_fix":
+                a.gps_fix = int(f.value[0]) if a.gps_fix is None else min(a.gps_fix, int(f.value[0]))
             elif k == "mag_dist":
                 a.mag_offset = _add(a.mag_offset, f.vec3())
             elif k == "imu_drop":
@@ -266,6 +290,11 @@ class FaultSchedule:
                 a.rotor_loss_pct[0] = min(100.0, a.rotor_loss_pct.get(0, 0.0) + p["SIM_FLT_ROTOR"])
             if p["SIM_FLT_SAG"]:
                 a.thrust_gain *= 1.0 - p["SIM_FLT_SAG"] / 100.0
+            if p.get("SIM_FLT_GPS_EPH", 0.0) > 0.0:
+                a.gps_eph = max(a.gps_eph, p["SIM_FLT_GPS_EPH"])
+            if p.get("SIM_FLT_GPS_FIX", -1) >= 0:
+                fx = int(p["SIM_FLT_GPS_FIX"])
+                a.gps_fix = fx if a.gps_fix is None else min(a.gps_fix, fx)
         return a
 
     def quiet(self) -> bool:

@@ -30,6 +30,7 @@ import math
 import random
 import select
 import socket
+import struct
 import sys
 import time
 from collections import deque
@@ -39,6 +40,7 @@ from typing import Callable, Deque, Dict, List, Optional, Tuple
 from pymavlink.dialects.v20 import common as mavlink
 
 from .fastpack import Prepacked, packer, parse_datagram
+from .params import MAV_PARAM_TYPE_INT32
 from .sim import Simulation
 from .vehicle import (
     MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_UNSUPPORTED, GRAVITY, as_int, euler_of,
@@ -80,6 +82,8 @@ HIL_STATE_QUATERNION = ID.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 AUTOPILOT_VERSION = ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 VFR_HUD = ID.MAVLINK_MSG_ID_VFR_HUD
 NAMED_VALUE_INT = ID.MAVLINK_MSG_ID_NAMED_VALUE_INT
+ESTIMATOR_STATUS = ID.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+MAV_CMD_INJECT_FAILURE = 420
 
 # Default stream rates [Hz]: PX4 "onboard" (companion) and "normal" (GCS) instances.
 PX4_COMPANION_STREAMS = {
@@ -95,7 +99,7 @@ PX4_GCS_STREAMS = {
 ARDUPILOT_STREAMS = {HEARTBEAT: 1.0}  # everything else is 0 until requested
 STREAMABLE = (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, HIGHRES_IMU,
               LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, ATTITUDE, GPS_RAW_INT,
-              BATTERY_STATUS, ATTITUDE_TARGET, HIL_STATE_QUATERNION, VFR_HUD)
+              BATTERY_STATUS, ATTITUDE_TARGET, HIL_STATE_QUATERNION, VFR_HUD, ESTIMATOR_STATUS)
 
 # REQUEST_DATA_STREAM groups as ArduCopter maps them (GCS_MAVLink streams), reduced to ours.
 DATA_STREAM_GROUPS = {
@@ -307,6 +311,8 @@ class Streams:
         out = []
         nd = self.next_due
         for mid, p in self.period.items():
+            if mid == GPS_RAW_INT:     # follows the fixes: Server._gps_stream
+                continue
             if tick + 1e-9 >= nd[mid]:
                 out.append(mid)
                 n = nd[mid] + p
@@ -348,6 +354,7 @@ class Server:
         self._texts_sent = 0
         self._boot_wall = time.monotonic()
         self._home_announced = None
+        self._gps_sent: Dict[Link, Tuple[int, object]] = {}   # link -> (tick, fix) of the last GPS_RAW_INT
 
     # ----- message builders ------------------------------------------------------------------
     def _sensor_bits(self) -> Tuple[int, int, int]:
@@ -399,7 +406,7 @@ class Server:
             buf = _PACK_IMU(mav, *args) if _PACK_IMU is not None else None  # same bytes, ~4x cheaper
             return Prepacked(buf) if buf is not None else mav.highres_imu_encode(*args)
         if mid == LOCAL_POSITION_NED:
-            if not sim.position_valid:
+            if not sim.lpos_published:
                 return None
             if self.ardupilot and not v.ekf_origin(sim.t):
                 return None
@@ -408,10 +415,20 @@ class Server:
             buf = _PACK_LPOS(mav, *args) if _PACK_LPOS is not None else None
             return Prepacked(buf) if buf is not None else mav.local_position_ned_encode(*args)
         if mid == GLOBAL_POSITION_INT:
+            if self.ardupilot and v.gps_fix(sim.t) and not sim.horizontal_aiding and sim.gps is not None:
+                # ArduCopter without a horizontal source (docs/gps.md): GLOBAL_POSITION_INT goes
+                # on, lat/lon the GPS's (its AHRS falls back to it), altitude the estimate's
+                fx = sim.gps
+                lat, lon, _ = sim.geodetic(fx.p)
+                _, _, alt = sim.geodetic(sim.est_p)
+                hdg = int(math.degrees(yaw_of(sim.plant.quat)) % 360.0 * 100)
+                return mav.global_position_int_encode(sim.time_boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                      int(round(alt * 1000)), int(round(-(sim.est_p[2] - v.home[2]) * 1000)),
+                                                      int(fx.v[0] * 100), int(fx.v[1] * 100), int(sim.est_v[2] * 100), hdg)
             if self.ardupilot and not (v.gps_fix(sim.t) and sim.position_valid):
                 # ArduCopter before its GPS fix (real SITL, docs/ardupilot.md): lat = lon = 0
                 return mav.global_position_int_encode(sim.time_boot_ms, 0, 0, 0, 0, 0, 0, 0, 65535)
-            if not sim.position_valid:
+            if not sim.lpos_published:
                 return None
             p, vel = sim.est_p, sim.est_v
             lat, lon, alt = sim.geodetic(p)
@@ -432,12 +449,20 @@ class Server:
                 return mav.gps_raw_int_encode(0, 0, 0, 0, 0, 65535, 65535, 0, 65535, 0)
             if sim.faults.gps_lost or fx is None:
                 return mav.gps_raw_int_encode(sim.time_usec, 1, 0, 0, 0, 65535, 65535, 65535, 65535, 0)
-            lat, lon, alt = fx.geodetic(*sim.cfg.home)
+            lat, lon, alt = sim.geodetic(fx.p)
             vel = math.hypot(fx.v[0], fx.v[1])
             cog = int(math.degrees(math.atan2(fx.v[1], fx.v[0])) % 360.0 * 100) if vel > 0.1 else 65535
+            # eph / epv carry HDOP / VDOP x 100 on both stacks; h_acc / v_acc the accuracies [mm]
+            eph = fx.hdop if fx.hdop is not None else fx.eph
+            epv = fx.vdop if fx.vdop is not None else fx.epv
             return mav.gps_raw_int_encode(fx.time_usec, fx.fix_type, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                          int(round(alt * 1000)), int(fx.eph * 100), int(fx.epv * 100),
-                                          int(vel * 100), cog, fx.satellites_visible)
+                                          int(round(alt * 1000)), min(65535, int(round(eph * 100))),
+                                          min(65535, int(round(epv * 100))), int(vel * 100), cog,
+                                          fx.satellites_visible, int(round(alt * 1000)),
+                                          int(round(fx.eph * 1000)), int(round(fx.epv * 1000)),
+                                          int(round((fx.vel_acc or 0.0) * 1000)), 0, 0)
+        if mid == ESTIMATOR_STATUS:      # PX4's EKF2 only (ArduPilot: EKF_STATUS_REPORT, not modelled)
+            return None if self.ardupilot else self._estimator_status(mav)
         if mid == BATTERY_STATUS:
             cell = int(sim.battery_voltage / 4 * 1000)
             return mav.battery_status_encode(0, 0, 1, 2500, [cell] * 4 + [65535] * 6, int(sim.current_a * 100),
@@ -474,6 +499,15 @@ class Server:
                                                 0x26AC, 0x0011, 0x5354554253494D31)  # uid "STUBSIM1"
         return None
 
+    def _estimator_status(self, mav):
+        """ESTIMATOR_STATUS as PX4 SIH's EKF2 sends it (docs/gps.md): flags 1023 and small test
+        ratios while the GPS is fused; without horizontal aiding flags 229 (attitude, vertical
+        velocity and position, constant-position mode) and NaN horizontal ratios."""
+        sim = self.sim
+        if sim.horizontal_aiding and sim.position_valid:
+            return mav.estimator_status_encode(sim.time_usec, 1023, 0.045, 0.03, 0.015, 0.05, 0.0, 0.0, 0.29, 0.35)
+        return mav.estimator_status_encode(sim.time_usec, 229, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, 0.012, 0.35)
+
     def send(self, link: Link, mid: int) -> bool:
         m = self.build(link, mid)
         if m is None:
@@ -498,6 +532,7 @@ class Server:
             link.jitter_s = f.jitter_s.get(link.name, 0.0)
             for mid in self.streams[link].due(tick):
                 self.send(link, mid)
+            self._gps_stream(link, tick)
             if announce:
                 self.send(link, HOME_POSITION)
             link.flush(sim.t)
@@ -507,6 +542,34 @@ class Server:
                 link.send(link.mav.statustext_encode(st.severity, st.text.encode()[:50]), sim.t)
             if self.cfg.verbose:
                 self.log(f"[{sim.t:8.3f}] {st.text}")
+
+    def _gps_stream(self, link: Link, tick: int) -> None:
+        """GPS_RAW_INT at the asked interval, following the receiver's fixes (docs/gps.md).
+
+        PX4 sends one only when a fix newer than the last one sent exists and the interval has
+        passed (its stream sends on a uORB update): 8 Hz of SIH fixes give 7.94 Hz when 10 Hz is
+        asked, each at once. ArduPilot sends at the asked rate whatever the GPS does, repeating
+        the newest fix (5 Hz fixes, 10 Hz asked: each fix twice, the same time_usec); a new fix
+        goes out as soon as half an interval has passed, so the copies keep their phase to the
+        fixes (first copy 150-155 ms, its repeat 100 ms later, as measured).  Without a
+        fix (GPS lost, ArduPilot before its fix) the no-fix message goes at the interval."""
+        p = self.streams[link].period.get(GPS_RAW_INT)
+        if p is None:
+            return
+        sim = self.sim
+        last_tick, last_fix = self._gps_sent.get(link, (-10 ** 9, None))
+        since = tick - last_tick
+        fx = sim.gps
+        no_fix = fx is None or sim.faults.gps_lost or (self.ardupilot and not self.v.gps_fix(sim.t))
+        if no_fix:
+            send = since + 1e-9 >= p
+        elif fx is not last_fix:
+            send = since + 1e-9 >= (0.5 * p if self.ardupilot else p)
+        else:
+            send = self.ardupilot and since + 1e-9 >= p
+        if send:
+            self.send(link, GPS_RAW_INT)
+            self._gps_sent[link] = (tick, None if no_fix else fx)
 
     def lockstep_advance(self) -> None:
         """One IMU period per companion SET_ATTITUDE_TARGET: tick up to and including the next
@@ -583,7 +646,10 @@ class Server:
             else:
                 params = [m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z]
             self._after_ack = []
-            self.ack(link, m, m.command, self.command(link, m.command, params))
+            result = self.command(link, m.command, params)
+            if result is None:          # unanswered, as the real stack leaves it (INJECT_FAILURE on PX4 SIH)
+                return False
+            self.ack(link, m, m.command, result)
             for fn in self._after_ack:  # requested messages follow their COMMAND_ACK
                 fn()
             return False
@@ -607,7 +673,7 @@ class Server:
             if self._for_us(m):
                 pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="ignore")
                 name = pid.rstrip("\x00")
-                if v.params.set(name, m.param_value):
+                if v.params.set(name, self._param_in(name, m.param_value, m.param_type)):
                     self._param_value(link, name)
             return False
         if typ == "REQUEST_DATA_STREAM" and self.ardupilot:
@@ -618,6 +684,16 @@ class Server:
                     self.streams[link].set_rate(mid, m.req_message_rate if m.start_stop else 0)
             return False
         return False
+
+    def _param_in(self, name: str, value: float, ptype: int) -> float:
+        """A PARAM_SET value as the stack reads it.  PX4 clients (QGC, MAVSDK, a PX4-aware
+        companion) pack an INT32 value bytewise into the float field (1 -> 1.4e-45); others send
+        the number as a float (1 -> 1.0).  An INT32 parameter whose float is not a whole number
+        is read bytewise, so both conventions set the same value."""
+        if name in self.v.params and self.v.params.ptype(name) == MAV_PARAM_TYPE_INT32 and math.isfinite(value) \
+                and value != int(value):
+            return float(struct.unpack("<i", struct.pack("<f", value))[0])
+        return value
 
     def _param_value(self, link: Link, name: str) -> None:
         p = self.v.params
@@ -656,6 +732,12 @@ class Server:
                 return MAV_RESULT_FAILED if self.ardupilot else MAV_RESULT_DENIED
             self._after_ack.append(lambda: link.send(msg, self.sim.t))
             return MAV_RESULT_ACCEPTED
+        if cmd == MAV_CMD_INJECT_FAILURE and not self.ardupilot:
+            # PX4 SIH (752ecd3d1b), SYS_FAILURE_EN 1 or not: the commander leaves the command to
+            # "other parts of the system" and none handles the GPS: no COMMAND_ACK, GPS_RAW_INT
+            # unchanged (measured: docs/gps.md).  The stub's own GPS faults: --fault gps_loss,
+            # SIM_FLT_GPS_LOSS.
+            return None
         if cmd == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             msg = self.build(link, AUTOPILOT_VERSION)
             self._after_ack.append(lambda: link.send(msg, self.sim.t))

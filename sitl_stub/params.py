@@ -47,6 +47,8 @@ SIM_PARAMS: Tuple[ParamSpec, ...] = (
     ParamSpec("SIM_FLT_GUST", 0.0, MAV_PARAM_TYPE_REAL32, "wind gust [m/s] from the north while non-zero"),
     ParamSpec("SIM_FLT_ROTOR", 0.0, MAV_PARAM_TYPE_REAL32, "loss of thrust on rotor 1 [%]", 0.0, 100.0),
     ParamSpec("SIM_FLT_SAG", 0.0, MAV_PARAM_TYPE_REAL32, "battery sag: loss of thrust per unit command on every rotor [%] while non-zero", 0.0, 90.0),
+    ParamSpec("SIM_FLT_GPS_EPH", 0.0, MAV_PARAM_TYPE_REAL32, "degraded GPS: reported eph/h_acc [m] and noise of that size while non-zero", 0.0, 1000.0),
+    ParamSpec("SIM_FLT_GPS_FIX", -1, MAV_PARAM_TYPE_INT32, "GPS_RAW_INT fix_type forced to this while >= 0 (< 3: the estimator ignores the GPS)", -1, 8),
 )
 
 # PX4 v1.15 names and defaults (parameter reference of PX4 v1.15).
@@ -65,6 +67,8 @@ PX4_PARAMS: Tuple[ParamSpec, ...] = (
     ParamSpec("MC_ROLL_P", 6.5, MAV_PARAM_TYPE_REAL32, "attitude P gain roll"),
     ParamSpec("MC_PITCH_P", 6.5, MAV_PARAM_TYPE_REAL32, "attitude P gain pitch"),
     ParamSpec("MC_YAW_P", 2.8, MAV_PARAM_TYPE_REAL32, "attitude P gain yaw"),
+    ParamSpec("EKF2_GPS_CTRL", 7, MAV_PARAM_TYPE_INT32, "GPS fusion bits (1 lon/lat, 2 alt, 4 3D velocity); without 1 and 4 no horizontal aiding (docs/gps.md)", 0, 15),
+    ParamSpec("SYS_FAILURE_EN", 0, MAV_PARAM_TYPE_INT32, "failure injection enabled (MAV_CMD_INJECT_FAILURE: unanswered on SIH, docs/gps.md)", 0, 1),
 )
 
 # ArduCopter names and defaults (ArduCopter 4.x parameter list; GUID_TIMEOUT 3 s observed).
@@ -77,6 +81,8 @@ ARDUPILOT_PARAMS: Tuple[ParamSpec, ...] = (
     ParamSpec("WPNAV_SPEED_DN", 150.0, MAV_PARAM_TYPE_REAL32, "descent rate [cm/s] at thrust 0 (climb-rate reading of thrust)"),
     ParamSpec("LAND_SPEED", 50.0, MAV_PARAM_TYPE_REAL32, "final landing speed [cm/s]"),
     ParamSpec("DISARM_DELAY", 10.0, MAV_PARAM_TYPE_REAL32, "auto-disarm delay on the ground [s]"),
+    ParamSpec("EK3_SRC1_POSXY", 3, MAV_PARAM_TYPE_INT32, "EKF3 horizontal position source (0 none, 3 GPS); 0 with EK3_SRC1_VELXY 0: no position estimate (docs/gps.md)", 0, 6),
+    ParamSpec("EK3_SRC1_VELXY", 3, MAV_PARAM_TYPE_INT32, "EKF3 horizontal velocity source (0 none, 3 GPS)", 0, 6),
     ParamSpec("SIM_EKF_ORIGIN", 2.0, MAV_PARAM_TYPE_REAL32, "sim: seconds until the EKF has an origin (LOCAL_POSITION_NED starts, home is set); never before SIM_GPS_FIX"),
     ParamSpec("SIM_GPS_FIX", 0.0, MAV_PARAM_TYPE_REAL32, "sim: seconds until the GPS has a 3D fix; before it GPS_RAW_INT says no GPS and GLOBAL_POSITION_INT is at lat = lon = 0 (real SITL ~10)"),
     ParamSpec("SIM_ARM_READY", 3.0, MAV_PARAM_TYPE_REAL32, "sim: seconds until arming checks pass (position estimate)"),

@@ -290,7 +290,26 @@ SENSOR_PRESETS = {
         # [rec] raw LOCAL_POSITION_NED vs HIL_STATE_QUATERNION in the 4 s before take-off:
         # velocity error std 0.02 / 0.045 / 0.043 m/s, ~15 % of the hold's
         estimate_wander_ground_scale=0.15,
-        gps_pos_noise_xy=0.0, gps_pos_noise_z=0.0, gps_vel_noise=0.0,  # the wander replaces them
+        # ---- the raw GPS and the baro (issue 18): [rec] sitl_stub/data/gps_px4-sih.json
+        # (bench/measure_gps.py, docs/gps.md), [src] simulation/sensor_gps_sim/SensorGpsSim.cpp
+        gps_noise_in_estimate=False,              # the wander above is the estimate's error
+        gps_rate_hz=8.0,                          # [src] ScheduleOnInterval(125_ms); [rec] 7.94 Hz, gap p50 125 ms
+        gps_delay_s=0.0,                          # [rec] latency -5 ms (position), +5 ms (velocity) vs truth
+        # [src] lat/lon + degrees(wgn 0.2 / R): east 0.2 cos(47.4 deg) at the default home;
+        # [rec] std N 0.212, E 0.134 m at rest, white (lag-1 autocorrelation -0.03, -0.02)
+        gps_pos_noise_xy=(0.2, 0.135), gps_pos_noise_tau=0.0,
+        gps_pos_noise_z=0.5,                      # [src] alt + wgn 0.5; [rec] std 0.50 m
+        gps_vel_noise=(0.06, 0.077, 0.158),       # [src] noiseGauss3f; [rec] std N 0.061, E 0.080 m/s
+        gps_eph=0.9, gps_epv=1.78,                # [src] eph, epv; [rec] h_acc 900 mm, v_acc 1780 mm
+        gps_hdop=0.7, gps_vdop=1.1,               # [src] hdop, vdop; [rec] GPS_RAW_INT eph 70, epv 110
+        gps_vel_acc=0.4,                          # [rec] vel_acc 400 mm/s (s_variance_m_s)
+        gps_satellites=10, gps_fix_type=3,        # [rec] SIM_GPS_USED 10; fix_type 3
+        baro_rate_hz=10.0,                        # [rec] bits 9/11/12 in 10.0 % of a 100 Hz stream (9.9 Hz)
+        baro_alt_noise=0.062,                     # [rec] pressure_alt std at rest 0.062 m, white (lag-1 0.03)
+        baro_alt_offset_m=0.35,                   # [rec] pressure_alt (AMSL) 488.35 m against truth 488.00 m
+        baro_pressure_pa=True,                    # [rec] abs_pressure 95595 (Pa, not hPa)
+        baro_temperature_c=15.0,                  # [rec] temperature 15.0 constant
+        no_aid_mode="freeze",                     # [rec] EKF2_GPS_CTRL = 0: LOCAL_POSITION_NED held (2 cm in 15 s)
     ),
     "arducopter": SensorParams(
         gyro_noise_density=(5.0e-5, 5.0e-5, 6.0e-6),   # [rec] highres_imu.noise (tiny, and low-passed)
@@ -303,7 +322,24 @@ SENSOR_PRESETS = {
         # [rec] as for px4-sih: millimetres, not decimetres
         estimate_wander_vel_std=(0.001, 0.0015, 0.0005), estimate_wander_vel_tau=(2.74, 1.55, 2.52),
         estimate_wander_pos_tau=(3.46, 9.7, 45.31),
-        gps_pos_noise_xy=0.0, gps_pos_noise_z=0.0, gps_vel_noise=0.0,
+        gps_pos_noise_xy=0.0, gps_pos_noise_z=0.0, gps_vel_noise=0.0,  # [rec] 0.00 m from the truth at rest
+        # ---- the raw GPS and the baro (issue 18): [rec] sitl_stub/data/gps_arducopter.json
+        # (bench/measure_gps.py, docs/gps.md).  GPS_RAW_INT repeats each fix at the asked rate
+        # (the ArduPilot personality in mavlink_io.py does that).
+        gps_noise_in_estimate=False,
+        gps_rate_hz=5.0,                          # [rec] time_usec steps 200 ms (5.0 fixes/s, 2.0 messages per fix at 10 Hz)
+        gps_delay_s=0.15,                         # [rec] a fix's first copy 150 ms (155 ms in the first run) behind the truth, its repeat 100 ms later
+        gps_eph=0.3, gps_epv=0.3,                 # [rec] h_acc 300 mm, v_acc 300 mm
+        gps_hdop=1.21, gps_vdop=2.0,              # [rec] GPS_RAW_INT eph 121, epv 200
+        gps_vel_acc=0.0,                          # [rec] vel_acc 0
+        gps_satellites=10, gps_fix_type=6,        # [rec] 10 satellites, fix_type 6
+        baro_rate_hz=10.0,                        # [rec] pressure_alt changes at 10.0 Hz while climbing
+        baro_alt_noise=0.0,                       # [rec] pressure_alt constant at rest
+        baro_always_flagged=True,                 # [rec] fields_updated 8191 in every sample
+        baro_temperature_c=30.9,                  # [rec] 30.7-31.1 degC
+        # [rec] EK3_SRC1_POSXY = VELXY = 0: LOCAL_POSITION_NED dead-reckons (0.86 m/s after 15 s on
+        # the ground: 0.057 m/s^2) and stops 15 s after the last fused fix
+        no_aid_mode="drift", dead_reckoning_accel=0.057, no_aid_invalid_after=15.0,
     ),
 }
 

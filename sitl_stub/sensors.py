@@ -50,6 +50,7 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass, replace
+from typing import Optional
 
 import numpy as np
 
@@ -103,12 +104,36 @@ class SensorParams:
     # GPS (estimates: u-blox M8/M9 class, 10 Hz, ~150 ms latency)
     gps_rate_hz: float = 10.0
     gps_delay_s: float = 0.15
-    gps_pos_noise_xy: float = 0.2                 # m, white, per fix
+    gps_pos_noise_xy: float = 0.2                 # m per fix, std per axis; or (north, east)
     gps_pos_noise_z: float = 0.35                 # m
-    gps_vel_noise: float = 0.05                   # m/s, per axis
-    gps_eph: float = 0.8                          # m, reported horizontal accuracy
-    gps_epv: float = 1.2                          # m, reported vertical accuracy
+    gps_vel_noise: float = 0.05                   # m/s, per axis; or (N, E, D)
+    # correlation time [s] of the position noise (first-order Gauss-Markov with the std above);
+    # 0: white, a new independent error per fix (both real stacks: docs/gps.md)
+    gps_pos_noise_tau: float = 0.0
+    gps_eph: float = 0.8                          # m, reported horizontal accuracy (GPS_RAW_INT h_acc)
+    gps_epv: float = 1.2                          # m, reported vertical accuracy (v_acc)
     gps_satellites: int = 12
+    gps_fix_type: int = 3                         # GPS_FIX_TYPE (3 = 3D, 6 = RTK fixed)
+    # GPS_RAW_INT eph / epv fields are HDOP / VDOP x 100 on PX4 (and ArduPilot); None: the
+    # accuracies above in cm (the stub's old convention)
+    gps_hdop: Optional[float] = None
+    gps_vdop: Optional[float] = None
+    gps_vel_acc: Optional[float] = None           # m/s, GPS_RAW_INT vel_acc (None: not sent)
+    # False: the GPS noise does not feed the position estimate's error (the stack presets model
+    # the estimate's error on their own, estimate_wander_*, fitted to LOCAL_POSITION_NED)
+    gps_noise_in_estimate: bool = True
+    # Barometer as HIGHRES_IMU reports it
+    baro_alt_offset_m: float = 0.0                # pressure_alt - true AMSL altitude at rest
+    baro_pressure_pa: bool = False                # abs_pressure in Pa (PX4 does), not the hPa MAVLink says
+    baro_temperature_c: Optional[float] = None    # constant temperature; None: ISA lapse
+    baro_always_flagged: bool = False             # bits 9, 11, 12 set in every sample (ArduPilot)
+    # the estimator without horizontal aiding (EKF2_GPS_CTRL = 0, EK3_SRC1_POSXY = 0):
+    # "freeze": PX4's constant-position mode (LOCAL_POSITION_NED keeps its last horizontal
+    # position, velocity without aiding); "drift": dead reckoning with dead_reckoning_accel
+    no_aid_mode: str = "freeze"
+    # without horizontal aiding the position is declared invalid (LOCAL_POSITION_NED stops on
+    # ArduPilot) this long after the last fused fix; None: no_aid_timeout
+    no_aid_invalid_after: Optional[float] = None
     # Estimate (LOCAL_POSITION_NED; estimates of EKF2 behaviour)
     estimate_time_constant: float = 1.0           # s: how the estimate follows GPS errors
     # Extra white noise per estimate() call.  Off by default: an EKF's output is smooth (its
@@ -197,9 +222,12 @@ class GpsFix:
     p: tuple                # NED m
     v: tuple                # NED m/s
     fix_type: int = 3       # GPS_FIX_TYPE_3D_FIX
-    eph: float = 0.8        # m
-    epv: float = 1.2        # m
+    eph: float = 0.8        # m, horizontal accuracy (GPS_RAW_INT h_acc)
+    epv: float = 1.2        # m, vertical accuracy (v_acc)
     satellites_visible: int = 12
+    hdop: Optional[float] = None     # GPS_RAW_INT eph field / 100 (None: eph in cm)
+    vdop: Optional[float] = None
+    vel_acc: Optional[float] = None  # m/s
 
     def geodetic(self, lat0_deg: float, lon0_deg: float, alt0_m: float) -> tuple:
         """(lat deg, lon deg, alt m) of ``p`` about the home point (pymap3d, WGS-84)."""
@@ -294,6 +322,11 @@ class SensorSuite:
         self.imu_dropout = False
         self.gps_lost = False
         self.gps_glitch = (0.0, 0.0, 0.0)
+        self.gps_eph_fault = 0.0       # m: reported accuracy and noise degraded to this (0: off)
+        self.gps_fix_fault = None      # int: reported fix_type (< 3: the estimator ignores the GPS)
+        # the estimator's horizontal aiding (False: EKF2_GPS_CTRL = 0 / EK3_SRC1_POSXY = 0):
+        # GPS fixes keep coming, the estimate stops using them (params.no_aid_mode)
+        self.horizontal_aiding = True
         self.reset()
 
     def reset(self):
@@ -339,9 +372,18 @@ class SensorSuite:
         self._target_p = (0.0, 0.0, 0.0)  # GPS error of the newest released fix
         self._target_v = (0.0, 0.0, 0.0)
         self._drift_dir = None
+        self._gps_err = [0.0, 0.0, 0.0]  # Gauss-Markov GPS position error (gps_pos_noise_tau > 0)
+        self._last_gps_sample_t = None
+        self._frozen_h = None          # no_aid_mode "freeze": the held horizontal position
         self.position_valid = True
 
     # ---- helpers ---------------------------------------------------------------------------
+    def start_unaided(self) -> None:
+        """The estimator never had a fix fused (a stack started without horizontal aiding)."""
+        self.horizontal_aiding = False
+        self._last_fix_release_t = -math.inf
+        self.position_valid = False
+
     def glitch_gps(self, north: float = 0.0, east: float = 0.0, down: float = 0.0):
         """GPS jump of (north, east, down) metres from now on (``gps_glitch``); zeros clear it."""
         self.gps_glitch = (float(north), float(east), float(down))
@@ -418,6 +460,8 @@ class SensorSuite:
             self._baro = self._sample_baro(plant)
             self._next_baro_t = self._next_grid(t, P.baro_rate_hz)
             fields |= BARO_BITS
+        elif P.baro_always_flagged:
+            fields |= BARO_BITS
         self.imu_lost = lost
         if lost:
             self.lost_fields = fields
@@ -488,11 +532,17 @@ class SensorSuite:
 
     def _sample_baro(self, plant) -> tuple:
         P = self.params
-        alt = P.home_alt_m - plant.p[2] + P.baro_alt_noise * self._rng_baro.one()
-        temp_c = 15.0 - 0.0065 * alt              # ISA lapse rate
-        return (_isa_pressure_hpa(alt), alt, temp_c)
+        alt = P.home_alt_m - plant.p[2] + P.baro_alt_offset_m + P.baro_alt_noise * self._rng_baro.one()
+        temp_c = 15.0 - 0.0065 * alt if P.baro_temperature_c is None else P.baro_temperature_c  # ISA lapse rate
+        pressure = _isa_pressure_hpa(alt)
+        return (pressure * 100.0 if P.baro_pressure_pa else pressure, alt, temp_c)
 
     # ---- GPS and estimate ------------------------------------------------------------------
+    def _estimate_ignores_gps(self) -> bool:
+        """The estimator does not fuse the fixes: GPS lost, aiding off, or a fix type below 3D."""
+        return (self.gps_lost or not self.horizontal_aiding
+                or (self.gps_fix_fault is not None and self.gps_fix_fault < 3))
+
     def _advance(self, plant):
         """Sample, delay and release GPS fixes up to the plant's time; update the estimate error."""
         t = plant.t
@@ -500,21 +550,12 @@ class SensorSuite:
         P = self.params
         dt = 0.0 if self._t_last is None else t - self._t_last
         self._t_last = t
+        ignore = self._estimate_ignores_gps()
         if self.gps_lost:
             self._queue.clear()
             self._fresh_fix = None
-            if self._drift_dir is None:
-                d = self._rng_est.take(3)
-                n = math.sqrt(sum(c * c for c in d)) or 1.0
-                self._drift_dir = [c / n for c in d]
-            if dt > 0.0:
-                a = P.dead_reckoning_accel
-                for i in range(3):
-                    self._e_p[i] += self._e_v[i] * dt + 0.5 * a * self._drift_dir[i] * dt * dt
-                    self._e_v[i] += a * self._drift_dir[i] * dt
             self._next_gps_t = self._next_grid(t, P.gps_rate_hz)
         else:
-            self._drift_dir = None
             if t >= self._next_gps_t - 1e-9:
                 self._sample_gps(plant, t)
                 self._next_gps_t = self._next_grid(t, P.gps_rate_hz)
@@ -522,8 +563,28 @@ class SensorSuite:
             while q and q[0][0] <= t + 1e-9:
                 _, fix, err_p, err_v = q.popleft()
                 self._fresh_fix = fix
-                self._last_fix_release_t = t
-                self._target_p, self._target_v = err_p, err_v
+                if not ignore:
+                    self._last_fix_release_t = t
+                    self._target_p, self._target_v = err_p, err_v
+        frozen = (not self.horizontal_aiding and P.no_aid_mode == "freeze" and not self.gps_lost
+                  and not (self.gps_fix_fault is not None and self.gps_fix_fault < 3))
+        if ignore and not frozen:
+            # dead reckoning: the velocity error grows (seeded direction), the position error
+            # integrates it; without horizontal aiding only the horizontal part (baro: vertical)
+            if self._drift_dir is None:
+                d = self._rng_est.take(3)
+                if not self.gps_lost:
+                    d[2] = 0.0
+                n = math.sqrt(sum(c * c for c in d)) or 1.0
+                self._drift_dir = [c / n for c in d]
+            if dt > 0.0:
+                a = P.dead_reckoning_accel
+                for i in range(3):
+                    self._e_p[i] += self._e_v[i] * dt + 0.5 * a * self._drift_dir[i] * dt * dt
+                    self._e_v[i] += a * self._drift_dir[i] * dt
+        elif not ignore:
+            self._drift_dir = None
+            self._frozen_h = None
             # the estimate error follows the newest GPS error continuously (first order, tau):
             # smooth between fixes, as an EKF output is
             if dt > 0.0:
@@ -544,23 +605,59 @@ class SensorSuite:
                 kq = math.sqrt(max(0.0, 1.0 - phi * phi))
                 wv[i] = phi * wv[i] + g * P.estimate_wander_vel_std[i] * kq * nw[i]
                 wp[i] += dt * wv[i] - (dt / P.estimate_wander_pos_tau[i]) * wp[i]
-        self.position_valid = (t - self._last_fix_release_t) <= P.no_aid_timeout
+        limit = P.no_aid_timeout
+        if not self.horizontal_aiding and P.no_aid_invalid_after is not None:
+            limit = P.no_aid_invalid_after
+        self.position_valid = (t - self._last_fix_release_t) <= limit
 
     def _sample_gps(self, plant, t: float):
         P = self.params
         n = self._rng_gps.take(6)
         gl = self.gps_glitch
-        err_p = (P.gps_pos_noise_xy * n[0] + gl[0],
-                 P.gps_pos_noise_xy * n[1] + gl[1],
-                 P.gps_pos_noise_z * n[2] + gl[2])
-        err_v = (P.gps_vel_noise * n[3], P.gps_vel_noise * n[4],
-                 P.gps_vel_noise * n[5])
+        sx = P.gps_pos_noise_xy
+        sn, se = (sx[0], sx[1]) if isinstance(sx, tuple) else (sx, sx)
+        sz = P.gps_pos_noise_z
+        if P.gps_pos_noise_tau > 0.0:
+            # first-order Gauss-Markov with the same stationary std (a new fix moves the error a bit)
+            dt = (t - self._last_gps_sample_t) if self._last_gps_sample_t is not None else math.inf
+            phi = math.exp(-dt / P.gps_pos_noise_tau) if dt < math.inf else 0.0
+            kq = math.sqrt(max(0.0, 1.0 - phi * phi))
+            e = self._gps_err
+            e[0] = phi * e[0] + kq * sn * n[0]
+            e[1] = phi * e[1] + kq * se * n[1]
+            e[2] = phi * e[2] + kq * sz * n[2]
+            noise = (e[0], e[1], e[2])
+        else:
+            noise = (sn * n[0], se * n[1], sz * n[2])
+        self._last_gps_sample_t = t
+        sv = P.gps_vel_noise
+        svn, sve, svd = sv if isinstance(sv, tuple) else (sv, sv, sv)
+        nv = (svn * n[3], sve * n[4], svd * n[5])
+        eph, epv, hdop, vdop = P.gps_eph, P.gps_epv, P.gps_hdop, P.gps_vdop
+        extra = (0.0, 0.0, 0.0)
+        if self.gps_eph_fault > 0.0:
+            # degraded accuracy: the receiver says eph = VALUE and the fixes are that bad (an
+            # extra white error of horizontal rms VALUE, vertical std VALUE x epv / eph)
+            k = self.gps_eph_fault / max(eph, 1e-6)
+            m = self._rng_gps.take(3)
+            extra = (self.gps_eph_fault / math.sqrt(2.0) * m[0], self.gps_eph_fault / math.sqrt(2.0) * m[1],
+                     epv * k * m[2])
+            eph, epv = self.gps_eph_fault, epv * k
+            hdop = None if hdop is None else hdop * k
+            vdop = None if vdop is None else vdop * k
+        meas_p = (noise[0] + extra[0] + gl[0], noise[1] + extra[1] + gl[1], noise[2] + extra[2] + gl[2])
+        if P.gps_noise_in_estimate:
+            err_p, err_v = meas_p, nv
+        else:   # the estimate's own error model stands for the noise; glitches and faults still pull it
+            err_p, err_v = (extra[0] + gl[0], extra[1] + gl[1], extra[2] + gl[2]), (0.0, 0.0, 0.0)
         p, v = plant.p, plant.v
         fix = GpsFix(time_usec=int(round(t * 1e6)),
                      released_usec=int(round((t + P.gps_delay_s) * 1e6)),
-                     p=(p[0] + err_p[0], p[1] + err_p[1], p[2] + err_p[2]),
-                     v=(v[0] + err_v[0], v[1] + err_v[1], v[2] + err_v[2]),
-                     eph=P.gps_eph, epv=P.gps_epv, satellites_visible=P.gps_satellites)
+                     p=(p[0] + meas_p[0], p[1] + meas_p[1], p[2] + meas_p[2]),
+                     v=(v[0] + nv[0], v[1] + nv[1], v[2] + nv[2]),
+                     fix_type=P.gps_fix_type if self.gps_fix_fault is None else int(self.gps_fix_fault),
+                     eph=eph, epv=epv, satellites_visible=P.gps_satellites,
+                     hdop=hdop, vdop=vdop, vel_acc=P.gps_vel_acc)
         self._queue.append((t + P.gps_delay_s, fix, err_p, err_v))
 
     def gps(self, plant) -> GpsFix | None:
@@ -584,6 +681,15 @@ class SensorSuite:
             self._next_est_t = self._next_grid(t, P.estimate_rate_hz)
         sp, sv = P.estimate_pos_noise, P.estimate_vel_noise
         p, v = plant.p, plant.v
+        if not self.horizontal_aiding and P.no_aid_mode == "freeze":
+            # PX4's constant-position mode: the horizontal position stays where it was when the
+            # aiding stopped; the horizontal velocity is the unaided estimate's error alone
+            if self._frozen_h is None:
+                held = self._held_est[0] if self._held_est is not None else p
+                self._frozen_h = (held[0] - self._e_p[0] - self._w_p[0], held[1] - self._e_p[1] - self._w_p[1])
+            fz = self._frozen_h
+            p = (fz[0], fz[1], p[2])
+            v = (0.0, 0.0, v[2])
         ep, ev = self._e_p, self._e_v
         wp, wv = self._w_p, self._w_v
         if P.estimate_imu_noise_tau > 0.0:

@@ -29,7 +29,11 @@ from .wind import Gust, WindModel
 # What --noiseless keeps of a sensor preset: its timing (rates, losses, hold), not its noise.
 _TIMING_FIELDS = ("mag_rate_hz", "baro_rate_hz", "gps_rate_hz", "gps_delay_s", "estimate_rate_hz",
                   "imu_loss_p", "imu_loss_q", "imu_stall_rate_hz", "imu_stall_s", "imu_stall_max_s",
-                  "mag_always_flagged")
+                  "mag_always_flagged",
+                  # what the stack reports (not noise): GPS_RAW_INT fields, baro semantics, no-aid mode
+                  "gps_eph", "gps_epv", "gps_hdop", "gps_vdop", "gps_vel_acc", "gps_satellites",
+                  "gps_fix_type", "gps_noise_in_estimate", "baro_alt_offset_m", "baro_pressure_pa",
+                  "baro_temperature_c", "baro_always_flagged", "no_aid_mode", "no_aid_invalid_after")
 
 # PX4 SITL's default home (PX4_HOME_LAT/LON/ALT defaults in PX4's posix startup): Zurich.
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
@@ -55,6 +59,9 @@ class SimConfig:
     gps_fix_delay: Optional[float] = None     # ArduPilot: s until the GPS 3D fix (SIM_GPS_FIX)
     arm_ready_delay: Optional[float] = None   # ArduPilot: s until arming checks pass (param)
     mag_quirk: Optional[bool] = None          # ArduPilot: HIGHRES_IMU mag x1e3 quirk (param)
+    # no horizontal position estimate from the start: EKF2_GPS_CTRL = 0 (PX4),
+    # EK3_SRC1_POSXY = EK3_SRC1_VELXY = 0 (ArduPilot); GPS_RAW_INT and the baro keep coming
+    no_position_estimate: bool = False
 
 
 class FaultWind:
@@ -117,6 +124,12 @@ def make_vehicle(cfg: SimConfig, hover: float, reported_hover: Optional[float] =
         v = Px4Vehicle(hover_thrust=hover, reported_hover=reported_hover)
     else:
         raise ValueError(f"unknown autopilot {cfg.autopilot!r} (px4 | ardupilot)")
+    if cfg.no_position_estimate:
+        if cfg.autopilot == "ardupilot":
+            v.params.set("EK3_SRC1_POSXY", 0)
+            v.params.set("EK3_SRC1_VELXY", 0)
+        else:
+            v.params.set("EKF2_GPS_CTRL", 0)
     v.home_amsl = cfg.home[2]
     v.params.set("SIM_SEED", cfg.seed)
     v.params.set("SIM_IMU_RATE", cfg.imu_rate)
@@ -166,9 +179,27 @@ class Simulation:
         self.battery_mah = 0.0
         self._geo = None
         self._faults_idle = False
+        self.horizontal_aiding = self._aiding_param()
+        self.lpos_published = True                  # LOCAL_POSITION_NED / GLOBAL_POSITION_INT sent
+        if not self.horizontal_aiding:
+            self.sensors.start_unaided()
         self._param_faults_on = self._param_faults()
-        self.params.on_change(lambda name, value: setattr(self, "_param_faults_on", self._param_faults()))
+        self.params.on_change(self._on_param)
         self._sample()
+
+    def _on_param(self, name: str, value: float) -> None:
+        self._param_faults_on = self._param_faults()
+        if name in ("EKF2_GPS_CTRL", "EK3_SRC1_POSXY", "EK3_SRC1_VELXY"):
+            self.horizontal_aiding = self._aiding_param()
+            self.sensors.horizontal_aiding = self.horizontal_aiding
+
+    def _aiding_param(self) -> bool:
+        """Whether the stack's estimator fuses the GPS horizontally, from its own parameters
+        (measured with both at 0 / EKF2_GPS_CTRL 0: docs/gps.md)."""
+        p = self.params
+        if self.cfg.autopilot == "ardupilot":
+            return not (int(p.get("EK3_SRC1_POSXY", 3)) == 0 and int(p.get("EK3_SRC1_VELXY", 3)) == 0)
+        return bool(int(p.get("EKF2_GPS_CTRL", 7)) & 5)
 
     # ----- time -------------------------------------------------------------------------------
     @property
@@ -201,6 +232,8 @@ class Simulation:
         s.imu_dropout = a.imu_dropped
         s.gps_lost = a.gps_lost
         s.gps_glitch = a.gps_offset
+        s.gps_eph_fault = a.gps_eph
+        s.gps_fix_fault = a.gps_fix
         eff = self.plant.rotor_efficiency
         for i in range(4):   # a battery sag (thrust_gain) scales every rotor, as a lower voltage does
             eff[i] = (1.0 - a.rotor_loss_pct.get(i, 0.0) / 100.0) * a.thrust_gain
@@ -210,13 +243,15 @@ class Simulation:
         return any(p.get(n, 0.0) for n in ("SIM_FLT_GPS_LOSS", "SIM_FLT_GPS_JUMP", "SIM_FLT_MAG_DIST",
                                            "SIM_FLT_IMU_DROP", "SIM_FLT_ACC_BIAS", "SIM_FLT_LOSS_PCT",
                                            "SIM_FLT_LAT_MS", "SIM_FLT_GUST", "SIM_FLT_ROTOR",
-                                           "SIM_FLT_SAG"))
+                                           "SIM_FLT_SAG", "SIM_FLT_GPS_EPH")) or p.get("SIM_FLT_GPS_FIX", -1) >= 0
 
     def inputs(self) -> VehicleInputs:
         pl = self.plant
         return VehicleInputs(t=self.t, p=self.est_p, v=self.est_v, quat=pl.quat, omega=pl.omega,
-                             landed=pl.landed, on_ground=pl.on_ground, position_valid=self.position_valid,
-                             imu_ok=not self.faults.imu_dropped, gps_ok=not self.faults.gps_lost)
+                             landed=pl.landed, on_ground=pl.on_ground,
+                             position_valid=self.position_valid and self.horizontal_aiding,
+                             imu_ok=not self.faults.imu_dropped, gps_ok=not self.faults.gps_lost,
+                             horizontal_aiding=self.horizontal_aiding)
 
     def tick(self) -> None:
         self._apply_faults()
@@ -245,6 +280,10 @@ class Simulation:
             self.gps = fix
         self.est_p, self.est_v = s.estimate(self.plant)
         self.position_valid = bool(s.position_valid)
+        # PX4 without GPS fusion keeps publishing its held estimate (docs/gps.md); otherwise the
+        # position messages stop when the estimate is invalid
+        self.lpos_published = self.position_valid or (
+            not self.horizontal_aiding and s.params.no_aid_mode == "freeze" and not self.faults.gps_lost)
 
     def run_for(self, seconds: float) -> None:
         """Advance `seconds` of simulation time (tests and the closed loop without network)."""

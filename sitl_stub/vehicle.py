@@ -235,6 +235,7 @@ class VehicleInputs:
     position_valid: bool = True       # estimator has a usable horizontal position
     imu_ok: bool = True
     gps_ok: bool = True
+    horizontal_aiding: bool = True    # the estimator fuses the GPS (EKF2_GPS_CTRL / EK3_SRC1_POSXY)
 
 
 @dataclass
@@ -362,11 +363,22 @@ class Px4Vehicle:
         inp = inp or self.last_inputs
         if not inp.imu_ok:
             return "Preflight Fail: Accel Sensor 0 missing"
-        if not inp.position_valid and not self.params.get("COM_ARM_WO_GPS", 0):
+        if not inp.horizontal_aiding and not self.params.get("COM_ARM_WO_GPS", 0):
+            # EKF2_GPS_CTRL = 0 (measured, docs/gps.md): a mode that needs a position is not
+            # armable; OFFBOARD on attitude/rate setpoints is (REAL_SITL.md)
+            if self._mode_needs_position():
+                return "Arming denied: Resolve system health failures first"
+        elif not inp.position_valid and not self.params.get("COM_ARM_WO_GPS", 0):
             return "Preflight Fail: horizontal position estimate invalid"
         if self.nav_state == NAV_OFFBOARD and not self.offboard_signal_ok(inp.t):
             return "Arming denied: offboard signal lost"
         return None
+
+    def _mode_needs_position(self) -> bool:
+        nav = self.nav_state
+        if nav == NAV_OFFBOARD:
+            return self.sp.kind in ("position", "velocity")
+        return nav in (NAV_AUTO_LOITER, NAV_AUTO_TAKEOFF, NAV_AUTO_RTL, NAV_POSCTL)
 
     def home_ready(self, inp: VehicleInputs) -> bool:
         """The home is set at the first valid position (PX4); ArduCopter waits for its origin."""
@@ -455,7 +467,8 @@ class Px4Vehicle:
             reason = None if force else self.prearm_failure()
             if reason:
                 self.text(MAV_SEVERITY_CRITICAL, reason)
-                return MAV_RESULT_DENIED
+                # PX4's health-check refusal is TEMPORARILY_REJECTED (1, measured: docs/gps.md)
+                return 1 if reason.startswith("Arming denied: Resolve") else MAV_RESULT_DENIED
             self.arm(t)
             return MAV_RESULT_ACCEPTED
         if not self.armed:
@@ -512,7 +525,10 @@ class Px4Vehicle:
         if nav == NAV_OFFBOARD and not self.offboard_entry_ok(t):
             self.text(MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
             return MAV_RESULT_DENIED
-        if nav in (NAV_AUTO_LOITER, NAV_AUTO_TAKEOFF, NAV_AUTO_RTL, NAV_POSCTL) and not inp.position_valid:
+        if nav in (NAV_AUTO_LOITER, NAV_AUTO_TAKEOFF, NAV_AUTO_RTL, NAV_POSCTL) and not inp.position_valid \
+                and (self.armed or inp.horizontal_aiding):
+            # without GPS fusion (EKF2_GPS_CTRL = 0) PX4 SIH accepted AUTO.LOITER on the ground
+            # (measured: docs/gps.md) and denied the arming in it (prearm_failure)
             self.text(MAV_SEVERITY_CRITICAL, "Switching to mode not possible: no position")
             return MAV_RESULT_DENIED
         if nav == NAV_AUTO_TAKEOFF and inp.landed is False:
