@@ -126,7 +126,7 @@ class SensorParams:
     baro_alt_offset_m: float = 0.0                # pressure_alt - true AMSL altitude at rest
     baro_pressure_pa: bool = False                # abs_pressure in Pa (PX4 does), not the hPa MAVLink says
     baro_temperature_c: Optional[float] = None    # constant temperature; None: ISA lapse
-    baro_always_flagged: bool = False             # bits 9, 11, 12 set in every sample (ArduPilot)
+    baro_always_flagged: bool = False             # bits 9-12 set in every sample (ArduPilot: fields_updated 8191)
     # the estimator without horizontal aiding (EKF2_GPS_CTRL = 0, EK3_SRC1_POSXY = 0):
     # "freeze": PX4's constant-position mode (LOCAL_POSITION_NED keeps its last horizontal
     # position, velocity without aiding); "drift": dead reckoning with dead_reckoning_accel
@@ -460,8 +460,8 @@ class SensorSuite:
             self._baro = self._sample_baro(plant)
             self._next_baro_t = self._next_grid(t, P.baro_rate_hz)
             fields |= BARO_BITS
-        elif P.baro_always_flagged:
-            fields |= BARO_BITS
+        if P.baro_always_flagged:
+            fields |= BARO_BITS | DIFF_PRESSURE_BIT
         self.imu_lost = lost
         if lost:
             self.lost_fields = fields
