@@ -61,7 +61,10 @@ class Scenario:
     mag_disturbance: constant magnetometer offset, body FRD, gauss (e.g. a nearby current).
     r1: Earth field NED [gauss] used both by the simulated magnetometer and (by default) the
     controller; r1_controller: the field the controller believes in, if different.
-    position_source: "estimate" (sensors' LOCAL_POSITION_NED) or "truth".
+    position_source: "estimate" (sensors' LOCAL_POSITION_NED), "truth", or "gps": the raw GPS
+    fixes and the barometer through the daemon's own ``vtol_offboard.gps_position`` source
+    (``gps``: its ``GpsConfig``, None = defaults; started in the air about HOME with the true
+    initial state, then fed each fix, each IMU sample and the law's last q_d).
     rate_limit: per-axis body-rate command limit [rad/s] or None (see the module docstring).
     v_hat_init: "measured": a controller with ``reset(v_hat0)`` (the observer-free law) starts
     its adaptive state v_hat at the first measured velocity, as a daemon engaging in flight
@@ -87,6 +90,7 @@ class Scenario:
     r1: tuple = (0.2, 0.0, 0.45)
     r1_controller: tuple | None = None
     position_source: str = "estimate"
+    gps: object = None
     rate_limit: float | None = 6.0
     v_hat_init: str = "measured"
     vehicle: VehicleParams = IRIS
@@ -293,8 +297,10 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
     extras = _accepts_extras(controller)
     lim = sc.rate_limit
     truth = sc.position_source == "truth"
-    if sc.position_source not in ("truth", "estimate"):
-        raise ValueError(f"position_source must be 'truth' or 'estimate', got {sc.position_source!r}")
+    if sc.position_source not in ("truth", "estimate", "gps"):
+        raise ValueError(f"position_source must be 'truth', 'estimate' or 'gps', got {sc.position_source!r}")
+    gps_src = _GpsFeed(sc) if sc.position_source == "gps" else None
+    q_d = None
 
     n = int(round(sc.duration * sc.imu_rate))
     T = np.empty(n)
@@ -334,6 +340,8 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
             continue
         if truth:
             p, v = plant.p, plant.v
+        elif gps_src is not None:
+            p, v = gps_src.sample(plant, sensors, imu, q_d)
         else:
             p, v = sensors.estimate(plant)
         p_ref = sc.reference_at(t)
@@ -351,6 +359,8 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
             u_t = float(cmd.thrust)
             omega = tuple(float(c) for c in cmd.body_rate)
             own = getattr(cmd, "normalised_thrust", None)
+            law = getattr(cmd, "cmd", cmd)
+            q_d = getattr(law, "q_d", None)
             q_est = getattr(cmd, "q_used", None)
             if q_est is not None:
                 d = abs(sum(a * b for a, b in zip(q_est, q_true)))
@@ -386,6 +396,40 @@ def simulate(controller, scenario: Scenario, seed: int = 0, *, diverge_limit: fl
     m = k + 1
     return Trajectory(sc, seed, T[:m], P[:m], V[:m], Qs[:m], R[:m], U[:m], W[:m], TH[:m], AE[:m], p_seen=PS[:m],
                       rejected=rejected, ground_hit=plant.on_ground, diverged=diverged)
+
+
+class _GpsFeed:
+    """The daemon's raw-GPS source (``vtol_offboard.gps_position``) fed from the SensorSuite the
+    way the service feeds it from GPS_RAW_INT and HIGHRES_IMU: fixes on arrival with their
+    stamp, the barometer from ``abs_pressure``, the accelerometer and the law's last q_d."""
+
+    def __init__(self, sc: "Scenario"):
+        from vtol_offboard.gps_position import GpsBaroPosition, GpsConfig
+
+        self.src = GpsBaroPosition(sc.gps or GpsConfig())
+        self.sc = sc
+        self.started = False
+
+    def sample(self, plant, sensors, imu, q_d):
+        from vtol_offboard.gps_position import GpsFix, pressure_altitude, pressure_hpa
+
+        t = imu.time_usec * 1e-6
+        baro = pressure_altitude(pressure_hpa(imu.abs_pressure)) if imu.abs_pressure > 0 else None
+        src = self.src
+        if not self.started:
+            self.started = True
+            src.set_origin(HOME, t, plant.p, plant.v, baro if baro is not None else 0.0)
+        src.on_imu(t, imu.acc, baro if imu.fields_updated & 0x200 else None, q_d)
+        fx = sensors.gps(plant)
+        if fx is not None:
+            lat, lon, alt = fx.geodetic(*HOME)
+            src.on_fix(GpsFix(t, fx.fix_type, lat, lon, alt, (fx.v[0], fx.v[1]), fx.satellites_visible,
+                              fx.eph, fx.hdop, fx.time_usec * 1e-6))
+        s = src.sample(t)
+        return s.p, s.v
+
+
+HOME = (47.397742, 8.545594, 488.0)   # the NED origin of the campaigns' raw GPS (sitl_stub's default home)
 
 
 # --------------------------------------------------------------------- random initial states

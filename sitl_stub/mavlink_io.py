@@ -79,6 +79,7 @@ GPS_RAW_INT = ID.MAVLINK_MSG_ID_GPS_RAW_INT
 BATTERY_STATUS = ID.MAVLINK_MSG_ID_BATTERY_STATUS
 ATTITUDE_TARGET = ID.MAVLINK_MSG_ID_ATTITUDE_TARGET
 HIL_STATE_QUATERNION = ID.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+SIM_STATE = ID.MAVLINK_MSG_ID_SIM_STATE    # ArduPilot SITL's ground truth (the ardupilot personality)
 AUTOPILOT_VERSION = ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 VFR_HUD = ID.MAVLINK_MSG_ID_VFR_HUD
 NAMED_VALUE_INT = ID.MAVLINK_MSG_ID_NAMED_VALUE_INT
@@ -99,7 +100,7 @@ PX4_GCS_STREAMS = {
 ARDUPILOT_STREAMS = {HEARTBEAT: 1.0}  # everything else is 0 until requested
 STREAMABLE = (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, HIGHRES_IMU,
               LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, ATTITUDE, GPS_RAW_INT,
-              BATTERY_STATUS, ATTITUDE_TARGET, HIL_STATE_QUATERNION, VFR_HUD, ESTIMATOR_STATUS)
+              BATTERY_STATUS, ATTITUDE_TARGET, HIL_STATE_QUATERNION, VFR_HUD, ESTIMATOR_STATUS, SIM_STATE)
 
 # REQUEST_DATA_STREAM groups as ArduCopter maps them (GCS_MAVLink streams), reduced to ours.
 DATA_STREAM_GROUPS = {
@@ -474,6 +475,17 @@ class Server:
             tm = 128 if sp.kind != "attitude" else 0
             return mav.attitude_target_encode(sim.time_boot_ms, tm, list(q), a.body_rate[0], a.body_rate[1],
                                               a.body_rate[2], a.thrust)
+        if mid == SIM_STATE:
+            if not self.ardupilot:
+                return None          # PX4 has no SIM_STATE (its truth is HIL_STATE_QUATERNION)
+            pl = sim.plant
+            lat, lon, alt = sim.geodetic(pl.p)
+            q, w, vv = pl.quat, pl.omega, pl.v
+            r, p_, y = euler_of(q)
+            f = pl.specific_force
+            return mav.sim_state_encode(q[0], q[1], q[2], q[3], r, p_, y, f[0], f[1], f[2], w[0], w[1], w[2],
+                                        lat, lon, alt, 0.0, 0.0, vv[0], vv[1], vv[2],
+                                        int(round(lat * 1e7)), int(round(lon * 1e7)))
         if mid == HIL_STATE_QUATERNION:
             pl = sim.plant
             lat, lon, alt = sim.geodetic(pl.p)

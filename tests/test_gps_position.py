@@ -314,3 +314,35 @@ def test_a_barometer_that_disagrees_with_the_gps_height_is_seen():
         src.on_fix(_fix(t + k * 0.1))
     assert src.alt_disagreement == pytest.approx(-3.0, abs=0.5)
     assert abs(src.alt_disagreement) > src.ALT_CHECK_WARN_M
+
+
+# ---------------------------------------------------------------------- closed loop (campaign plant)
+@pytest.mark.parametrize("vehicle,bound", [("iris", 0.2), ("px4-sih", 0.2), ("arducopter", 0.05)])
+def test_the_product_holds_on_the_raw_gps_of_each_preset(vehicle, bound):
+    """The product's per-sample path fed by this source on the campaign plant (sitl_stub.closed_loop
+    position_source "gps": the preset's receiver as measured on its real stack), from 3.6 m off:
+    the true error's median over the last 15 s of 30 s."""
+    from bench.gps_campaign import fly
+    p50, p99, crashed = fly(vehicle, G.GpsConfig(), __import__("vtol_offboard.gains", fromlist=["Gains"]).Gains(), seed=0)
+    assert not crashed
+    assert p50 < bound and p99 < 0.4, (p50, p99)
+
+
+def test_holding_the_last_fix_loses_the_iris_the_prediction_is_what_flies():
+    """Why ``between_fixes = "predict"``: the iris's receiver (10 Hz, 150 ms late) with the last
+    fix held, or carried on with its own velocity, never holds; the prediction does (above)."""
+    from bench.gps_campaign import fly
+    from vtol_offboard.gains import Gains
+    for mode in ("hold", "velocity"):
+        p50, _, crashed = fly("iris", G.GpsConfig(between_fixes=mode), Gains(), seed=0)
+        assert crashed or p50 > 2.0, (mode, p50)
+
+
+def test_without_the_acceleration_bias_arducopters_late_5_hz_receiver_drifts_off():
+    """Why ``accel_bias_tau_s``: between ArduCopter SITL's 5 Hz fixes (155 ms late) v - v_hat
+    sees an attitude error only in pulses, and the attitude drifts off with the gains at their
+    floor; the bias keeps the error in the prediction between fixes (above: it holds)."""
+    from bench.gps_campaign import fly
+    from vtol_offboard.gains import Gains
+    p50, _, crashed = fly("arducopter", G.GpsConfig(accel_bias_tau_s=0.0), Gains(), seed=0)
+    assert crashed or p50 > 1.0, p50

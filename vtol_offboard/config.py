@@ -351,7 +351,9 @@ def _check_value(section, k, key, v):
             return _num(key, v, lo=0, hi=64, integer=True)
         if k in ("origin_fixes", "jump_fixes"):
             return _num(key, v, lo=1, hi=1000, integer=True)
-        if k == "position_gain":
+        if k == "accel_bias_tau_s":
+            return float(_num(key, v, lo=0.0, hi=100.0))
+        if k in ("position_gain", "velocity_gain"):
             return float(_num(key, v, lo=0.0, lo_open=True, hi=1.0))
         if k in ("latency_s", "jump_m"):
             return float(_num(key, v, lo=0.0, hi=5.0 if k == "latency_s" else 100.0))

@@ -67,10 +67,14 @@ class GpsConfig:
     origin_s: float = 2.0           # s of valid fixes averaged on the ground for the origin
     origin_fixes: int = 5           # and at least this many
     position_gain: float = 0.3      # alpha of the horizontal filter, per fix (1 = the raw fix)
+    velocity_gain: float = 1.0      # per fix, towards the fix's Doppler velocity
     jump_m: float = 1.0             # m: a fix this far from the prediction is refused
     jump_fixes: int = 2             # refused in a row: a jump (the position-jump failsafe)
     baro_crossover_rad_s: float = 2.0
     stream_hz: float = 10.0         # GPS_RAW_INT rate asked for
+    accel_bias_tau_s: float = 2.0   # s: the prediction's acceleration bias takes up each fix's velocity
+                                    # innovation / this (slow: a fast one fights the law's own attitude
+                                    # loop with the receiver's delay; 0: no bias)
     between_fixes: str = "predict"  # "predict" (module docstring), "velocity" (carried on with the
                                     # fix's velocity, latency too) or "hold" (the last fix as it is):
                                     # the latter two are kept to measure what the prediction buys
@@ -239,6 +243,7 @@ class GpsBaroPosition:
     against a fresh v_hat."""
 
     HISTORY_S = 1.0
+    MAX_ACCEL_BIAS = 5.0
     MAX_PREDICT_ACCEL = 2.0 * GRAVITY
 
     def __init__(self, cfg: GpsConfig | None = None, *, on_ground=lambda: True):
@@ -252,8 +257,11 @@ class GpsBaroPosition:
         self._origin_fixes = []          # (t, lat, lon, alt)
         self._origin_baro = []
         self._h = None                   # [t, pn, pe, vn, ve]: the horizontal state now
+        self.accel_bias = (0.0, 0.0)     # m/s^2 N, E: what R_d^T b2 misses (the attitude error's share)
         self._hist = collections.deque()  # [t, pn, pe, vn, ve] of past samples (mutable: corrected)
         self.last_fix_t = None           # arrival time of the last fix used
+        self._last_t_m = None            # measurement time of the last fix used
+        self._predicting = False         # the last IMU sample was predicted with the law's q_d
         self.last_baro_t = None
         self.last_imu_t = None
         self.why = "no GPS_RAW_INT yet"
@@ -328,15 +336,29 @@ class GpsBaroPosition:
             a = min(1.0, max(fix.t - prev_t, 0.0) / self.ALT_CHECK_TAU_S)
             self.alt_disagreement += a * ((self.vertical.z - down_gps) - self.alt_disagreement)
         k = cfg.position_gain
-        cpn, cpe, cvn, cve = k * dn, k * de, vn - past[3], ve - past[4]
+        kv = cfg.velocity_gain
+        cpn, cpe, cvn, cve = k * dn, k * de, kv * (vn - past[3]), kv * (ve - past[4])
         self.innovation = (dn, de, cvn, cve)
+        # the acceleration the prediction missed since the last fix: the attitude error's
+        # signature (R - R_d) that v - v_hat (35) must keep seeing between fixes, not only at them
+        ban = bae = 0.0
+        if (cfg.accel_bias_tau_s > 0.0 and cfg.between_fixes == "predict" and self._last_t_m is not None
+                and self._predicting):
+            ban, bae = cvn / cfg.accel_bias_tau_s, cve / cfg.accel_bias_tau_s
+            bn, be = self.accel_bias[0] + ban, self.accel_bias[1] + bae
+            nb = math.hypot(bn, be)
+            if nb > self.MAX_ACCEL_BIAS:
+                bn, be = bn * self.MAX_ACCEL_BIAS / nb, be * self.MAX_ACCEL_BIAS / nb
+            ban, bae = bn - self.accel_bias[0], be - self.accel_bias[1]
+            self.accel_bias = (bn, be)
+        self._last_t_m = t_m
         for h in self._hist:
             if h[0] >= t_m:
                 a = h[0] - t_m
-                h[1] += cpn + cvn * a
-                h[2] += cpe + cve * a
-                h[3] += cvn
-                h[4] += cve
+                h[1] += cpn + cvn * a + 0.5 * ban * a * a
+                h[2] += cpe + cve * a + 0.5 * bae * a * a
+                h[3] += cvn + ban * a
+                h[4] += cve + bae * a
         self.refused_in_row = 0
         self.jump = 0.0
         self.counters["used"] += 1
@@ -372,8 +394,13 @@ class GpsBaroPosition:
             mode = self.cfg.between_fixes
             if mode == "hold":
                 dt_h = 0.0          # the last fix as it is, until the next
+            self._predicting = q_d is not None and mode == "predict"
+            if not self._predicting:
+                self.accel_bias = (0.0, 0.0)   # nothing to bias: on the ground, the ramp, idle
             if q_d is not None and dt_h < 0.1 and mode == "predict":
                 an, ae, _ = inertial_acceleration(q_d, acc)
+                an += self.accel_bias[0]
+                ae += self.accel_bias[1]
                 na = math.hypot(an, ae)
                 if na > self.MAX_PREDICT_ACCEL:
                     an, ae = an * self.MAX_PREDICT_ACCEL / na, ae * self.MAX_PREDICT_ACCEL / na
@@ -417,6 +444,22 @@ class GpsBaroPosition:
         self._hist.clear()
         self._hist.append(self._h)
         self.last_fix_t = fix.t
+        self.why = ""
+
+    def set_origin(self, origin: tuple, t: float, p0: tuple, v0: tuple, baro_alt: float,
+                   scatter_m: float = 0.0) -> None:
+        """Start in the air about a known origin (the campaigns, which start airborne; a daemon
+        takes its origin on the ground, ``_collect_origin``): position ``p0`` and velocity ``v0``
+        (NED) at ``t``, the barometer reading ``baro_alt`` there."""
+        self.origin = tuple(float(c) for c in origin)
+        self.baro_ref = float(baro_alt) + float(p0[2])    # so that -(baro - ref) = p0 down
+        self.scatter_m = float(scatter_m)
+        self.vertical.reset(float(p0[2]))
+        self.vertical.w = float(v0[2])
+        self._h = [float(t), float(p0[0]), float(p0[1]), float(v0[0]), float(v0[1])]
+        self._hist.clear()
+        self._hist.append(self._h)
+        self.last_fix_t = self.last_baro_t = self.last_imu_t = float(t)
         self.why = ""
 
     # ------------------------------------------------------------------ outputs

@@ -822,7 +822,11 @@ class Daemon:
         elif fu & PRESSURE_ALT_BIT and math.isfinite(msg.pressure_alt):
             baro = float(msg.pressure_alt)
         t = tus * 1e-6
-        cmd = self.last_cmd if self.seq is not None and self.seq.setpoints == "control" else None
+        # the prediction integrates R_d^T b2 only in free flight: on the ground (or touching it)
+        # b2 carries the ground's reaction, not an acceleration
+        seq = self.seq
+        flying = seq is not None and seq.setpoints == "control" and seq.airborne and self.step.contact_s == 0.0
+        cmd = self.last_cmd if flying else None
         self.gps.on_imu(t, acc, baro, None if cmd is None else cmd.q_d)
         smp = self.gps.sample(t)
         if smp is None:
