@@ -20,6 +20,11 @@ a wall-clock timeout without one (counted in `lockstep_timeouts`, reported in
 NAMED_VALUE_INT "LS_TMO" and on exit), it free-runs at `speed`, so a silent client never
 freezes the vehicle. Sockets are non-blocking and waited on with select(); nothing sleeps.
 
+GPS_RAW_INT follows the receiver's fixes (Server._gps_stream): PX4 sends only new fixes, at most
+at the asked rate; ArduPilot sends at the asked rate, repeating the newest fix (docs/gps.md).
+ESTIMATOR_STATUS (PX4) reports whether the estimator fuses the GPS. MAV_CMD_INJECT_FAILURE goes
+unanswered on PX4, as on PX4 SIH.
+
 Fault effects on links (packet loss %, added latency) come from the simulation's active faults,
 with latency counted in simulation time (so lockstep runs stay reproducible).
 """

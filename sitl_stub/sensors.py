@@ -12,9 +12,12 @@ the SITL wants samples (typically every HIGHRES_IMU period):
   ``fields_updated`` (HIGHRES_IMU): bits 0-2 acc, 3-5 gyro, 6-8 mag, 9 abs pressure,
   10 diff pressure (never: no airspeed sensor), 11 pressure altitude, 12 temperature.
 * ``gps(plant) -> GpsFix | None``: fixes sampled at ``gps_rate_hz`` (the first call at or after
-  each sample time; call at least that often), with white position/velocity noise, released
-  ``gps_delay_s`` later through a delay line on simulation time.  Returns the newest fix released
-  since the previous ``gps()`` call, else None.  ``GpsFix.time_usec`` is the measurement time.
+  each sample time; call at least that often), with position noise (white, or Gauss-Markov with
+  ``gps_pos_noise_tau``; per axis N, E and D) and white velocity noise, released ``gps_delay_s``
+  later through a delay line on simulation time.  Returns the newest fix released since the
+  previous ``gps()`` call, else None.  ``GpsFix.time_usec`` is the measurement time; the fix
+  carries what GPS_RAW_INT reports (fix type, satellites, accuracies, HDOP/VDOP, vel_acc).  The
+  real stacks' numbers are in presets.py (docs/gps.md).
 * ``estimate(plant) -> (p, v)``: LOCAL_POSITION_NED as a flight stack's EKF gives it: current
   (the EKF predicts over the GPS delay with the IMU, so the estimate is not delayed), equal to the
   truth plus an error that follows the newest released GPS error through a continuous first-order
@@ -37,6 +40,14 @@ Faults (plain attributes, effect from the next sample on):
   When GPS returns the error converges back with ``estimate_time_constant``.
 * ``gps_glitch = (dn, de, dd)`` m, NED, added to every fix sampled while set (a jump of N m:
   ``glitch_gps(north=N)``); the estimate follows it smoothly.
+* ``gps_eph_fault = E`` m: fixes report eph = h_acc = E (HDOP, v_acc scaled alike) and carry an
+  extra white error of horizontal rms E (vertical std v_acc); the estimate follows it.
+* ``gps_fix_fault = F``: fixes report fix_type F; below 3 the estimate ignores them (dead
+  reckoning as for a loss, ``position_valid`` False after ``no_aid_timeout``), fixes keep coming.
+* ``horizontal_aiding = False`` (EKF2_GPS_CTRL = 0, EK3_SRC1_POSXY = EK3_SRC1_VELXY = 0): fixes
+  keep coming, the estimate stops using them: ``no_aid_mode`` "freeze" holds its horizontal
+  position (PX4's constant-position mode), "drift" dead-reckons it; ``position_valid`` turns
+  False after ``no_aid_invalid_after`` (or ``no_aid_timeout``).
 
 Randomness: one stream of standard normals per sensor (``_Normals``: a numpy PCG64 generator
 seeded from the sensor's name and ``seed``, drawn in blocks of a few thousand and handed out as
