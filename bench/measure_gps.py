@@ -66,6 +66,7 @@ KEEP = {
     "EXTENDED_SYS_STATE": ("landed_state",),
     "GPS_GLOBAL_ORIGIN": ("latitude", "longitude", "altitude"),
     "SYSTEM_TIME": ("time_boot_ms",),
+    "ATTITUDE": ("time_boot_ms", "roll", "pitch", "yaw"),
 }
 
 
@@ -216,7 +217,7 @@ def _moving_setpoint(rec, kind, a, b, speed, t_start):
     return send, length / speed
 
 
-def record(kind: str, instance: int, rest_s: float) -> dict:
+def record(kind: str, instance: int, rest_s: float, nogps_flight: bool = False) -> dict:
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
@@ -231,6 +232,7 @@ def record(kind: str, instance: int, rest_s: float) -> dict:
         if conn.wait_heartbeat(timeout=30) is None:
             raise RuntimeError(f"no heartbeat from {st.url}")
         rec = Rec(conn, st.sysid)
+        rec.nogps_flight = nogps_flight
         rec.mark("connected")
         last_req = [-1e9]
 
@@ -345,7 +347,75 @@ def _px4_experiments(rec) -> dict:
     _cmd(rec, 176, 1, 4, 6)
     ex["land_ack"] = _ack(rec, 176)
     rec.run(3)
+    if getattr(rec, "nogps_flight", False):
+        ex.update(_px4_nogps_flight(rec))
     rec.mark("exp: end")
+    return ex
+
+
+def _quat(roll, pitch, yaw):
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
+def _px4_nogps_flight(rec) -> dict:
+    """EKF2_GPS_CTRL = 0, then OFFBOARD on attitude + thrust setpoints: a 3 m hop with a pitch
+    forward and back (the vertical loop closed here on LOCAL_POSITION_NED z, which the baro
+    keeps valid): what LOCAL_POSITION_NED's horizontal part does in flight without GPS fusion."""
+    ex = {}
+    lp = rec.last.get("LOCAL_POSITION_NED")
+    att = rec.last.get("ATTITUDE")
+    if lp is None or att is None:
+        return {"nogps_flight": "no LOCAL_POSITION_NED / ATTITUDE"}
+    z0, yaw = lp["z"], att["yaw"]
+    st = {"z_ref": z0 - 3.0, "pitch": 0.0, "thr_max": 0.7}
+
+    def send():
+        l = rec.last["LOCAL_POSITION_NED"]
+        thr = 0.49 + 0.06 * (l["z"] - st["z_ref"]) + 0.08 * l["vz"]
+        thr = min(max(thr, 0.25), st["thr_max"])
+        rec.conn.mav.set_attitude_target_send(0, rec.sysid, 1, 0b00000111, _quat(0.0, st["pitch"], yaw),
+                                              0.0, 0.0, 0.0, thr)
+    rec.setpoint = send
+    rec.run(0.5)
+    rec.mark("exp: no-GPS flight: OFFBOARD on attitude setpoints")
+    _cmd(rec, 176, 1, 6)
+    ex["nogps_offboard_ack"] = _ack(rec, 176)
+    _cmd(rec, 400, 1)
+    ex["nogps_arm_ack"] = _ack(rec, 400)
+    if not rec.armed:
+        rec.run(1.0)
+    ex["nogps_armed"] = rec.armed
+    if not rec.armed:
+        rec.setpoint = None
+        return ex
+    rec.run(8.0)
+    rec.mark("exp: no-GPS flight: pitch forward 5 deg")
+    st["pitch"] = math.radians(-5.0)
+    rec.run(2.5)
+    rec.mark("exp: no-GPS flight: pitch back 5 deg")
+    st["pitch"] = math.radians(5.0)
+    rec.run(2.5)
+    rec.mark("exp: no-GPS flight: level")
+    st["pitch"] = 0.0
+    rec.run(6.0)
+    rec.mark("exp: no-GPS flight: descend")
+    t_d = time.monotonic()
+
+    def descend():
+        st["z_ref"] = min(z0 + 0.5, (z0 - 3.0) + 0.5 * (time.monotonic() - t_d))
+    rec.run(25.0, lambda: not rec.armed, descend)
+    if rec.armed:
+        st["thr_max"] = 0.2
+        rec.run(5.0, lambda: not rec.armed)
+        _cmd(rec, 400, 0, 21196)
+        _ack(rec, 400)
+    rec.setpoint = None
+    ex["nogps_disarmed"] = not rec.armed
+    rec.mark("exp: no-GPS flight: done")
     return ex
 
 
@@ -652,10 +722,41 @@ def analyse(rec: dict) -> dict:
     # ---- estimate messages (before the experiments)
     lp = _arr(msgs, "LOCAL_POSITION_NED", "x", "y", "z")
     res["local_position_ned_rate_hz"] = float(np.sum(lp[:, 0] < t_exp) / (t_exp - lp[0, 0])) if len(lp) else 0.0
+    res["nogps_flight"] = _nogps_flight_analysis(rec, tt, tp, talt)
     res["experiments"] = rec.get("experiments")
     res["experiment_windows"] = _experiment_windows(rec)
     res["marks"] = rec["marks"]
     return res
+
+
+def _nogps_flight_analysis(rec, tt, tp, talt):
+    """LOCAL_POSITION_NED against the truth's displacement during the no-GPS flight."""
+    t0 = _mark(rec["marks"], "exp: no-GPS flight: OFFBOARD")
+    t1 = _mark(rec["marks"], "exp: no-GPS flight: done")
+    if t0 is None or t1 is None:
+        return None
+    lp = _arr(rec["msgs"], "LOCAL_POSITION_NED", "x", "y", "z", "vx", "vy", "vz")
+    sel = (lp[:, 0] >= t0) & (lp[:, 0] <= t1)
+    if sel.sum() < 10:
+        return {"lpn_samples": int(sel.sum())}
+    l = lp[sel]
+    trn = np.column_stack([np.interp(l[:, 0], tt, tp[:, k]) for k in range(2)])
+    tra = np.interp(l[:, 0], tt, talt)
+    d_truth = trn - trn[0]
+    d_est = l[:, 1:3] - l[0, 1:3]
+    err = d_est - d_truth
+    steps = np.hypot(np.diff(l[:, 1]), np.diff(l[:, 2]))
+    es = [r for r in rec["msgs"].get("ESTIMATOR_STATUS", []) if t0 <= r["t"] <= t1]
+    return {"lpn_samples": int(sel.sum()), "lpn_rate_hz": float(sel.sum() / (t1 - t0)),
+            "truth_xy_travel_m": [float(np.ptp(d_truth[:, 0])), float(np.ptp(d_truth[:, 1]))],
+            "lpn_xy_travel_m": [float(np.ptp(d_est[:, 0])), float(np.ptp(d_est[:, 1]))],
+            "lpn_minus_truth_displacement_m": {"p50": _pct(np.hypot(err[:, 0], err[:, 1]), 50),
+                                               "max": _pct(np.hypot(err[:, 0], err[:, 1]), 100)},
+            "lpn_xy_step_max_m": float(steps.max()) if len(steps) else None,
+            "lpn_vxy_max_m_s": float(np.max(np.hypot(l[:, 4], l[:, 5]))),
+            "truth_vxy_max_m_s": None,
+            "lpn_z_minus_truth_rel_m": {"std": float(np.std((l[:, 3] - l[0, 3]) + (tra - tra[0])))},
+            "estimator_flags": sorted(set(r["flags"] for r in es))}
 
 
 def _window_summary(msgs, t0, t1):
@@ -735,6 +836,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the numbers here (else stdout)")
     ap.add_argument("--raw", help="write the whole recording here (.json.gz)")
     ap.add_argument("--analyse", help="re-analyse a recording written with --raw")
+    ap.add_argument("--no-gps-flight", action="store_true",
+                    help="px4: after the experiments, fly a 3 m hop on attitude setpoints with EKF2_GPS_CTRL = 0")
     a = ap.parse_args(argv)
     if a.analyse:
         with gzip.open(a.analyse, "rt") as f:
@@ -743,7 +846,7 @@ def main(argv=None) -> int:
     else:
         if not a.kind:
             ap.error("--kind is required")
-        rec = record(a.kind, a.instance, a.rest)
+        rec = record(a.kind, a.instance, a.rest, a.no_gps_flight)
         cmdline = "python -m bench.measure_gps " + " ".join(argv if argv is not None else sys.argv[1:])
         rec["command"] = cmdline
         rec["date"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")

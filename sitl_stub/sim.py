@@ -161,6 +161,13 @@ class Simulation:
         if cfg.noiseless:
             sp = SensorParams.noiseless(**{k: getattr(sp, k) for k in _TIMING_FIELDS})
         sp = sp.with_(imu_rate_hz=float(cfg.imu_rate), home_alt_m=float(cfg.home[2]))
+        # what the estimator does without horizontal aiding is the personality's (docs/gps.md):
+        # PX4's EKF2 holds its position, ArduPilot's EKF3 dead-reckons for 15 s, then has none
+        if cfg.autopilot == "ardupilot":
+            sp = sp.with_(no_aid_mode="drift",
+                          no_aid_invalid_after=15.0 if sp.no_aid_invalid_after is None else sp.no_aid_invalid_after)
+        else:
+            sp = sp.with_(no_aid_mode="freeze")
         r1 = cfg.r1_ned_gauss or _home_field(cfg.home)
         self.r1 = tuple(r1)
         self.sensors = SensorSuite(params=sp, r1_ned_gauss=r1, seed=cfg.seed)
