@@ -507,11 +507,16 @@ class Server:
     def _estimator_status(self, mav):
         """ESTIMATOR_STATUS as PX4 SIH's EKF2 sends it (docs/gps.md): flags 1023 and small test
         ratios while the GPS is fused; without horizontal aiding flags 229 (attitude, vertical
-        velocity and position, constant-position mode) and NaN horizontal ratios."""
+        velocity and position, constant-position mode) on the ground, 101 once airborne, 37
+        landed again, and NaN horizontal ratios."""
         sim = self.sim
         if sim.horizontal_aiding and sim.position_valid:
             return mav.estimator_status_encode(sim.time_usec, 1023, 0.045, 0.03, 0.015, 0.05, 0.0, 0.0, 0.29, 0.35)
-        return mav.estimator_status_encode(sim.time_usec, 229, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, 0.012, 0.35)
+        # once it has flown the constant-position mode is gone: 101 in the air, 37 landed again
+        flags = 229
+        if sim.sensors.noaid_airborne:
+            flags = 37 if sim.plant.on_ground else 101
+        return mav.estimator_status_encode(sim.time_usec, flags, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, 0.012, 0.35)
 
     def send(self, link: Link, mid: int) -> bool:
         m = self.build(link, mid)

@@ -46,7 +46,8 @@ Faults (plain attributes, effect from the next sample on):
   reckoning as for a loss, ``position_valid`` False after ``no_aid_timeout``), fixes keep coming.
 * ``horizontal_aiding = False`` (EKF2_GPS_CTRL = 0, EK3_SRC1_POSXY = EK3_SRC1_VELXY = 0): fixes
   keep coming, the estimate stops using them: ``no_aid_mode`` "freeze" holds its horizontal
-  position (PX4's constant-position mode), "drift" dead-reckons it; ``position_valid`` turns
+  position (PX4's constant-position mode) until the vehicle has been airborne, then lets it
+  wander (``no_aid_wander_*``, measured on PX4 SIH), "drift" dead-reckons it (ArduPilot); ``position_valid`` turns
   False after ``no_aid_invalid_after`` (or ``no_aid_timeout``).
 
 Randomness: one stream of standard normals per sensor (``_Normals``: a numpy PCG64 generator
@@ -142,6 +143,13 @@ class SensorParams:
     # "freeze": PX4's constant-position mode (LOCAL_POSITION_NED keeps its last horizontal
     # position, velocity without aiding); "drift": dead reckoning with dead_reckoning_accel
     no_aid_mode: str = "freeze"
+    # "freeze" once airborne (PX4 SIH, EKF2_GPS_CTRL = 0, measured in a 50 s hop: docs/gps.md):
+    # the held position starts to wander and never stops, landed or not: its rate of change is a
+    # Gauss-Markov velocity (std per horizontal axis, correlation time); LOCAL_POSITION_NED's
+    # velocity carries only a fraction of it (position and velocity disagree, as measured)
+    no_aid_wander_vel_std: float = 2.0            # m/s ([rec] 1.7 N, 2.2 E)
+    no_aid_wander_tau: float = 4.0                # s ([rec] 4.3, 3.7)
+    no_aid_vel_fraction: float = 0.35             # [rec] velocity error std 0.4 / 0.9 m/s
     # without horizontal aiding the position is declared invalid (LOCAL_POSITION_NED stops on
     # ArduPilot) this long after the last fused fix; None: no_aid_timeout
     no_aid_invalid_after: Optional[float] = None
@@ -386,6 +394,10 @@ class SensorSuite:
         self._gps_err = [0.0, 0.0, 0.0]  # Gauss-Markov GPS position error (gps_pos_noise_tau > 0)
         self._last_gps_sample_t = None
         self._frozen_h = None          # no_aid_mode "freeze": the held horizontal position
+        self.noaid_airborne = False    # ... and whether it has been airborne since (then it wanders)
+        self._noaid_u = [0.0, 0.0]     # the wander's velocity and position, N, E
+        self._noaid_p = [0.0, 0.0]
+        self._rng_noaid = _Normals(f"noaid-{self.seed}")
         self.position_valid = True
 
     # ---- helpers ---------------------------------------------------------------------------
@@ -579,6 +591,17 @@ class SensorSuite:
                     self._target_p, self._target_v = err_p, err_v
         frozen = (not self.horizontal_aiding and P.no_aid_mode == "freeze" and not self.gps_lost
                   and not (self.gps_fix_fault is not None and self.gps_fix_fault < 3))
+        if frozen:
+            if not plant.on_ground:
+                self.noaid_airborne = True
+            if self.noaid_airborne and dt > 0.0:
+                nn = self._rng_noaid.take(2)
+                phi = math.exp(-dt / P.no_aid_wander_tau)
+                kq = P.no_aid_wander_vel_std * math.sqrt(max(0.0, 1.0 - phi * phi))
+                u, q = self._noaid_u, self._noaid_p
+                for i in range(2):
+                    u[i] = phi * u[i] + kq * nn[i]
+                    q[i] += u[i] * dt
         if ignore and not frozen:
             # dead reckoning: the velocity error grows (seeded direction), the position error
             # integrates it; without horizontal aiding only the horizontal part (baro: vertical)
@@ -596,6 +619,9 @@ class SensorSuite:
         elif not ignore:
             self._drift_dir = None
             self._frozen_h = None
+            self.noaid_airborne = False
+            self._noaid_u = [0.0, 0.0]
+            self._noaid_p = [0.0, 0.0]
             # the estimate error follows the newest GPS error continuously (first order, tau):
             # smooth between fixes, as an EKF output is
             if dt > 0.0:
@@ -698,9 +724,9 @@ class SensorSuite:
             if self._frozen_h is None:
                 held = self._held_est[0] if self._held_est is not None else p
                 self._frozen_h = (held[0] - self._e_p[0] - self._w_p[0], held[1] - self._e_p[1] - self._w_p[1])
-            fz = self._frozen_h
-            p = (fz[0], fz[1], p[2])
-            v = (0.0, 0.0, v[2])
+            fz, q, u, c = self._frozen_h, self._noaid_p, self._noaid_u, P.no_aid_vel_fraction
+            p = (fz[0] + q[0], fz[1] + q[1], p[2])
+            v = (c * u[0], c * u[1], v[2])
         ep, ev = self._e_p, self._e_v
         wp, wv = self._w_p, self._w_v
         if P.estimate_imu_noise_tau > 0.0:

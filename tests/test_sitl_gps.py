@@ -364,6 +364,32 @@ def test_px4_ekf2_gps_ctrl_0_as_measured():
     h.close()
 
 
+def test_px4_without_gps_fusion_the_estimate_wanders_once_airborne():
+    """Measured in a 50 s hop on attitude setpoints (docs/gps.md): held on the ground, then
+    LOCAL_POSITION_NED's horizontal part wanders off the truth by metres to tens of metres, its
+    velocity disagreeing with its own position; ESTIMATOR_STATUS flags 229 -> 101."""
+    h = Harness(vehicle="px4-sih", seed=15, no_position_estimate=True)
+    h.rate(mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 5.0).rate(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20.0)
+    h.run(2.0)
+    level = lambda hh: hh.v.on_attitude_target(hh.sim.t, 0b111, (1.0, 0.0, 0.0, 0.0), (0, 0, 0), 0.53)
+    level(h)
+    assert h.command(176, 1, 6) == mavlink.MAV_RESULT_ACCEPTED and h.command(400, 1) == mavlink.MAV_RESULT_ACCEPTED
+    h.each_tick = level
+    t0 = h.sim.t
+    h.run(25.0)
+    assert {m.flags for _, m in h.msgs("ESTIMATOR_STATUS", 0.5, t0)} == {229}
+    assert {m.flags for _, m in h.msgs("ESTIMATOR_STATUS", t0 + 1.0)} == {101}
+    tr = np.array(h.truth)
+    lp = h.msgs("LOCAL_POSITION_NED", t0 + 10.0)
+    t = np.array([x for x, _ in lp])
+    est = np.array([(m.x, m.y, m.vx, m.vy) for _, m in lp])
+    err = est[:, :2] - np.column_stack([np.interp(t, tr[:, 0], tr[:, k]) for k in (1, 2)])
+    assert np.median(np.hypot(err[:, 0], err[:, 1])) > 2.0          # measured: p50 17 m over 50 s
+    dpos = np.diff(est[:, :2], axis=0) / np.diff(t)[:, None]
+    assert np.sqrt(np.mean((dpos - est[1:, 2:]) ** 2)) > 0.5        # position and velocity disagree
+    h.close()
+
+
 def test_px4_position_setpoints_without_gps_fusion_cannot_arm():
     h = Harness(vehicle="px4-sih", seed=8, no_position_estimate=True).run(2.0)
     assert h.sim.params["EKF2_GPS_CTRL"] == 0
