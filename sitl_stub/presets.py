@@ -309,6 +309,7 @@ SENSOR_PRESETS = {
         baro_alt_offset_m=0.35,                   # [rec] pressure_alt (AMSL) 488.35 m against truth 488.00 m
         baro_pressure_pa=True,                    # [rec] abs_pressure 95595 (Pa, not hPa)
         baro_temperature_c=15.0,                  # [rec] temperature 15.0 constant
+        baro_delay_s=0.035,                       # [rec] pressure_alt 30 ms / 40 ms behind the truth (two runs)
         no_aid_mode="freeze",                     # [rec] EKF2_GPS_CTRL = 0: LOCAL_POSITION_NED held (2 cm in 15 s)
     ),
     "arducopter": SensorParams(

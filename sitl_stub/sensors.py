@@ -138,6 +138,7 @@ class SensorParams:
     baro_alt_offset_m: float = 0.0                # pressure_alt - true AMSL altitude at rest
     baro_pressure_pa: bool = False                # abs_pressure in Pa (PX4 does), not the hPa MAVLink says
     baro_temperature_c: Optional[float] = None    # constant temperature; None: ISA lapse
+    baro_delay_s: float = 0.0                     # the reading is the altitude this long ago
     baro_always_flagged: bool = False             # bits 9-12 set in every sample (ArduPilot: fields_updated 8191)
     # the estimator without horizontal aiding (EKF2_GPS_CTRL = 0, EK3_SRC1_POSXY = 0):
     # "freeze": PX4's constant-position mode (LOCAL_POSITION_NED keeps its last horizontal
@@ -381,6 +382,7 @@ class SensorSuite:
         self._next_baro_t = -math.inf
         self._mag = (0.0, 0.0, 0.0)
         self._baro = (0.0, 0.0, 0.0)   # abs_pressure, pressure_alt, temperature
+        self._z_hist: deque = deque()  # (t, true down) for baro_delay_s
         self._t_last = None            # last time the GPS/estimate clock advanced
         self._next_gps_t = -math.inf
         self._queue: deque = deque()   # (release_t, GpsFix, err_p, err_v)
@@ -555,7 +557,16 @@ class SensorSuite:
 
     def _sample_baro(self, plant) -> tuple:
         P = self.params
-        alt = P.home_alt_m - plant.p[2] + P.baro_alt_offset_m + P.baro_alt_noise * self._rng_baro.one()
+        z = plant.p[2]
+        if P.baro_delay_s > 0.0:
+            t, hist = plant.t, self._z_hist
+            hist.append((t, z))
+            while len(hist) > 2 and hist[1][0] <= t - P.baro_delay_s:
+                hist.popleft()
+            (t0, z0), (t1, z1) = hist[0], hist[1] if len(hist) > 1 else hist[0]
+            tq = t - P.baro_delay_s
+            z = z0 if t1 <= t0 or tq <= t0 else z0 + (z1 - z0) * min(1.0, (tq - t0) / (t1 - t0))
+        alt = P.home_alt_m - z + P.baro_alt_offset_m + P.baro_alt_noise * self._rng_baro.one()
         temp_c = 15.0 - 0.0065 * alt if P.baro_temperature_c is None else P.baro_temperature_c  # ISA lapse rate
         pressure = _isa_pressure_hpa(alt)
         return (pressure * 100.0 if P.baro_pressure_pa else pressure, alt, temp_c)

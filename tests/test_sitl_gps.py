@@ -318,6 +318,35 @@ def test_px4_sih_baro_as_measured():
     h.close()
 
 
+@pytest.mark.parametrize("stack", ["px4-sih", "arducopter"])
+def test_baro_lag_in_a_climb_matches_the_stack(stack):
+    rec = measured(stack)["baro"]
+    ardu = stack == "arducopter"
+    h = Harness(vehicle=stack, autopilot="ardupilot" if ardu else "px4", seed=16).rate(HIGHRES_IMU, 100.0)
+    if ardu:
+        h.run(3.5)
+        assert h.v.set_mode(GUIDED, h.sim.t) == 0 and h.v.command(400, [1], h.sim.t) == 0
+        h.v.params.set("GUID_OPTIONS", 8)
+    else:
+        h.run(1.0)
+        h.v.on_attitude_target(h.sim.t, 0b111, (1.0, 0.0, 0.0, 0.0), (0, 0, 0), 0.6)
+        assert h.v.command(176, [1, 6], h.sim.t) == 0 and h.v.command(400, [1], h.sim.t) == 0
+    h.each_tick = lambda hh: hh.v.on_attitude_target(hh.sim.t, 0b111, (1.0, 0.0, 0.0, 0.0), (0, 0, 0),
+                                                     0.45 if ardu else 0.6)
+    t0 = h.sim.t
+    h.run(8.0)
+    tr = np.array(h.truth)
+    b = _baro(h, t0)
+    ch = np.nonzero(np.diff(b[:, 2]) != 0)[0] + 1
+    tc, vc = b[ch, 0], b[ch, 2] - h.sim.sensors.params.baro_alt_offset_m
+    truth_amsl = h.sim.cfg.home[2] - tr[:, 3]
+    climbing = np.abs(np.interp(tc, tr[:, 0], tr[:, 6])) > 0.5
+    assert climbing.sum() > 20
+    lag, _, _ = _best_lag(tc, vc[:, None], tr[:, 0], truth_amsl[:, None], climbing, np.arange(-0.05, 0.2, 0.005))
+    assert lag == pytest.approx(rec["lag_s"]["value"], abs=0.015)
+    h.close()
+
+
 def test_arducopter_baro_as_measured():
     rec = measured("arducopter")["baro"]
     h = Harness(autopilot="ardupilot", vehicle="arducopter", seed=6).rate(HIGHRES_IMU, 100.0).run(10.0)
