@@ -510,13 +510,19 @@ class Server:
         velocity and position, constant-position mode) on the ground, 101 once airborne, 37
         landed again, and NaN horizontal ratios."""
         sim = self.sim
+        s = sim.sensors
         if sim.horizontal_aiding and sim.position_valid:
-            return mav.estimator_status_encode(sim.time_usec, 1023, 0.045, 0.03, 0.015, 0.05, 0.0, 0.0, 0.29, 0.35)
-        # once it has flown the constant-position mode is gone: 101 in the air, 37 landed again
-        flags = 229
-        if sim.sensors.noaid_airborne:
+            acc = s.params.estimate_h_accuracy
+            if acc is None:        # an idealised preset: no ESTIMATOR_STATUS, as before issue 18
+                return None
+            return mav.estimator_status_encode(sim.time_usec, 1023, 0.045, 0.03, 0.015, 0.05, 0.0, 0.0, acc, 0.35)
+        # once it has flown the constant-position mode is gone: 101 in the air, 37 landed again,
+        # and the accuracy it claims grows as 0.042 t^2 (measured: 1.4 m after 7 s, 95 m after 48 s)
+        flags, acc = 229, 0.012
+        if s.noaid_airborne:
             flags = 37 if sim.plant.on_ground else 101
-        return mav.estimator_status_encode(sim.time_usec, flags, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, 0.012, 0.35)
+            acc += 0.042 * (sim.t - s.noaid_airborne_t) ** 2
+        return mav.estimator_status_encode(sim.time_usec, flags, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, acc, 0.35)
 
     def send(self, link: Link, mid: int) -> bool:
         m = self.build(link, mid)

@@ -311,6 +311,7 @@ SENSOR_PRESETS = {
         baro_temperature_c=15.0,                  # [rec] temperature 15.0 constant
         baro_delay_s=0.035,                       # [rec] pressure_alt 30 ms / 40 ms behind the truth (two runs)
         no_aid_mode="freeze",                     # [rec] EKF2_GPS_CTRL = 0: LOCAL_POSITION_NED held (2 cm in 15 s)
+        estimate_h_accuracy=0.29,                 # [rec] ESTIMATOR_STATUS pos_horiz_accuracy p50 0.290 (p5 0.284, p95 0.298)
     ),
     "arducopter": SensorParams(
         gyro_noise_density=(5.0e-5, 5.0e-5, 6.0e-6),   # [rec] highres_imu.noise (tiny, and low-passed)

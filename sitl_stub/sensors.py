@@ -151,6 +151,9 @@ class SensorParams:
     no_aid_wander_vel_std: float = 2.0            # m/s ([rec] 1.7 N, 2.2 E)
     no_aid_wander_tau: float = 4.0                # s ([rec] 4.3, 3.7)
     no_aid_vel_fraction: float = 0.35             # [rec] velocity error std 0.4 / 0.9 m/s
+    # ESTIMATOR_STATUS pos_horiz_accuracy [m] while aided; None: the stub sends no
+    # ESTIMATOR_STATUS while aided (the idealised presets; the daemon sizes its hold on it)
+    estimate_h_accuracy: Optional[float] = None
     # without horizontal aiding the position is declared invalid (LOCAL_POSITION_NED stops on
     # ArduPilot) this long after the last fused fix; None: no_aid_timeout
     no_aid_invalid_after: Optional[float] = None
@@ -397,6 +400,7 @@ class SensorSuite:
         self._last_gps_sample_t = None
         self._frozen_h = None          # no_aid_mode "freeze": the held horizontal position
         self.noaid_airborne = False    # ... and whether it has been airborne since (then it wanders)
+        self.noaid_airborne_t = 0.0
         self._noaid_u = [0.0, 0.0]     # the wander's velocity and position, N, E
         self._noaid_p = [0.0, 0.0]
         self._rng_noaid = _Normals(f"noaid-{self.seed}")
@@ -603,8 +607,9 @@ class SensorSuite:
         frozen = (not self.horizontal_aiding and P.no_aid_mode == "freeze" and not self.gps_lost
                   and not (self.gps_fix_fault is not None and self.gps_fix_fault < 3))
         if frozen:
-            if not plant.on_ground:
+            if not plant.on_ground and not self.noaid_airborne:
                 self.noaid_airborne = True
+                self.noaid_airborne_t = plant.t
             if self.noaid_airborne and dt > 0.0:
                 nn = self._rng_noaid.take(2)
                 phi = math.exp(-dt / P.no_aid_wander_tau)

@@ -32,7 +32,7 @@ _TIMING_FIELDS = ("mag_rate_hz", "baro_rate_hz", "gps_rate_hz", "gps_delay_s", "
                   "mag_always_flagged",
                   # what the stack reports (not noise): GPS_RAW_INT fields, baro semantics, no-aid mode
                   "gps_eph", "gps_epv", "gps_hdop", "gps_vdop", "gps_vel_acc", "gps_satellites",
-                  "gps_fix_type", "gps_noise_in_estimate", "baro_alt_offset_m", "baro_pressure_pa",
+                  "gps_fix_type", "gps_noise_in_estimate", "estimate_h_accuracy", "baro_alt_offset_m", "baro_pressure_pa",
                   "baro_temperature_c", "baro_always_flagged", "no_aid_mode", "no_aid_invalid_after")
 
 # PX4 SITL's default home (PX4_HOME_LAT/LON/ALT defaults in PX4's posix startup): Zurich.

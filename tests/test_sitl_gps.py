@@ -366,6 +366,7 @@ def test_px4_ekf2_gps_ctrl_0_as_measured():
     h.run(3.0)
     es = h.msgs("ESTIMATOR_STATUS")
     assert es and all(m.flags == 1023 and math.isfinite(m.pos_horiz_ratio) for _, m in es)
+    assert all(m.pos_horiz_accuracy == pytest.approx(0.29, abs=0.01) for _, m in es)   # [rec] p50 0.290
     pv = h.param_set_int32_bytewise("EKF2_GPS_CTRL", 0)
     assert pv and pv[0].param_value == 0.0 and h.sim.horizontal_aiding is False
     t0 = h.sim.t
@@ -407,7 +408,11 @@ def test_px4_without_gps_fusion_the_estimate_wanders_once_airborne():
     t0 = h.sim.t
     h.run(25.0)
     assert {m.flags for _, m in h.msgs("ESTIMATOR_STATUS", 0.5, t0)} == {229}
-    assert {m.flags for _, m in h.msgs("ESTIMATOR_STATUS", t0 + 1.0)} == {101}
+    es = h.msgs("ESTIMATOR_STATUS", t0 + 1.0)
+    assert {m.flags for _, m in es} == {101}
+    # the accuracy it claims grows (measured 1.4 m after 7 s, 17 m after 22 s)
+    acc = [(t, m.pos_horiz_accuracy) for t, m in es]
+    assert acc[-1][1] > 10.0 and all(b[1] >= a[1] for a, b in zip(acc, acc[1:]))
     tr = np.array(h.truth)
     lp = h.msgs("LOCAL_POSITION_NED", t0 + 10.0)
     t = np.array([x for x, _ in lp])
@@ -416,6 +421,17 @@ def test_px4_without_gps_fusion_the_estimate_wanders_once_airborne():
     assert np.median(np.hypot(err[:, 0], err[:, 1])) > 2.0          # measured: p50 17 m over 50 s
     dpos = np.diff(est[:, :2], axis=0) / np.diff(t)[:, None]
     assert np.sqrt(np.mean((dpos - est[1:, 2:]) ** 2)) > 0.5        # position and velocity disagree
+    h.close()
+
+
+def test_idealised_presets_send_estimator_status_only_without_aiding():
+    """iris / x500 have no measured accuracy: no ESTIMATOR_STATUS while aided (the daemon would
+    size its hold on it), flags 229 once EKF2_GPS_CTRL = 0."""
+    h = Harness(seed=17).rate(mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 5.0).run(2.0)
+    assert not h.msgs("ESTIMATOR_STATUS")
+    h.sim.params.set("EKF2_GPS_CTRL", 0)
+    h.run(1.0)
+    assert {m.flags for _, m in h.msgs("ESTIMATOR_STATUS")} == {229}
     h.close()
 
 
