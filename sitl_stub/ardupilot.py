@@ -25,7 +25,8 @@ Facts from docs/ardupilot.md (ArduCopter master of 2025-07-21 over pymavlink):
     RTL is refused ("Arm: Need Position Estimate", MAV_RESULT_FAILED); those modes are accepted
     on the ground but refused in the air ("Mode change to LOITER failed: requires position");
     GUIDED_NOGPS arms and takes SET_ATTITUDE_TARGET as GUIDED does (GUID_OPTIONS included);
-    LAND and ALT_HOLD work without a position.
+    LAND and ALT_HOLD work without a position; "EKF variance" 8 s after the loss and, armed in a
+    mode that needs a position, the EKF failsafe to LAND (ekf_check.cpp, FS_EKF_ACTION 1).
 Pure like vehicle.py: steps on simulation time only.
 """
 from __future__ import annotations
@@ -81,6 +82,8 @@ class ArduCopterVehicle(Px4Vehicle):
         self.guided_sub = "position"  # "position" | "attitude" | "velocity" | "takeoff"
         self.last_att_cmd_t = -1e9
         self.climb_hold_z: Optional[float] = None
+        self.unaided_since: Optional[float] = None   # when the EKF lost its horizontal sources
+        self.ekf_variance_sent = False
 
     # ----- identity ------------------------------------------------------------------------
     def initial_nav_state(self) -> str:
@@ -233,7 +236,29 @@ class ArduCopterVehicle(Px4Vehicle):
         self.text(MAV_SEVERITY_INFO, "Disarming motors")
 
     # ----- one step ----------------------------------------------------------------------
+    def _ekf_check(self, inp: VehicleInputs) -> None:
+        """ArduCopter's ekf_check without a horizontal source: "EKF variance" 8 s after the loss
+        (measured on the ground: docs/gps.md), then failsafe_ekf_event: in a mode that needs a
+        position, LAND (FS_EKF_ACTION 1, ArduCopter/ekf_check.cpp; the text as its logs show it)."""
+        if inp.horizontal_aiding:
+            self.unaided_since, self.ekf_variance_sent = None, False
+            return
+        if self.unaided_since is None:
+            self.unaided_since = inp.t
+        if inp.t - self.unaided_since < 8.0:
+            return
+        if not self.ekf_variance_sent:
+            self.text(MAV_SEVERITY_CRITICAL, "EKF variance")
+            self.ekf_variance_sent = True
+        if self.armed and self.mode in NEEDS_POSITION:
+            self.mode = LAND
+            self.nav_state = MODE_NAMES[LAND]
+            self.hold_target = inp.p
+            self.hold_yaw = yaw_of(inp.quat)
+            self.text(MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode")
+
     def _supervise(self, inp: VehicleInputs) -> None:
+        self._ekf_check(inp)
         if not self.armed:
             return
         if not inp.landed:

@@ -504,6 +504,26 @@ def test_ardupilot_without_a_position_source_as_measured():
     h.close()
 
 
+def test_ardupilot_sources_off_in_guided_flight_is_an_ekf_failsafe_to_land():
+    h = Harness(autopilot="ardupilot", vehicle="arducopter", seed=18, ekf_origin_delay=0.5, arm_ready_delay=0.5)
+    h.run(1.0)
+    assert h.v.set_mode(GUIDED, h.sim.t) == 0 and h.v.command(400, [1], h.sim.t) == 0
+    assert h.v.command(22, [0, 0, 0, 0, 0, 0, 5.0], h.sim.t) == 0
+    h.run(8.0)
+    assert h.sim.plant.p[2] < -3.0 and h.v.mode == GUIDED
+    for name in (b"EK3_SRC1_POSXY", b"EK3_SRC1_VELXY"):
+        h.send(h.tx.param_set_encode(1, 1, name, 0.0, mavlink.MAV_PARAM_TYPE_INT32))
+    t0 = h.sim.t
+    h.run(7.5)
+    assert h.v.mode == GUIDED and "EKF variance" not in h.texts(t0)
+    h.run(1.0)
+    assert "EKF variance" in h.texts(t0) and "EKF Failsafe: changed to LAND Mode" in h.texts(t0)
+    assert h.v.mode == LAND
+    h.run(25.0)
+    assert not h.v.armed and h.sim.plant.on_ground
+    h.close()
+
+
 def test_ardupilot_sources_off_at_run_time_dead_reckon_then_stop():
     h = Harness(autopilot="ardupilot", vehicle="arducopter", seed=11, ekf_origin_delay=0.5, arm_ready_delay=0.5)
     h.rate(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20.0).run(2.0)
