@@ -20,6 +20,11 @@ a wall-clock timeout without one (counted in `lockstep_timeouts`, reported in
 NAMED_VALUE_INT "LS_TMO" and on exit), it free-runs at `speed`, so a silent client never
 freezes the vehicle. Sockets are non-blocking and waited on with select(); nothing sleeps.
 
+GPS_RAW_INT follows the receiver's fixes (Server._gps_stream): PX4 sends only new fixes, at most
+at the asked rate; ArduPilot sends at the asked rate, repeating the newest fix (docs/gps.md).
+ESTIMATOR_STATUS (PX4) reports whether the estimator fuses the GPS. MAV_CMD_INJECT_FAILURE goes
+unanswered on PX4, as on PX4 SIH.
+
 Fault effects on links (packet loss %, added latency) come from the simulation's active faults,
 with latency counted in simulation time (so lockstep runs stay reproducible).
 """
@@ -514,11 +519,22 @@ class Server:
     def _estimator_status(self, mav):
         """ESTIMATOR_STATUS as PX4 SIH's EKF2 sends it (docs/gps.md): flags 1023 and small test
         ratios while the GPS is fused; without horizontal aiding flags 229 (attitude, vertical
-        velocity and position, constant-position mode) and NaN horizontal ratios."""
+        velocity and position, constant-position mode) on the ground, 101 once airborne, 37
+        landed again, and NaN horizontal ratios."""
         sim = self.sim
+        s = sim.sensors
         if sim.horizontal_aiding and sim.position_valid:
-            return mav.estimator_status_encode(sim.time_usec, 1023, 0.045, 0.03, 0.015, 0.05, 0.0, 0.0, 0.29, 0.35)
-        return mav.estimator_status_encode(sim.time_usec, 229, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, 0.012, 0.35)
+            acc = s.params.estimate_h_accuracy
+            if acc is None:        # an idealised preset: no ESTIMATOR_STATUS, as before issue 18
+                return None
+            return mav.estimator_status_encode(sim.time_usec, 1023, 0.045, 0.03, 0.015, 0.05, 0.0, 0.0, acc, 0.35)
+        # once it has flown the constant-position mode is gone: 101 in the air, 37 landed again,
+        # and the accuracy it claims grows as 0.042 t^2 (measured: 1.4 m after 7 s, 95 m after 48 s)
+        flags, acc = 229, 0.012
+        if s.noaid_airborne:
+            flags = 37 if sim.plant.on_ground else 101
+            acc += 0.042 * (sim.t - s.noaid_airborne_t) ** 2
+        return mav.estimator_status_encode(sim.time_usec, flags, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, acc, 0.35)
 
     def send(self, link: Link, mid: int) -> bool:
         m = self.build(link, mid)

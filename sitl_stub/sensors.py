@@ -12,9 +12,12 @@ the SITL wants samples (typically every HIGHRES_IMU period):
   ``fields_updated`` (HIGHRES_IMU): bits 0-2 acc, 3-5 gyro, 6-8 mag, 9 abs pressure,
   10 diff pressure (never: no airspeed sensor), 11 pressure altitude, 12 temperature.
 * ``gps(plant) -> GpsFix | None``: fixes sampled at ``gps_rate_hz`` (the first call at or after
-  each sample time; call at least that often), with white position/velocity noise, released
-  ``gps_delay_s`` later through a delay line on simulation time.  Returns the newest fix released
-  since the previous ``gps()`` call, else None.  ``GpsFix.time_usec`` is the measurement time.
+  each sample time; call at least that often), with position noise (white, or Gauss-Markov with
+  ``gps_pos_noise_tau``; per axis N, E and D) and white velocity noise, released ``gps_delay_s``
+  later through a delay line on simulation time.  Returns the newest fix released since the
+  previous ``gps()`` call, else None.  ``GpsFix.time_usec`` is the measurement time; the fix
+  carries what GPS_RAW_INT reports (fix type, satellites, accuracies, HDOP/VDOP, vel_acc).  The
+  real stacks' numbers are in presets.py (docs/gps.md).
 * ``estimate(plant) -> (p, v)``: LOCAL_POSITION_NED as a flight stack's EKF gives it: current
   (the EKF predicts over the GPS delay with the IMU, so the estimate is not delayed), equal to the
   truth plus an error that follows the newest released GPS error through a continuous first-order
@@ -37,6 +40,15 @@ Faults (plain attributes, effect from the next sample on):
   When GPS returns the error converges back with ``estimate_time_constant``.
 * ``gps_glitch = (dn, de, dd)`` m, NED, added to every fix sampled while set (a jump of N m:
   ``glitch_gps(north=N)``); the estimate follows it smoothly.
+* ``gps_eph_fault = E`` m: fixes report eph = h_acc = E (HDOP, v_acc scaled alike) and carry an
+  extra white error of horizontal rms E (vertical std v_acc); the estimate follows it.
+* ``gps_fix_fault = F``: fixes report fix_type F; below 3 the estimate ignores them (dead
+  reckoning as for a loss, ``position_valid`` False after ``no_aid_timeout``), fixes keep coming.
+* ``horizontal_aiding = False`` (EKF2_GPS_CTRL = 0, EK3_SRC1_POSXY = EK3_SRC1_VELXY = 0): fixes
+  keep coming, the estimate stops using them: ``no_aid_mode`` "freeze" holds its horizontal
+  position (PX4's constant-position mode) until the vehicle has been airborne, then lets it
+  wander (``no_aid_wander_*``, measured on PX4 SIH), "drift" dead-reckons it (ArduPilot); ``position_valid`` turns
+  False after ``no_aid_invalid_after`` (or ``no_aid_timeout``).
 
 Randomness: one stream of standard normals per sensor (``_Normals``: a numpy PCG64 generator
 seeded from the sensor's name and ``seed``, drawn in blocks of a few thousand and handed out as
@@ -126,11 +138,22 @@ class SensorParams:
     baro_alt_offset_m: float = 0.0                # pressure_alt - true AMSL altitude at rest
     baro_pressure_pa: bool = False                # abs_pressure in Pa (PX4 does), not the hPa MAVLink says
     baro_temperature_c: Optional[float] = None    # constant temperature; None: ISA lapse
+    baro_delay_s: float = 0.0                     # the reading is the altitude this long ago
     baro_always_flagged: bool = False             # bits 9-12 set in every sample (ArduPilot: fields_updated 8191)
     # the estimator without horizontal aiding (EKF2_GPS_CTRL = 0, EK3_SRC1_POSXY = 0):
     # "freeze": PX4's constant-position mode (LOCAL_POSITION_NED keeps its last horizontal
     # position, velocity without aiding); "drift": dead reckoning with dead_reckoning_accel
     no_aid_mode: str = "freeze"
+    # "freeze" once airborne (PX4 SIH, EKF2_GPS_CTRL = 0, measured in a 50 s hop: docs/gps.md):
+    # the held position starts to wander and never stops, landed or not: its rate of change is a
+    # Gauss-Markov velocity (std per horizontal axis, correlation time); LOCAL_POSITION_NED's
+    # velocity carries only a fraction of it (position and velocity disagree, as measured)
+    no_aid_wander_vel_std: float = 2.0            # m/s ([rec] 1.7 N, 2.2 E)
+    no_aid_wander_tau: float = 4.0                # s ([rec] 4.3, 3.7)
+    no_aid_vel_fraction: float = 0.35             # [rec] velocity error std 0.4 / 0.9 m/s
+    # ESTIMATOR_STATUS pos_horiz_accuracy [m] while aided; None: the stub sends no
+    # ESTIMATOR_STATUS while aided (the idealised presets; the daemon sizes its hold on it)
+    estimate_h_accuracy: Optional[float] = None
     # without horizontal aiding the position is declared invalid (LOCAL_POSITION_NED stops on
     # ArduPilot) this long after the last fused fix; None: no_aid_timeout
     no_aid_invalid_after: Optional[float] = None
@@ -362,6 +385,7 @@ class SensorSuite:
         self._next_baro_t = -math.inf
         self._mag = (0.0, 0.0, 0.0)
         self._baro = (0.0, 0.0, 0.0)   # abs_pressure, pressure_alt, temperature
+        self._z_hist: deque = deque()  # (t, true down) for baro_delay_s
         self._t_last = None            # last time the GPS/estimate clock advanced
         self._next_gps_t = -math.inf
         self._queue: deque = deque()   # (release_t, GpsFix, err_p, err_v)
@@ -375,6 +399,11 @@ class SensorSuite:
         self._gps_err = [0.0, 0.0, 0.0]  # Gauss-Markov GPS position error (gps_pos_noise_tau > 0)
         self._last_gps_sample_t = None
         self._frozen_h = None          # no_aid_mode "freeze": the held horizontal position
+        self.noaid_airborne = False    # ... and whether it has been airborne since (then it wanders)
+        self.noaid_airborne_t = 0.0
+        self._noaid_u = [0.0, 0.0]     # the wander's velocity and position, N, E
+        self._noaid_p = [0.0, 0.0]
+        self._rng_noaid = _Normals(f"noaid-{self.seed}")
         self.position_valid = True
 
     # ---- helpers ---------------------------------------------------------------------------
@@ -532,7 +561,16 @@ class SensorSuite:
 
     def _sample_baro(self, plant) -> tuple:
         P = self.params
-        alt = P.home_alt_m - plant.p[2] + P.baro_alt_offset_m + P.baro_alt_noise * self._rng_baro.one()
+        z = plant.p[2]
+        if P.baro_delay_s > 0.0:
+            t, hist = plant.t, self._z_hist
+            hist.append((t, z))
+            while len(hist) > 2 and hist[1][0] <= t - P.baro_delay_s:
+                hist.popleft()
+            (t0, z0), (t1, z1) = hist[0], hist[1] if len(hist) > 1 else hist[0]
+            tq = t - P.baro_delay_s
+            z = z0 if t1 <= t0 or tq <= t0 else z0 + (z1 - z0) * min(1.0, (tq - t0) / (t1 - t0))
+        alt = P.home_alt_m - z + P.baro_alt_offset_m + P.baro_alt_noise * self._rng_baro.one()
         temp_c = 15.0 - 0.0065 * alt if P.baro_temperature_c is None else P.baro_temperature_c  # ISA lapse rate
         pressure = _isa_pressure_hpa(alt)
         return (pressure * 100.0 if P.baro_pressure_pa else pressure, alt, temp_c)
@@ -568,6 +606,18 @@ class SensorSuite:
                     self._target_p, self._target_v = err_p, err_v
         frozen = (not self.horizontal_aiding and P.no_aid_mode == "freeze" and not self.gps_lost
                   and not (self.gps_fix_fault is not None and self.gps_fix_fault < 3))
+        if frozen:
+            if not plant.on_ground and not self.noaid_airborne:
+                self.noaid_airborne = True
+                self.noaid_airborne_t = plant.t
+            if self.noaid_airborne and dt > 0.0:
+                nn = self._rng_noaid.take(2)
+                phi = math.exp(-dt / P.no_aid_wander_tau)
+                kq = P.no_aid_wander_vel_std * math.sqrt(max(0.0, 1.0 - phi * phi))
+                u, q = self._noaid_u, self._noaid_p
+                for i in range(2):
+                    u[i] = phi * u[i] + kq * nn[i]
+                    q[i] += u[i] * dt
         if ignore and not frozen:
             # dead reckoning: the velocity error grows (seeded direction), the position error
             # integrates it; without horizontal aiding only the horizontal part (baro: vertical)
@@ -585,6 +635,9 @@ class SensorSuite:
         elif not ignore:
             self._drift_dir = None
             self._frozen_h = None
+            self.noaid_airborne = False
+            self._noaid_u = [0.0, 0.0]
+            self._noaid_p = [0.0, 0.0]
             # the estimate error follows the newest GPS error continuously (first order, tau):
             # smooth between fixes, as an EKF output is
             if dt > 0.0:
@@ -687,9 +740,9 @@ class SensorSuite:
             if self._frozen_h is None:
                 held = self._held_est[0] if self._held_est is not None else p
                 self._frozen_h = (held[0] - self._e_p[0] - self._w_p[0], held[1] - self._e_p[1] - self._w_p[1])
-            fz = self._frozen_h
-            p = (fz[0], fz[1], p[2])
-            v = (0.0, 0.0, v[2])
+            fz, q, u, c = self._frozen_h, self._noaid_p, self._noaid_u, P.no_aid_vel_fraction
+            p = (fz[0] + q[0], fz[1] + q[1], p[2])
+            v = (c * u[0], c * u[1], v[2])
         ep, ev = self._e_p, self._e_v
         wp, wv = self._w_p, self._w_v
         if P.estimate_imu_noise_tau > 0.0:
