@@ -19,6 +19,29 @@ Definitions
 - body-rate std: sqrt(var(p) + var(q) + var(r)) of the body-rate command in the window (the
   spread of the 3-vector about its mean, rad/s; at least the largest per-axis std).
 - thrust range: [min, max] of the normalised thrust command in the window.
+
+Ground truth (issue 18 item 5; ``truth_*`` functions)
+- The simulator's truth (PX4 SIH: HIL_STATE_QUATERNION lat/lon 1e-7 deg, alt mm; ArduCopter
+  SITL: SIM_STATE lat_int/lon_int 1e-7 deg, alt m) is converted to local NED (pymap3d) about its
+  **first sample**, taken on the ground before arming: the take-off spot.  So the truth says
+  where the vehicle went relative to where it took off, with no estimate and no shared origin
+  (the EKF's own origin differs from that spot by up to about 1 m on PX4 SIH).
+- The target (N, E, D) is judged against that displacement: horizontal error
+  |truth[N, E] - target[N, E]|, vertical error |truth[D] - target[D]| (the target's D is from
+  the ground the vehicle took off from).
+- Arrival (truth): the first truth sample at or after ``t_goal`` within ``TRUTH_ARRIVE_M``
+  (1.0 m) horizontally of the target.  Truth-based, so it needs no estimate and reads the same
+  for every controller (a native step has no reference to reach the goal; the daemon's does);
+  1.0 m rather than 0.5 m because a controller that holds its *estimate* on the goal holds the
+  truth off it by the estimate's origin error (PX4's own with its EKF: p50 0.6 m on truth), and
+  must still be judged rather than read as "never arrived".  At 1-2 m/s of approach, 0.5 m
+  more radius moves the window by a fraction of a second; the window starts 5 s later.
+- Truth hold: p50 / p95 of the horizontal error **5-20 s after that arrival** (``TRUTH_WINDOW_S``),
+  and over the bench window (15-30 s after t_goal) beside the estimate's columns.
+- Times: truth messages carry no usable clock (PX4's time_usec reads 0; SIM_STATE has none), so
+  each is stamped on its arrival: on the bench's own link with the newest vehicle time received;
+  in the daemon's log by mapping its log_time onto the vehicle clock through a stream that has
+  both (``map_clock``).
 """
 from __future__ import annotations
 
@@ -175,8 +198,12 @@ def phase_span(t_state, phases, name: str) -> tuple[float, float] | None:
     return float(t[sel].min()), float(t[sel].max())
 
 
-def daemon_arrays(log, goal) -> tuple[FlightArrays, dict]:
-    """FlightArrays (vehicle clock) and the phase spans from a daemon MCAP (``FlightLog``)."""
+def daemon_arrays(log, goal, estimate: str = "autopilot") -> tuple[FlightArrays, dict]:
+    """FlightArrays (vehicle clock) and the phase spans from a daemon MCAP (``FlightLog``).
+
+    ``estimate``: "autopilot" takes the position from LOCAL_POSITION_NED (the autopilot's EKF);
+    "daemon" from the daemon's own ``/controller/state`` p (what its law flew on: with
+    ``[position] source = "gps"`` the autopilot's horizontal estimate is off or meaningless)."""
     fa = FlightArrays(goal=tuple(goal))
     spans = {}
     st = "/controller/state"
@@ -188,7 +215,11 @@ def daemon_arrays(log, goal) -> tuple[FlightArrays, dict]:
         if spans.get("mission"):
             fa.t_goal = spans["mission"][0]
     lp = "/mavlink/in/LOCAL_POSITION_NED"
-    if log.has(lp):
+    if estimate == "daemon":
+        if log.has(st):
+            fa.t_pos = log.field(st, "imu_time_usec", 0) * 1e-6
+            fa.pos = log.field(st, "p", 3)
+    elif log.has(lp):
         fa.t_pos = log.field(lp, "time_boot_ms", 0) * 1e-3
         fa.pos = np.column_stack([log.field(lp, k, 0) for k in ("x", "y", "z")])
     at = "/mavlink/in/ATTITUDE"
@@ -199,7 +230,7 @@ def daemon_arrays(log, goal) -> tuple[FlightArrays, dict]:
         hq = "/mavlink/in/HIL_STATE_QUATERNION"
         q = log.field(hq, "attitude_quaternion", 4)
         w, x, y, z = q.T
-        fa.t_att = log.field(hq, "time_usec", 0) * 1e-6
+        fa.t_att = log_vehicle_clock(log, hq)   # its time_usec reads 0 on PX4 SIH
         fa.roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         fa.pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
     sat = "/mavlink/out/SET_ATTITUDE_TARGET"
@@ -286,3 +317,156 @@ def acceptance(kind: str, exit_code: int, log, anchor: dict, goal, hold_s: float
     elif fin["forced_disarm"] and fin["landed_state"] != 1:
         failures.append(f"disarm was forced and the autopilot never said landed (landed_state={fin['landed_state']})")
     return failures, got
+
+
+# ----------------------------------------------------------------- ground truth (issue 18 item 5)
+TRUTH_ARRIVE_M = 1.0           # horizontal, on the truth: see the module docstring
+TRUTH_WINDOW_S = (5.0, 20.0)   # after the truth's arrival
+
+
+def geodetic_to_ned(lat_deg, lon_deg, alt_m, origin=None) -> np.ndarray:
+    """(n, 3) NED metres of geodetic points about ``origin`` (lat deg, lon deg, alt m), default
+    the first point (the take-off spot).  Non-finite rows stay NaN."""
+    import pymap3d
+
+    lat = np.asarray(lat_deg, dtype=float).reshape(-1)
+    lon = np.asarray(lon_deg, dtype=float).reshape(-1)
+    alt = np.asarray(alt_m, dtype=float).reshape(-1)
+    out = np.full((len(lat), 3), np.nan)
+    ok = np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt)
+    if not ok.any():
+        return out
+    if origin is None:
+        i0 = int(np.argmax(ok))
+        origin = (lat[i0], lon[i0], alt[i0])
+    n, e, d = pymap3d.geodetic2ned(lat[ok], lon[ok], alt[ok], *origin)
+    out[ok] = np.column_stack([n, e, d])
+    return out
+
+
+def truth_from_fields(kind: str, lat, lon, alt) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lat deg, lon deg, alt m) from the raw message fields: PX4 HIL_STATE_QUATERNION (lat/lon
+    1e-7 deg, alt mm) or ArduPilot SIM_STATE (lat_int/lon_int 1e-7 deg, alt m).  Samples at
+    exactly (0, 0) (a simulator not yet placed) become NaN."""
+    lat = np.asarray(lat, dtype=float) * 1e-7
+    lon = np.asarray(lon, dtype=float) * 1e-7
+    alt = np.asarray(alt, dtype=float) * (1e-3 if kind == "px4" else 1.0)
+    bad = (lat == 0) & (lon == 0)
+    lat, lon, alt = lat.copy(), lon.copy(), alt.copy()
+    lat[bad] = lon[bad] = alt[bad] = np.nan
+    return lat, lon, alt
+
+
+def map_clock(t, t_from, t_to) -> np.ndarray:
+    """Times ``t`` on clock A mapped onto clock B through pairs (``t_from`` on A, ``t_to`` on B)
+    of one stream that carries both (linear interpolation; the end pairs' offset outside)."""
+    t = np.asarray(t, dtype=float)
+    a, b = np.asarray(t_from, dtype=float), np.asarray(t_to, dtype=float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    if len(a) == 0:
+        return np.full_like(t, np.nan)
+    order = np.argsort(a, kind="stable")
+    a, b = a[order], b[order]
+    off = np.interp(t, a, b - a)
+    return t + off
+
+
+def horizontal_error(ned, target) -> np.ndarray:
+    p = np.asarray(ned, dtype=float).reshape(-1, 3)
+    return np.linalg.norm(p[:, :2] - np.asarray(target, dtype=float)[:2], axis=1)
+
+
+def truth_arrival(t, herr, t_from: float, radius: float = TRUTH_ARRIVE_M) -> float | None:
+    """The first time at or after ``t_from`` with ``herr <= radius``; None if never."""
+    t, herr = np.asarray(t, dtype=float), np.asarray(herr, dtype=float)
+    sel = (t >= t_from) & (herr <= radius)
+    return float(t[np.argmax(sel)]) if sel.any() else None
+
+
+def truth_metrics(t, ned, target, t_goal, *, radius: float = TRUTH_ARRIVE_M,
+                  window_after_arrival=TRUTH_WINDOW_S, bench_window=BENCH_WINDOW_S) -> dict:
+    """The truth's judgement of one flight (module docstring): ``t`` vehicle s, ``ned`` the
+    displacement from the take-off spot, ``target`` (N, E, D), ``t_goal`` when it was commanded."""
+    out = {"truth_samples": 0, "truth_arrival_s": None, "truth_closest_m": None,
+           "truth_h_p50_m": None, "truth_h_p95_m": None, "truth_v_p50_m": None, "truth_observed_s": 0.0,
+           "truth_bench_h_p50_m": None, "truth_bench_h_p95_m": None,
+           "truth_window": f"{window_after_arrival[0]:g}-{window_after_arrival[1]:g} s after arrival within {radius:g} m"}
+    t = np.asarray(t, dtype=float)
+    ned = np.asarray(ned, dtype=float).reshape(-1, 3)
+    out["truth_samples"] = int(np.sum(np.all(np.isfinite(ned), axis=1)))
+    if t_goal is None or len(t) == 0:
+        return out
+    herr = horizontal_error(ned, target)
+    verr = np.abs(ned[:, 2] - float(target[2]))
+    after = t >= t_goal
+    if np.any(after & np.isfinite(herr)):
+        out["truth_closest_m"] = float(np.nanmin(herr[after]))
+    wb = window(t, t_goal + bench_window[0], t_goal + bench_window[1])
+    out["truth_bench_h_p50_m"], out["truth_bench_h_p95_m"] = _pct(herr[wb], 50), _pct(herr[wb], 95)
+    t_arr = truth_arrival(t, herr, t_goal, radius)
+    if t_arr is None:
+        return out
+    out["truth_arrival_s"] = t_arr - t_goal
+    w = window(t, t_arr + window_after_arrival[0], t_arr + window_after_arrival[1])
+    out["truth_h_p50_m"], out["truth_h_p95_m"] = _pct(herr[w], 50), _pct(herr[w], 95)
+    out["truth_v_p50_m"] = _pct(verr[w], 50)
+    tw = t[w]
+    out["truth_observed_s"] = float(tw[-1] - tw[0]) if len(tw) > 1 else 0.0
+    return out
+
+
+def truth_leg_metrics(t, ned, goal, t_goal, *, radius: float = TRUTH_ARRIVE_M, after_s: float = 5.0) -> dict:
+    """The leg on the truth: arrival (horizontal, within ``radius``) from ``t_goal``, and the
+    horizontal overshoot past the goal along the leg's horizontal direction (from the truth at
+    ``t_goal`` to the goal) up to ``after_s`` after arrival."""
+    out = {"truth_arrival_s": None, "truth_overshoot_m": None}
+    t = np.asarray(t, dtype=float)
+    ned = np.asarray(ned, dtype=float).reshape(-1, 3)
+    if t_goal is None or len(t) == 0 or not np.any(t >= t_goal):
+        return out
+    herr = horizontal_error(ned, goal)
+    t_arr = truth_arrival(t, herr, t_goal, radius)
+    if t_arr is None:
+        return out
+    out["truth_arrival_s"] = t_arr - t_goal
+    i0 = int(np.argmax(t >= t_goal))
+    start, g = ned[i0, :2], np.asarray(goal, dtype=float)[:2]
+    length = float(np.linalg.norm(g - start))
+    if length > 0:
+        d = (g - start) / length
+        w = (t >= t_goal) & (t <= t_arr + after_s)
+        out["truth_overshoot_m"] = max(float(np.nanmax((ned[w, :2] - g) @ d)), 0.0)
+    return out
+
+
+TRUTH_TOPICS = {"px4": ("/mavlink/in/HIL_STATE_QUATERNION", "lat", "lon", "alt"),
+                "arducopter": ("/mavlink/in/SIM_STATE", "lat_int", "lon_int", "alt")}
+# streams with the vehicle clock in a field, for mapping the log_time onto it (first present wins)
+CLOCK_TOPICS = (("/mavlink/in/ATTITUDE", "time_boot_ms", 1e-3),
+                ("/mavlink/in/LOCAL_POSITION_NED", "time_boot_ms", 1e-3),
+                ("/mavlink/in/HIGHRES_IMU", "time_usec", 1e-6))
+
+
+def log_vehicle_clock(log, topic: str) -> np.ndarray | None:
+    """The vehicle time (s, the autopilot's boot clock) of each message of ``topic`` in a daemon
+    log, from its log_time mapped through the first of ``CLOCK_TOPICS`` present; None if none."""
+    if not log.has(topic):
+        return None
+    for ref, fld, scale in CLOCK_TOPICS:
+        if log.has(ref) and len(log.times[ref]) > 1:
+            return map_clock(np.asarray(log.times[topic], dtype=float) * 1e-9,
+                             np.asarray(log.times[ref], dtype=float) * 1e-9, log.field(ref, fld, 0) * scale)
+    return None
+
+
+def daemon_truth(log, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """(t vehicle s, NED from the take-off spot) of the simulator's truth in a daemon log
+    (recorded with ``[streams] truth_hz``); empty arrays when absent."""
+    topic, flat, flon, falt = TRUTH_TOPICS[kind]
+    t = log_vehicle_clock(log, topic)
+    if t is None:
+        return np.zeros(0), np.zeros((0, 3))
+    lat, lon, alt = truth_from_fields(kind, log.field(topic, flat, 0), log.field(topic, flon, 0),
+                                      log.field(topic, falt, 0))
+    return t, geodetic_to_ned(lat, lon, alt)

@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+import pymap3d
 import pytest
 
 from bench import real_metrics as RM
@@ -9,6 +10,7 @@ from bench import stream_gaps as SG
 from bench.bench_real import markdown
 
 GOAL = (10.0, 5.0, -8.0)
+HOME = (47.397742, 8.545594, 488.0)
 
 
 def _approach(t, t_goal=0.0, tau=2.0, wobble=0.0):
@@ -139,7 +141,8 @@ def test_stream_gaps_markdown_names_load_duration_and_clocks():
 
 
 # ------------------------------------------------------------------ the acceptance rule on a log
-def _record_flight(log_dir, *, rate_amp=0.05, end_armed=False, landed_state=1, wobble=0.05, forced=False):
+def _record_flight(log_dir, *, rate_amp=0.05, end_armed=False, landed_state=1, wobble=0.05, forced=False,
+                   truth=None, truth_offset=(0.3, 0.4)):
     """A daemon-like MCAP of a flight to GOAL, 50 Hz, vehicle clock from 1 s: take-off 0-10 s,
     mission 10-45 s (at the goal from 18 s: the bench window is 25-40 s, 26-41 on the vehicle
     clock), land 45-50 s."""
@@ -167,6 +170,18 @@ def _record_flight(log_dir, *, rate_amp=0.05, end_armed=False, landed_state=1, w
             p[2] = GOAL[2] * (1 - (t - 45) / 5)
         rx(ap.local_position_ned_encode(tus // 1000, *p, 0, 0, 0), t_ns)
         rx(ap.attitude_encode(tus // 1000, math.radians(2), math.radians(1), 0, 0, 0, 0), t_ns)
+        if truth is not None:
+            # the truth: the estimate shifted by truth_offset (the EKF origin's error), except the
+            # first sample, on the ground at the home point (the take-off spot); no clock of its own
+            tn = (0.0, 0.0, 0.0) if k == 0 else (p[0] + truth_offset[0], p[1] + truth_offset[1], p[2])
+            lat, lon, alt = pymap3d.ned2geodetic(*tn, *HOME)
+            if truth == "px4":
+                rx(ap.hil_state_quaternion_encode(0, [1, 0, 0, 0], 0, 0, 0, int(round(lat * 1e7)),
+                                                  int(round(lon * 1e7)), int(round(alt * 1e3)),
+                                                  0, 0, 0, 0, 0, 0, 0, 0), t_ns)
+            else:
+                rx(ap.sim_state_encode(1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, lat, lon, alt, 0, 0, 0, 0, 0,
+                                       int(round(lat * 1e7)), int(round(lon * 1e7))), t_ns)
         w = rate_amp * math.sin(2 * math.pi * 1.9 * t)
         out = cc.set_attitude_target_encode(tus // 1000, 1, 1, 128, [1, 0, 0, 0], w, -w, 0, 0.5)
         out.pack(cc)
@@ -243,3 +258,121 @@ def test_leg_metrics_on_a_known_leg():
     assert m["rate_std_rad_s"] == pytest.approx(0.0)
     never = RM.FlightArrays(goal=tuple(goal), t_goal=0.0, t_pos=t, pos=np.tile(start, (len(t), 1)))
     assert RM.leg_metrics(never, start)["arrival_s"] is None      # never within 0.5 m
+
+
+# ------------------------------------------------------------------ the ground truth (issue 18 item 5)
+WGS84_A, WGS84_E2 = 6378137.0, 6.69437999014e-3
+
+
+def test_geodetic_to_ned_against_the_ellipsoid_by_hand():
+    lat0 = math.radians(HOME[0])
+    w = math.sqrt(1 - WGS84_E2 * math.sin(lat0) ** 2)
+    m_radius = WGS84_A * (1 - WGS84_E2) / w ** 3       # meridian radius of curvature
+    n_radius = WGS84_A / w                             # prime vertical
+    dlat, dlon = 1e-4, 2e-4                            # degrees: ~11 m north, ~15 m east
+    ned = RM.geodetic_to_ned([HOME[0], HOME[0] + dlat, HOME[0]], [HOME[1], HOME[1], HOME[1] + dlon],
+                             [HOME[2], HOME[2], HOME[2] + 3.0])
+    assert ned[0] == pytest.approx([0, 0, 0], abs=1e-9)              # about the first sample
+    assert ned[1, 0] == pytest.approx(m_radius * math.radians(dlat), abs=0.01)
+    assert ned[1, 1] == pytest.approx(0.0, abs=0.01)
+    assert ned[2, 1] == pytest.approx(n_radius * math.cos(lat0) * math.radians(dlon), abs=0.01)
+    assert ned[2, 2] == pytest.approx(-3.0, abs=0.01)                 # up is -D
+    # NaN rows stay NaN, and the origin is the first finite sample
+    ned = RM.geodetic_to_ned([np.nan, HOME[0], HOME[0] + dlat], [np.nan, HOME[1], HOME[1]], [np.nan, 0, 0])
+    assert np.all(np.isnan(ned[0])) and ned[1] == pytest.approx([0, 0, 0], abs=1e-9)
+    assert ned[2, 0] == pytest.approx(m_radius * math.radians(dlat), abs=0.01)
+
+
+def test_truth_fields_scale_per_stack_and_drop_the_unplaced_zero():
+    lat, lon, alt = RM.truth_from_fields("px4", [473977420, 0], [85455940, 0], [488000, 0])
+    assert lat[0] == pytest.approx(47.397742) and lon[0] == pytest.approx(8.545594) and alt[0] == pytest.approx(488.0)
+    assert np.isnan(lat[1]) and np.isnan(alt[1])
+    lat, lon, alt = RM.truth_from_fields("arducopter", [473977420], [85455940], [488.0])
+    assert alt[0] == pytest.approx(488.0)                  # SIM_STATE's alt is metres, not mm
+
+
+def test_map_clock_follows_offset_and_rate():
+    a = np.arange(0.0, 100.0, 0.5)            # clock A (log time)
+    b = 1000.0 + 0.99 * a                     # clock B runs 1 % slow (PX4 SIH vs the wall)
+    assert RM.map_clock([10.25, 50.0], a, b) == pytest.approx([1000 + 0.99 * 10.25, 1049.5], abs=1e-9)
+    assert RM.map_clock([-1.0], a, b)[0] == pytest.approx(999.0)      # outside: the end pair's offset
+    assert np.isnan(RM.map_clock([1.0], [], [])[0])
+
+
+def _truth_flight(t_goal=10.0, hold_at=(10.3, 0.4), later=None):
+    """Truth moving at 1 m/s along N from (0, 0) toward the target (10, 0, -8) from t_goal, stopping
+    at N = hold_at[0] with E = hold_at[1]; ``later`` = (t, E): E jumps then.  50 Hz."""
+    t = np.arange(0.0, 60.0, 0.02)
+    n = np.clip(t - t_goal, 0.0, hold_at[0])
+    e = np.full_like(t, hold_at[1])
+    if later:
+        e[t >= later[0]] = later[1]
+    d = np.where(t < t_goal, 0.0, -7.8)
+    return t, np.column_stack([n, e, d])
+
+
+def test_truth_metrics_arrival_within_1_m_and_the_window_after_it():
+    target = (10.0, 0.0, -8.0)
+    t, ned = _truth_flight(later=(35.0, 1.2))
+    m = RM.truth_metrics(t, ned, target, 10.0)
+    # within 1 m when (N - 10)^2 + 0.4^2 <= 1: N >= 10 - sqrt(0.84) = 9.0835, at t = 19.0835
+    assert m["truth_arrival_s"] == pytest.approx(10 - math.sqrt(0.84), abs=0.021)
+    # window 24.08-39.08 s: at (10.3, 0.4) -> 0.5 m until 35 s, then (10.3, 1.2) -> 1.237 m (27 %)
+    assert m["truth_h_p50_m"] == pytest.approx(0.5, abs=1e-9)
+    assert m["truth_h_p95_m"] == pytest.approx(math.hypot(0.3, 1.2), abs=1e-9)
+    assert m["truth_v_p50_m"] == pytest.approx(0.2, abs=1e-9)
+    assert m["truth_observed_s"] == pytest.approx(15.0, abs=0.021)
+    assert m["truth_closest_m"] == pytest.approx(0.4, abs=1e-9)       # passing over N = 10
+    # the bench window, 15-30 s after the goal (25-40 s): 0.5 m, with 1/3 at 1.237 m
+    assert m["truth_bench_h_p50_m"] == pytest.approx(0.5, abs=1e-9)
+    assert m["truth_bench_h_p95_m"] == pytest.approx(math.hypot(0.3, 1.2), abs=1e-9)
+
+
+def test_truth_metrics_never_arrived_and_no_goal():
+    t, ned = _truth_flight(hold_at=(8.0, 0.0))            # stops 2 m short
+    m = RM.truth_metrics(t, ned, (10.0, 0.0, -8.0), 10.0)
+    assert m["truth_arrival_s"] is None and m["truth_h_p50_m"] is None
+    assert m["truth_closest_m"] == pytest.approx(2.0, abs=1e-9)
+    assert m["truth_bench_h_p50_m"] == pytest.approx(2.0, abs=1e-9)    # still judged in the bench window
+    assert RM.truth_metrics(t, ned, (10.0, 0.0, -8.0), None)["truth_samples"] == len(t)
+    assert RM.truth_metrics([], np.zeros((0, 3)), (10.0, 0.0, -8.0), 1.0)["truth_closest_m"] is None
+    # a 0.5 m radius would call the 0.5 m hold of the first flight "never arrived" only if it
+    # never passed closer: it passed at 0.4 m, so it arrives later, at N = 10 - sqrt(0.09)
+    t, ned = _truth_flight()
+    m = RM.truth_metrics(t, ned, (10.0, 0.0, -8.0), 10.0, radius=0.5)
+    assert m["truth_arrival_s"] == pytest.approx(10 - 0.3, abs=0.021)
+
+
+def test_truth_leg_metrics():
+    t = np.arange(0.0, 20.0, 0.02)
+    n = np.minimum(5.0 * t, 40.0) + 0.3 * np.sin(np.pi * np.clip(t - 8.0, 0, 2) / 2) ** 2 * (t < 10)
+    ned = np.column_stack([n, np.zeros_like(t), np.full_like(t, -8.0)])
+    m = RM.truth_leg_metrics(t, ned, (40.0, 0.0, -8.0), 0.0)
+    assert m["truth_arrival_s"] == pytest.approx(39.0 / 5.0, abs=0.021)
+    assert m["truth_overshoot_m"] == pytest.approx(0.3, abs=0.005)
+    assert RM.truth_leg_metrics(t, ned * 0.5, (40.0, 0.0, -8.0), 0.0)["truth_arrival_s"] is None
+
+
+@pytest.mark.parametrize("kind", ["px4", "arducopter"])
+def test_daemon_truth_from_a_log_on_the_vehicle_clock(tmp_path, kind):
+    """HIL_STATE_QUATERNION (time_usec 0, alt mm) / SIM_STATE (no clock, alt m) in a daemon-like
+    log: stamped through ATTITUDE's time_boot_ms (vehicle = log + 1 s here), about the first
+    sample (the take-off spot), judged against the target."""
+    from vtol_offboard.review.logfile import FlightLog
+
+    log = FlightLog.open(_record_flight(tmp_path, wobble=0.0, truth=kind))
+    t, ned = RM.daemon_truth(log, kind)
+    assert len(t) == 2500 and t[0] == pytest.approx(1.0, abs=1e-6) and t[-1] == pytest.approx(50.98, abs=1e-6)
+    assert ned[0] == pytest.approx([0, 0, 0], abs=1e-9)
+    fa, spans = RM.daemon_arrays(log, GOAL)
+    assert fa.t_goal == pytest.approx(11.0, abs=1e-6)            # the mission began at log 10 s
+    m = RM.truth_metrics(t, ned, GOAL, fa.t_goal)
+    # truth = estimate + (0.3, 0.4): |(s - 1)(10, 5) + (0.3, 0.4)| = 1 at 1 - s = (10 + sqrt(475)) / 250
+    s_arr = 1 - (10 + math.sqrt(475)) / 250
+    assert m["truth_arrival_s"] == pytest.approx(8 * s_arr, abs=0.03)
+    assert m["truth_h_p50_m"] == pytest.approx(0.5, abs=0.01)    # 1e-7 deg is 1 cm: rounding
+    assert m["truth_v_p50_m"] == pytest.approx(0.0, abs=0.01)
+    # the daemon's own estimate (controller state p) is the estimate without the offset
+    fd, _ = RM.daemon_arrays(log, GOAL, estimate="daemon")
+    assert RM.bench_metrics(fd)["hold_error_p50_m"] == pytest.approx(0.0, abs=1e-9)
+    assert len(RM.daemon_truth(FlightLog.open(_record_flight(tmp_path / "none")), kind)[0]) == 0
