@@ -56,6 +56,13 @@ LEG_SPEED = 5.0
 DAEMON_DEADLINE_S = {"px4": 150.0, "arducopter": 210.0}   # wall, from the daemon's start
 STREAMS = ((32, 50.0), (30, 50.0), (83, 50.0), (245, 5.0))   # LOCAL_POSITION_NED, ATTITUDE,
                                                               # ATTITUDE_TARGET, EXTENDED_SYS_STATE
+TRUTH_MSG = {"px4": 115, "arducopter": 108}    # HIL_STATE_QUATERNION (PX4 SIH), SIM_STATE (ArduPilot SITL)
+TRUTH_HZ = 50.0
+# issue 18 item 5: the daemon flying on the raw GPS, with the autopilot's horizontal estimate off
+GPS_PARAMS = {"px4": (("EKF2_GPS_CTRL", 0, "INT32"),),
+              "arducopter": (("EK3_SRC1_POSXY", 0, "REAL32"), ("EK3_SRC1_VELXY", 0, "REAL32"))}
+GPS_LABEL = {"px4": "daemon gps, PX4 EKF2_GPS_CTRL=0", "arducopter": "daemon gps, ArduCopter EK3_SRC1_POSXY=0/VELXY=0"}
+GPS_CONFIG = {"position": {"source": '"gps"'}}
 
 
 def _progress(text: str) -> None:
@@ -74,6 +81,8 @@ class _Recorder:
         self.mode = None
         self.landed_state = None
         self.texts = []
+        self.truth = []              # (vehicle s at arrival, lat 1e-7, lon 1e-7, alt raw)
+        self.params = {}             # name -> value read back (PARAM_VALUE, decoded by type)
 
     def pump(self, timeout=0.02):
         m = self.conn.recv_match(blocking=True, timeout=timeout)
@@ -103,6 +112,21 @@ class _Recorder:
             self.landed_state = m.landed_state
         elif typ == "STATUSTEXT":
             self.texts.append(m.text)
+        elif typ == "HIL_STATE_QUATERNION" and self.t_vehicle is not None:   # time_usec reads 0: stamp on arrival
+            self.truth.append((self.t_vehicle, m.lat, m.lon, m.alt))
+        elif typ == "SIM_STATE" and self.t_vehicle is not None:              # no clock: stamp on arrival
+            self.truth.append((self.t_vehicle, getattr(m, "lat_int", 0) or int(round(m.lat * 1e7)),
+                               getattr(m, "lon_int", 0) or int(round(m.lon * 1e7)), m.alt))
+        elif typ == "PARAM_VALUE":
+            self.params[m.param_id] = decode_param(m)
+
+    def truth_ned(self, kind: str):
+        """(t vehicle s, NED from the take-off spot) of the truth received (module RM docstring)."""
+        if not self.truth:
+            return np.zeros(0), np.zeros((0, 3))
+        a = np.array(self.truth, dtype=float)
+        lat, lon, alt = RM.truth_from_fields(kind, a[:, 1], a[:, 2], a[:, 3])
+        return a[:, 0], RM.geodetic_to_ned(lat, lon, alt)
 
     @property
     def p(self):
@@ -138,7 +162,70 @@ def _until(rec, cond, deadline_s, what, tick=None):
             tick()
 
 
-def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = None) -> dict:
+PARAM_TYPES = {"INT32": 6, "REAL32": 9}
+
+
+def encode_param(value, ptype: str) -> float:
+    """PARAM_SET's float: an INT32's bytes as the float (PX4), a REAL32 as itself."""
+    import struct
+    if ptype == "INT32":
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param(m):
+    """PARAM_VALUE's value by its type: PX4 sends an INT32 bit-for-bit in the float."""
+    import struct
+    if m.param_type == 6:
+        return struct.unpack("<i", struct.pack("<f", m.param_value))[0]
+    return m.param_value
+
+
+def set_params(conn, rec, sysid: int, params, tick=None, timeout_s: float = 10.0) -> dict:
+    """PARAM_SET each (name, value, type) and read it back (PARAM_REQUEST_READ) until it reads
+    the value asked; {name: value read}; TimeoutError naming the parameter otherwise."""
+    got = {}
+    for name, value, ptype in params:
+        rec.params.pop(name, None)
+        last = -1e9
+
+        def tick_set():
+            nonlocal last
+            if tick:
+                tick()
+            if time.monotonic() - last > 1.0:
+                conn.mav.param_set_send(sysid, 1, name.encode(), encode_param(value, ptype), PARAM_TYPES[ptype])
+                conn.mav.param_request_read_send(sysid, 1, name.encode(), -1)
+                last = time.monotonic()
+        _until(rec, lambda: name in rec.params and abs(float(rec.params[name]) - float(value)) < 1e-6,
+               timeout_s, f"parameter {name} = {value}", tick_set)
+        got[name] = rec.params[name]
+        _progress(f"parameter {name} = {got[name]} (read back)")
+    return got
+
+
+def set_params_on_fresh_link(st, params) -> dict:
+    """Open a link to the stack, set ``params``, close it (before the daemon takes the port)."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+    conn = mavutil.mavlink_connection(st.url, source_system=255, source_component=190, dialect="common")
+    try:
+        rec = _Recorder(conn, st.sysid)
+        if conn.wait_heartbeat(timeout=30) is None:
+            raise RuntimeError(f"no heartbeat from {st.url}")
+        hb = {"t": 0.0}
+
+        def tick():
+            if time.monotonic() - hb["t"] >= 1.0:
+                conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                hb["t"] = time.monotonic()
+        return set_params(conn, rec, st.sysid, params, tick)
+    finally:
+        conn.close()
+
+
+def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = None, params=(),
+               label: str | None = None) -> dict:
     """Fly the mission with the stack's own position controller; metrics and what happened.
 
     ``speed`` None: the goal is one position setpoint (a step).  Otherwise the leg: a setpoint
@@ -150,7 +237,7 @@ def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = No
 
     _progress(f"{kind} native: starting instance {instance}")
     st = RealStack.start(kind, instance=instance)
-    info = {"controller": f"{kind} native", "events": []}
+    info = {"controller": label or f"{kind} native", "events": []}
     try:
         conn = mavutil.mavlink_connection(st.url, source_system=255, source_component=190, dialect="common")
         rec = _Recorder(conn, st.sysid)
@@ -186,7 +273,7 @@ def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = No
                 last["sp"] = now
 
         def request_streams():
-            for mid, hz in STREAMS:
+            for mid, hz in STREAMS + ((TRUTH_MSG[kind], TRUTH_HZ),):
                 cmd(511, mid, 1e6 / hz)
 
         def wait_estimate():
@@ -196,6 +283,9 @@ def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = No
                 last["req"] = time.monotonic()
         # ArduCopter starts LOCAL_POSITION_NED once its EKF has an origin (~20 s)
         _until(rec, lambda: len(rec.pos) > 0 and len(rec.att) > 0, 90, "a position estimate", wait_estimate)
+        if params:
+            info["params"] = set_params(conn, rec, sysid, params, wait_estimate)
+        _until(rec, lambda: len(rec.truth) > 0, 10, "the simulator's truth", wait_estimate)
         p0 = rec.p
         takeoff = (float(p0[0]), float(p0[1]), -TAKEOFF_ALT)
         _progress(f"{kind} native: estimate at ({p0[0]:.2f}, {p0[1]:.2f}, {p0[2]:.2f}); arming")
@@ -279,6 +369,10 @@ def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = No
         info["metrics"] = RM.bench_metrics(fa)
         if speed is not None:
             info["leg"] = RM.leg_metrics(fa, start)
+        tt, tned = rec.truth_ned(kind)
+        info["truth"] = RM.truth_metrics(tt, tned, goal, t_goal)
+        if speed is not None:
+            info["truth_leg"] = RM.truth_leg_metrics(tt, tned, goal, t_goal)
         tr, wr = rec.measured_rates()
         w = RM.window(tr, t_goal + RM.BENCH_WINDOW_S[0], t_goal + RM.BENCH_WINDOW_S[1])
         info["metrics"]["measured_rate_std_rad_s"] = RM.vector_std(wr[w])
@@ -287,33 +381,50 @@ def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = No
         conn.close()
     finally:
         st.stop()
-    _progress(f"{kind} native: done ({_line(info['metrics'])})")
+    _progress(f"{kind} native: done ({_line(info['metrics'])}; {_tline(info.get('truth', {}))})")
     return info
 
 
 # ------------------------------------------------------------------ daemon flight (shell)
+def config_toml(sysid: int, sections: dict | None = None) -> str:
+    """The daemon's TOML: ``[streams] truth_hz`` always (the truth is recorded in its log), the
+    link's system ids for an instance other than 0, and ``sections`` ({section: {key: TOML value}})."""
+    cfg = {"streams": {"truth_hz": f"{TRUTH_HZ:g}"}}
+    if sysid != 1:               # another instance: the default configuration targets system 1
+        cfg["link"] = {"system_id": str(sysid), "target_system": str(sysid)}
+    for sec, kv in (sections or {}).items():
+        cfg.setdefault(sec, {}).update(kv)
+    return "".join(f"[{sec}]\n" + "".join(f"{k} = {v}\n" for k, v in kv.items()) + "\n" for sec, kv in cfg.items())
+
+
 def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bool = False,
-               goal=GOAL, speed: float | None = None) -> dict:
-    """``vtol-offboard run`` with the default configuration on a fresh stack; metrics from its log
-    (the log is deleted afterwards unless ``keep_logs``; then its path is in ``info["log"]``).
-    ``speed``: ``--speed`` for the leg (issue 13), leg metrics from the mission's first sample."""
+               goal=GOAL, speed: float | None = None, params=(), config: dict | None = None,
+               estimate: str = "autopilot", label: str = "vtol-offboard (default config)") -> dict:
+    """``vtol-offboard run`` on a fresh stack; metrics from its log (the log is deleted afterwards
+    unless ``keep_logs``; then its path is in ``info["log"]``).  ``speed``: ``--speed`` for the leg
+    (issue 13), leg metrics from the mission's first sample.  ``params``: (name, value, type) set
+    over MAVLink (and read back) after the stack is up, before the daemon starts.  ``config``:
+    extra TOML sections (``config_toml``); ``[streams] truth_hz = 50`` is always given, so every
+    flight is judged on the simulator's truth as well.  ``estimate``: the position the estimate
+    columns use ("autopilot": LOCAL_POSITION_NED; "daemon": the daemon's own, /controller/state)."""
     from vtol_offboard.review.logfile import FlightLog
 
-    _progress(f"{kind} daemon: starting instance {instance}")
+    _progress(f"{kind} {label}: starting instance {instance}")
     st = RealStack.start(kind, instance=instance)
-    info = {"controller": "vtol-offboard (default config)", "events": []}
+    info = {"controller": label, "events": [], "estimate": estimate}
     work = Path(tempfile.mkdtemp(prefix=f"bench-real-{kind}-"))
     try:
+        if params:
+            info["params"] = set_params_on_fresh_link(st, params)
         summary = work / "summary.json"
+        cfg = work / "bench.toml"
+        cfg.write_text(config_toml(st.sysid, config))
+        info["config"] = cfg.read_text()
         argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", st.url,
                 "--target", ",".join(f"{x:g}" for x in goal), "--hold", f"{hold_s:g}", "--land",
-                "--log-dir", str(work), "--summary-json", str(summary)]
+                "--log-dir", str(work), "--summary-json", str(summary), "--config", str(cfg)]
         if speed is not None:
             argv += ["--speed", f"{speed:g}"]
-        if st.sysid != 1:               # another instance: the default configuration targets system 1
-            cfg = work / "instance.toml"
-            cfg.write_text(f"[link]\nsystem_id = {st.sysid}\ntarget_system = {st.sysid}\n")
-            argv += ["--config", str(cfg)]
         info["command"] = "vtol-offboard " + " ".join(argv[3:])
         code, out = run_daemon_process(argv, DAEMON_DEADLINE_S[kind], tag=f"{kind} daemon")
         info["exit_code"], info["console_tail"] = code, out[-15:]
@@ -323,7 +434,7 @@ def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bo
         if not logs:
             raise RuntimeError(f"the daemon wrote no log; console:\n" + "\n".join(out[-30:]))
         log = FlightLog.open(str(logs[-1]))
-        fa, spans = RM.daemon_arrays(log, goal)
+        fa, spans = RM.daemon_arrays(log, goal, estimate=estimate)
         info["spans"] = spans
         if speed is not None and fa.t_goal is not None and len(fa.t_pos):
             i0 = min(int(np.searchsorted(fa.t_pos, fa.t_goal)), len(fa.t_pos) - 1)
@@ -331,6 +442,10 @@ def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bo
             info["leg"] = RM.leg_metrics(fa, fa.pos[i0])
         info["final"] = RM.final_state(log)
         info["metrics"] = RM.bench_metrics(fa)
+        tt, tned = RM.daemon_truth(log, kind)
+        info["truth"] = RM.truth_metrics(tt, tned, goal, fa.t_goal)
+        if speed is not None:
+            info["truth_leg"] = RM.truth_leg_metrics(tt, tned, goal, fa.t_goal)
         if log.has("/mavlink/in/ATTITUDE"):
             t = log.field("/mavlink/in/ATTITUDE", "time_boot_ms", 0) * 1e-3
             wr = np.column_stack([log.field("/mavlink/in/ATTITUDE", k, 0) for k in ("rollspeed", "pitchspeed", "yawspeed")])
@@ -345,8 +460,8 @@ def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bo
         st.stop()
         if not keep_logs:
             shutil.rmtree(work, ignore_errors=True)
-    _progress(f"{kind} daemon: exit {info.get('exit_code')}, {info.get('summary', {}).get('phase')} "
-              f"({_line(info.get('metrics', {}))})")
+    _progress(f"{kind} {label}: exit {info.get('exit_code')}, {info.get('summary', {}).get('phase')} "
+              f"({_line(info.get('metrics', {}))}; {_tline(info.get('truth', {}))})")
     return info
 
 
@@ -393,6 +508,11 @@ def _line(m: dict) -> str:
             f"rate std {_f(m.get('rate_std_rad_s'), '{:.3f}')} rad/s")
 
 
+def _tline(m: dict) -> str:
+    return (f"truth: arrival {_f(m.get('truth_arrival_s'), '{:.1f}')} s, horizontal p50 "
+            f"{_f(m.get('truth_h_p50_m'), '{:.3f}')} m, p95 {_f(m.get('truth_h_p95_m'), '{:.3f}')} m")
+
+
 def _range(r):
     return "-" if not r else f"{r[0]:.2f}–{r[1]:.2f}"
 
@@ -403,52 +523,107 @@ ROWS = (("settling time into 0.25 m [s]", "settling_time_s", "{:.1f}"),
         ("tilt p95 [deg]", "tilt_p95_deg", "{:.1f}"),
         ("body-rate std, commanded [rad/s]", "rate_std_rad_s", "{:.3f}"),
         ("body-rate std, measured (ATTITUDE) [rad/s]", "measured_rate_std_rad_s", "{:.3f}"))
+TRUTH_ROWS = ((f"truth: within {RM.TRUTH_ARRIVE_M:g} m of (N, E) after [s]", "truth_arrival_s", "{:.1f}"),
+              ("truth: horizontal error p50, 5–20 s after arrival [m]", "truth_h_p50_m", "{:.3f}"),
+              ("truth: horizontal error p95, 5–20 s after arrival [m]", "truth_h_p95_m", "{:.3f}"),
+              ("truth: vertical error p50, 5–20 s after arrival [m]", "truth_v_p50_m", "{:.3f}"),
+              ("truth: horizontal error p50, 15–30 s after the goal [m]", "truth_bench_h_p50_m", "{:.3f}"),
+              ("truth: closest horizontal approach [m]", "truth_closest_m", "{:.3f}"))
+# the flights of one stack, in the table's column order: (key in results, column title)
+COLUMNS = (("native", "native"), ("daemon", "daemon"), ("gps", "daemon gps"))
+
+TRUTH_TEXT = ("**Truth** (issue 18): the simulator's ground truth (PX4 SIH HIL_STATE_QUATERNION, "
+              "ArduCopter SITL SIM_STATE, 50 Hz, stamped on arrival) as the displacement from the take-off "
+              "spot (its first sample, on the ground; pymap3d NED), against the target's (N, E): it needs no "
+              "estimate and no shared origin. Arrival: the first truth sample within "
+              f"{RM.TRUTH_ARRIVE_M:g} m horizontally of the target (1 m, not 0.5: a controller holding its "
+              "estimate on the goal holds the truth off it by the estimate's origin error, up to about 1 m "
+              "on PX4 SIH); the truth's hold is judged 5–20 s after that arrival. The estimate rows above the "
+              "truth rows are what each controller flew on: LOCAL_POSITION_NED, except the gps rows (the "
+              "daemon's own position from GPS_RAW_INT, its /controller/state).")
 
 
-def markdown(results: dict, skipped: dict, command: str) -> str:
+def _flight_notes(kind: str, key: str, r: dict) -> list[str]:
+    out = []
+    name = dict(COLUMNS).get(key, key)
+    if "error" in r:
+        out.append(f"- {name} flight failed: {r['error']}")
+    if r.get("params"):
+        out.append(f"- {name}: parameters set over MAVLink before the flight and read back: "
+                   + ", ".join(f"{k} = {v:g}" for k, v in r["params"].items()))
+    if "exit_code" in r:
+        sm = r.get("summary", {})
+        fin = r.get("final", {})
+        own = r.get("metrics_own_hold")
+        out.append(f"- {name}: exit {r['exit_code']}, ended in phase `{sm.get('phase')}`"
+                   + (f" ({sm.get('reason')})" if sm.get("reason") else "")
+                   + f"; at the end armed={fin.get('armed')}, landed_state={fin.get('landed_state')}"
+                   + ("; its own hold phase: " + _line(own) if own else ""))
+        if r["exit_code"] != 0 and r.get("console_tail"):
+            out.append(f"  console tail: `" + " / ".join(x.strip() for x in r["console_tail"][-4:]) + "`")
+    if "landed_state" in r:
+        out.append(f"- {name}: landed and disarmed (landed_state {r['landed_state']}); "
+                   f"armed flight {r.get('flight_s', 0):.0f} s")
+    return out
+
+
+def stack_table(kind: str, r: dict, columns=COLUMNS, ratio_of="daemon") -> list[str]:
+    """One stack's table: estimate rows, then truth rows; a ratio column daemon / native."""
+    cols = [(k, t) for k, t in columns if k in r] or [("native", "native"), ("daemon", "daemon")]
+    title = {k: (GPS_LABEL.get(kind, t) if k == "gps" else t) for k, t in cols}
+    head = "| metric | " + " | ".join(
+        title[k] + (f" | {k} / native" if k != "native" and k != ratio_of and "native" in r else "")
+        + (" | daemon / native" if k == ratio_of else "") for k, _ in cols) + " |"
+    ncols = head.count("|") - 1
+    out = [head, "|" + "---|" * ncols]
+
+    def row(label, get, fmt):
+        cells = []
+        for k, _ in cols:
+            v = get(r.get(k, {}))
+            cells.append(_f(v, fmt))
+            if k != "native" and "native" in r or k == ratio_of:
+                cells.append(_f(RM.ratio(v, get(r.get("native", {}))), "{:.2f}x"))
+        return f"| {label} | " + " | ".join(cells) + " |"
+    for label, key, fmt in ROWS:
+        out.append(row(label, lambda x, key=key: x.get("metrics", {}).get(key), fmt))
+    out.append(f"| thrust range in the window | " + " | ".join(
+        _range(r.get(k, {}).get("metrics", {}).get("thrust_range")) + (" | " if (k != "native" and "native" in r or k == ratio_of) else "")
+        for k, _ in cols) + " |")
+    out.append(f"| window observed [s] | " + " | ".join(
+        _f(r.get(k, {}).get("metrics", {}).get("observed_s"), "{:.1f}") + (" | " if (k != "native" and "native" in r or k == ratio_of) else "")
+        for k, _ in cols) + " |")
+    for label, key, fmt in TRUTH_ROWS:
+        out.append(row(label, lambda x, key=key: x.get("truth", {}).get(key), fmt))
+    return out
+
+
+def markdown(results: dict, skipped: dict, command: str, instance: int = 0) -> str:
     out = ["## Real flight stacks: their own position controllers vs the daemon", "",
-           f"Made by `{command}` (one run; each flight on a fresh instance 0 of the stack). "
+           f"Made by `{command}` (one run; each flight on a fresh instance {instance} of the stack). "
            f"Mission: take off to 5 m, fly to {GOAL}, hold, land. Native: PX4 OFFBOARD with "
            "SET_POSITION_TARGET_LOCAL_NED (position only) at 20 Hz; ArduCopter GUIDED, "
            "MAV_CMD_NAV_TAKEOFF, then the same target. Daemon: `vtol-offboard run --connect URL "
-           "--target 10,5,-8 --hold 20 --land`, default configuration (hold 20 s so that an arrived "
-           "daemon is still holding through the window). All on the stack's clock "
+           "--target 10,5,-8 --hold 20 --land`, default configuration but `[streams] truth_hz = 50` (hold 20 s so that an arrived "
+           "daemon is still holding through the window); daemon gps: the same with `[position] source = \"gps\"`, "
+           "the autopilot's horizontal position switched off first (PX4 EKF2_GPS_CTRL = 0; ArduCopter "
+           "EK3_SRC1_POSXY = 0 and EK3_SRC1_VELXY = 0, set over MAVLink and read back). All on the stack's clock "
            "(time_boot_ms), window **15–30 s after the goal was commanded** for everyone; "
            "settling: into 0.25 m of the goal and staying until the window's end; hold error: "
-           "|LOCAL_POSITION_NED - goal|; body-rate std: sqrt of the summed per-axis variances "
+           "|estimate - goal|; body-rate std: sqrt of the summed per-axis variances "
            "(native: the rate setpoint echoed in ATTITUDE_TARGET; daemon: its SET_ATTITUDE_TARGET); "
-           "thrust: the normalised command in the window.", ""]
+           "thrust: the normalised command in the window.", "", TRUTH_TEXT, ""]
     for kind, why in skipped.items():
         out.append(f"- {kind}: not run ({why})")
     if skipped:
         out.append("")
     for kind, r in results.items():
-        nat, dae = r.get("native", {}), r.get("daemon", {})
-        nm, dm = nat.get("metrics", {}), dae.get("metrics", {})
-        out += [f"### {kind}", "", "| metric | native | daemon | daemon / native |", "|---|---|---|---|"]
-        for label, key, fmt in ROWS:
-            out.append(f"| {label} | {_f(nm.get(key), fmt)} | {_f(dm.get(key), fmt)} | "
-                       f"{_f(RM.ratio(dm.get(key), nm.get(key)), '{:.2f}x')} |")
-        out.append(f"| thrust range in the window | {_range(nm.get('thrust_range'))} | "
-                   f"{_range(dm.get('thrust_range'))} | |")
-        out.append(f"| window observed [s] | {_f(nm.get('observed_s'), '{:.1f}')} | "
-                   f"{_f(dm.get('observed_s'), '{:.1f}')} | |")
-        out.append("")
-        if "error" in nat:
-            out.append(f"- native flight failed: {nat['error']}")
-        if "error" in dae:
-            out.append(f"- daemon flight failed: {dae['error']}")
-        if "exit_code" in dae:
-            s = dae.get("summary", {})
-            fin = dae.get("final", {})
-            own = dae.get("metrics_own_hold")
-            out.append(f"- daemon: exit {dae['exit_code']}, ended in phase `{s.get('phase')}`"
-                       + (f" ({s.get('reason')})" if s.get("reason") else "")
-                       + f"; at the end armed={fin.get('armed')}, landed_state={fin.get('landed_state')}"
-                       + ("; its own hold phase: " + _line(own) if own else ""))
-        if "landed_state" in nat:
-            out.append(f"- native: landed and disarmed (landed_state {nat['landed_state']}); "
-                       f"armed flight {nat.get('flight_s', 0):.0f} s")
+        if not any(k in r for k, _ in COLUMNS):
+            continue
+        out += [f"### {kind}", ""] + stack_table(kind, r) + [""]
+        for k, _ in COLUMNS:
+            if k in r:
+                out += _flight_notes(kind, k, r[k])
         out.append("")
     legs = leg_markdown(results)
     if legs:
@@ -460,7 +635,9 @@ LEG_ROWS = (("within 0.5 m of the goal after [s]", "arrival_s", "{:.1f}"),
             ("mean speed over the leg [m/s]", "mean_speed_m_s", "{:.2f}"),
             ("overshoot past the goal [m]", "overshoot_m", "{:.2f}"),
             ("tilt p95 / max on the leg [deg]", ("tilt_p95_deg", "tilt_max_deg"), "{:.1f}"),
-            ("body-rate std on the leg, commanded [rad/s]", "rate_std_rad_s", "{:.3f}"))
+            ("body-rate std on the leg, commanded [rad/s]", "rate_std_rad_s", "{:.3f}"),
+            (f"truth: within {RM.TRUTH_ARRIVE_M:g} m horizontally after [s]", ("truth_leg", "truth_arrival_s"), "{:.1f}"),
+            ("truth: overshoot past the goal, horizontal [m]", ("truth_leg", "truth_overshoot_m"), "{:.2f}"))
 
 
 def leg_markdown(results: dict) -> str:
@@ -474,11 +651,15 @@ def leg_markdown(results: dict) -> str:
            f"then the goal. Daemon: `vtol-offboard run --connect URL --target "
            f"{','.join(f'{x:g}' for x in LEG_GOAL)} --hold 5 --land --speed {LEG_SPEED:g}`. "
            "Arrival: the first estimate within 0.5 m of the goal, from the leg's start; overshoot: "
-           "the largest excursion past the goal along the leg, up to 5 s after arrival.", ""]
+           "the largest excursion past the goal along the leg, up to 5 s after arrival; the truth rows "
+           f"the same on the truth's displacement from the take-off spot, horizontally, within {RM.TRUTH_ARRIVE_M:g} m.", ""]
     head = "| metric | " + " | ".join(f"{k} native | {k} daemon" for k in kinds) + " |"
     out += [head, "|---|" + "---|---|" * len(kinds)]
 
-    def cell(m, key, fmt):
+    def cell(r, key, fmt):
+        if isinstance(key, tuple) and key[0] == "truth_leg":
+            return _f(r.get("truth_leg", {}).get(key[1]), fmt)
+        m = r.get("leg", {})
         if isinstance(key, tuple):
             return " / ".join(_f(m.get(k), fmt) for k in key)
         return _f(m.get(key), fmt)
@@ -486,7 +667,7 @@ def leg_markdown(results: dict) -> str:
         cells = []
         for k in kinds:
             for who in ("native_leg", "daemon_leg"):
-                cells.append(cell(results[k].get(who, {}).get("leg", {}), key, fmt))
+                cells.append(cell(results[k].get(who, {}), key, fmt))
         out.append(f"| {label} | " + " | ".join(cells) + " |")
     out.append("")
     for k in kinds:
@@ -511,22 +692,35 @@ def write_anchor(results: dict, command: str, path: Path = ANCHOR) -> None:
     path.write_text(json.dumps(data, indent=2) + "\n")
 
 
-def measure(kinds=KINDS, instance: int = 0, keep_logs: bool = False, legs: bool = True) -> tuple[dict, dict]:
+FLIGHTS = ("native", "daemon", "gps", "native_leg", "daemon_leg")
+
+
+def flight_fn(who: str, keep_logs: bool = False):
+    """The function flying ``who`` (one of FLIGHTS) as ``fn(kind, instance) -> info``."""
+    return {
+        "native": lambda k, i: fly_native(k, i),
+        "daemon": lambda k, i: fly_daemon(k, i, keep_logs=keep_logs),
+        "gps": lambda k, i: fly_daemon(k, i, keep_logs=keep_logs, params=GPS_PARAMS[k], config=GPS_CONFIG,
+                                       estimate="daemon", label=GPS_LABEL[k]),
+        "native_leg": lambda k, i: fly_native(k, i, goal=LEG_GOAL, speed=LEG_SPEED),
+        "daemon_leg": lambda k, i: fly_daemon(k, i, hold_s=5.0, keep_logs=keep_logs, goal=LEG_GOAL, speed=LEG_SPEED),
+    }[who]
+
+
+def measure(kinds=KINDS, instance: int = 0, keep_logs: bool = False, legs: bool = True,
+            flights=None) -> tuple[dict, dict]:
     results, skipped = {}, {}
-    flights = [("native", fly_native), ("daemon", lambda k, i: fly_daemon(k, i, keep_logs=keep_logs))]
-    if legs:
-        flights += [("native_leg", lambda k, i: fly_native(k, i, goal=LEG_GOAL, speed=LEG_SPEED)),
-                    ("daemon_leg", lambda k, i: fly_daemon(k, i, hold_s=5.0, keep_logs=keep_logs,
-                                                           goal=LEG_GOAL, speed=LEG_SPEED))]
+    if flights is None:
+        flights = [f for f in FLIGHTS if legs or not f.endswith("_leg")]
     for kind in kinds:
         why = unavailable_reason(kind)
         if why:
             skipped[kind] = why
             continue
         results[kind] = {}
-        for who, fly in flights:
+        for who in flights:
             try:
-                results[kind][who] = fly(kind, instance)
+                results[kind][who] = flight_fn(who, keep_logs)(kind, instance)
             except Exception as exc:  # noqa: BLE001 - a failed flight is a result, reported
                 _progress(f"{kind} {who}: FAILED: {exc}")
                 results[kind][who] = {"error": f"{type(exc).__name__}: {exc}"}
@@ -546,19 +740,26 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.bench_real", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS))
+    p.add_argument("--flights", nargs="+", choices=FLIGHTS, default=None,
+                   help="which flights (default all: " + ", ".join(FLIGHTS) + ")")
+    p.add_argument("--instance", type=int, default=0,
+                   help="stack instance (PX4: ports 14540+N, system N+1; ArduCopter: tcp 5760+10N)")
     p.add_argument("--json", metavar="FILE", help="also write every result as JSON")
     p.add_argument("--anchor", action="store_true", help=f"update {ANCHOR.name} with the native results")
     p.add_argument("--keep-logs", action="store_true", help="keep the daemon's flight logs (paths in the JSON)")
     p.add_argument("--no-legs", action="store_true",
                    help=f"skip the {LEG_GOAL[0]:.0f} m leg at {LEG_SPEED:g} m/s (halves the run)")
     a = p.parse_args(argv)
-    command = "python -m bench.bench_real --kinds " + " ".join(a.kinds) + (" --no-legs" if a.no_legs else "")
-    results, skipped = measure(a.kinds, keep_logs=a.keep_logs, legs=not a.no_legs)
+    command = ("python -m bench.bench_real --kinds " + " ".join(a.kinds)
+               + (" --flights " + " ".join(a.flights) if a.flights else "")
+               + (f" --instance {a.instance}" if a.instance else "") + (" --no-legs" if a.no_legs else ""))
+    results, skipped = measure(a.kinds, instance=a.instance, keep_logs=a.keep_logs, legs=not a.no_legs,
+                               flights=a.flights)
     if a.anchor:
         write_anchor(results, command)
     if a.json:
         Path(a.json).write_text(json.dumps({"results": results, "skipped": skipped}, indent=2, default=str))
-    print(markdown(results, skipped, command))
+    print(markdown(results, skipped, command, a.instance))
     return 0 if results else 2
 
 
