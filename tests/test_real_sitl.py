@@ -13,15 +13,32 @@ at the end without forcing.  The hold error's ratio to the stack's own controlle
 compare (15-30 s after the goal, which a 5 s hold does not reach: it is then printed, and
 ``python -m bench real`` flies --hold 20 and holds the ratio there).  Skipped, with the reason,
 where the stacks are absent (``VTOL_REAL_SITL_DIR``).
+
+Issue 18: the daemon with ``[position] source = "gps"`` on stacks whose own horizontal position
+is switched off (PX4 SIH EKF2_GPS_CTRL = 0; ArduCopter EK3_SRC1_POSXY = EK3_SRC1_VELXY = 0,
+GUIDED_NOGPS), judged on the simulator's ground truth (``bench/real_metrics.truth_metrics``: the
+truth's displacement from the take-off spot against the target, 5-20 s after arrival), and a
+GPS loss in that mode (PX4 failure injection) that must fail safe and land.
+
+``VTOL_REAL_SITL_INSTANCE=N`` runs every flight on instance N (ports and system id follow;
+default 0, what the default configuration targets) so that several people can fly at once.
 """
 from __future__ import annotations
 
 import json
+import math
+import os
+import re
+import signal
+import subprocess
+import threading
+import time
 
+import numpy as np
 import pytest
 
 from bench import real_metrics as RM
-from bench.bench_real import ANCHOR
+from bench.bench_real import ANCHOR, GPS_CONFIG, GPS_PARAMS, config_toml, set_params_on_fresh_link
 from real_fixtures import daemon_argv, needs_stack, real_stack, run_daemon  # noqa: F401
 from vtol_offboard.review.logfile import FlightLog
 
@@ -39,18 +56,34 @@ DEADLINE_S = {"px4": 90.0, "arducopter": 160.0}
 # velocity.py): p50 0.22-0.34 m against PX4's own 0.30-0.49 m in the same bench runs, exit 0.
 
 
-def _case(kind: str, url: str, name: str):
-    return pytest.param(kind, url, id=name, marks=[needs_stack(kind), pytest.mark.timeout(DEADLINE_S[kind] + 60)])
+INSTANCE = int(os.environ.get("VTOL_REAL_SITL_INSTANCE", "0"))
+
+
+def _case(kind: str, name: str, deadlines=None):
+    deadlines = deadlines or DEADLINE_S
+    return pytest.param(kind, id=name, marks=[needs_stack(kind), pytest.mark.timeout(deadlines[kind] + 60)])
+
+
+def _link_args(st, tmp_path, sections=None, always=False) -> list[str]:
+    """``--config FILE`` for the flight: the link's system ids on an instance other than 0, and
+    ``sections`` (``bench_real.config_toml``, which also asks the truth at 50 Hz); none for the
+    default configuration on instance 0 (unless ``always``)."""
+    if st.sysid == 1 and not sections and not always:
+        return []
+    cfg = tmp_path / "flight.toml"
+    cfg.write_text(config_toml(st.sysid, sections))
+    return ["--config", str(cfg)]
 
 
 @pytest.mark.real_sitl
-@pytest.mark.parametrize("kind,url", [_case("px4", "udpin:127.0.0.1:14540", "px4-sih"),
-                                      _case("arducopter", "tcp:127.0.0.1:5760", "arducopter-sitl")])
-def test_default_config_takes_off_holds_lands_and_exits_0(kind, url, real_stack, tmp_path, request):
-    real_stack(kind, instance=0)
+@pytest.mark.parametrize("kind", [_case("px4", "px4-sih"), _case("arducopter", "arducopter-sitl")])
+def test_default_config_takes_off_holds_lands_and_exits_0(kind, real_stack, tmp_path, request):
+    st = real_stack(kind, instance=INSTANCE)
+    url = st.url
     log_dir = tmp_path / "logs"
     argv = daemon_argv("run", "--connect", url, "--target", "10,5,-8", "--hold", "5", "--land",
-                       "--log-dir", str(log_dir), "--summary-json", str(tmp_path / "summary.json"))
+                       "--log-dir", str(log_dir), "--summary-json", str(tmp_path / "summary.json"),
+                       *_link_args(st, tmp_path))
     code, console = run_daemon(argv, DEADLINE_S[kind], tmp_path, request.node)
     anchor = json.loads(ANCHOR.read_text()) if ANCHOR.exists() else {}
     logs = sorted(log_dir.glob("*.mcap"))
@@ -59,3 +92,244 @@ def test_default_config_takes_off_holds_lands_and_exits_0(kind, url, real_stack,
     print(f"{kind}: measured {json.dumps(got, default=str)}")
     assert not failures, (f"{kind}: " + "; ".join(failures) + "\nmeasured: " + json.dumps(got, default=str)
                           + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:]))
+
+
+# ------------------------------------------------------------------ issue 18: the raw GPS as the source
+# a good flight: PX4 ~60 s (take-off, 11 m, the 20 s hold, landing), ArduCopter ~100 s (it may arm
+# after its EKF has aligned its attitude, ~40 s from a cold start)
+GPS_DEADLINE_S = {"px4": 120.0, "arducopter": 200.0}
+# issue 18 "Done when": truth p50, 5-20 s after arrival (PX4's own controller with its full EKF:
+# median 0.61 m on truth over five flights; ArduCopter GUIDED holds its estimate within 0.03 m)
+GPS_TRUTH_P50_M = {"px4": 0.45, "arducopter": 0.15}
+GUIDED_NOGPS = 20
+
+
+def _non_finite_attitude_targets(log) -> int:
+    """SET_ATTITUDE_TARGET messages the daemon sent with any non-finite field."""
+    sat = "/mavlink/out/SET_ATTITUDE_TARGET"
+    if not log.has(sat):
+        return 0
+    cols = [log.field(sat, k, 0) for k in ("body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust")]
+    q = log.field(sat, "q", 4)
+    bad = ~np.all(np.isfinite(np.column_stack(cols + [q])), axis=1)
+    return int(np.sum(bad))
+
+
+def _modes_while_armed(log) -> set:
+    hb = "/mavlink/in/HEARTBEAT"
+    if not log.has(hb):
+        return set()
+    return {int(m.get("custom_mode", -1)) for m in log.messages[hb]
+            if m.get("autopilot") != 8 and int(m.get("base_mode", 0)) & 128}
+
+
+def _flight_log(log_dir, code, console):
+    logs = sorted(log_dir.glob("*.mcap"))
+    assert logs, f"exit {code}, no flight log written; console:\n{console[-3000:]}"
+    return FlightLog.open(str(logs[-1]))
+
+
+@pytest.mark.real_sitl
+@pytest.mark.parametrize("kind", [_case("px4", "px4-sih-ekf2-gps-off", GPS_DEADLINE_S),
+                                  _case("arducopter", "arducopter-ek3-sources-0-guided-nogps", GPS_DEADLINE_S)])
+def test_gps_source_without_the_autopilots_position_holds_on_truth(kind, real_stack, tmp_path, request):
+    """``[position] source = "gps"`` with the autopilot's horizontal estimate switched off: take
+    off, (10, 5, -8), hold 20 s, land, disarm, exit 0; on the truth, p50 of the horizontal error
+    5-20 s after arrival within the bound; nothing non-finite sent; ArduCopter in GUIDED_NOGPS."""
+    st = real_stack(kind, instance=INSTANCE)
+    params = set_params_on_fresh_link(st, GPS_PARAMS[kind])
+    assert params == {name: value for name, value, _ in GPS_PARAMS[kind]}
+    log_dir = tmp_path / "logs"
+    argv = daemon_argv("run", "--connect", st.url, "--target", "10,5,-8", "--hold", "20", "--land",
+                       "--log-dir", str(log_dir), "--summary-json", str(tmp_path / "summary.json"),
+                       *_link_args(st, tmp_path, GPS_CONFIG))
+    code, console = run_daemon(argv, GPS_DEADLINE_S[kind], tmp_path, request.node)
+    log = _flight_log(log_dir, code, console)
+    fa, spans = RM.daemon_arrays(log, TARGET, estimate="daemon")
+    t, ned = RM.daemon_truth(log, kind)
+    truth = RM.truth_metrics(t, ned, TARGET, fa.t_goal)
+    fin = RM.final_state(log)
+    got = {"exit_code": code, "truth": truth, "estimate": RM.bench_metrics(fa), "final": fin,
+           "modes_armed": sorted(_modes_while_armed(log)), "params": params}
+    print(f"{kind} gps: measured {json.dumps(got, default=str)}")
+    tail = "\nmeasured: " + json.dumps(got, default=str) + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:])
+    failures = []
+    if code != 0:
+        failures.append(f"exit code {code} (0 expected)")
+    if fin["armed"] is not False:
+        failures.append(f"not disarmed at the end (armed={fin['armed']})")
+    if len(t) == 0:
+        failures.append("no truth in the log ([streams] truth_hz = 50)")
+    p50 = truth["truth_h_p50_m"]
+    if p50 is None:
+        failures.append(f"never within {RM.TRUTH_ARRIVE_M} m of the target on the truth (closest {truth['truth_closest_m']})")
+    elif p50 > GPS_TRUTH_P50_M[kind]:
+        failures.append(f"truth horizontal error p50 {p50:.3f} m > {GPS_TRUTH_P50_M[kind]} m")
+    elif truth["truth_observed_s"] < 10.0:
+        failures.append(f"only {truth['truth_observed_s']:.1f} s of the 5-20 s window flown")
+    if _non_finite_attitude_targets(log):
+        failures.append(f"{_non_finite_attitude_targets(log)} non-finite SET_ATTITUDE_TARGET sent")
+    if kind == "arducopter" and GUIDED_NOGPS not in _modes_while_armed(log):
+        failures.append(f"never armed in GUIDED_NOGPS (modes while armed: {sorted(_modes_while_armed(log))})")
+    assert not failures, f"{kind} gps: " + "; ".join(failures) + tail
+
+
+class _GcsWatch:
+    """PX4's GCS link (udpin 14550 + instance): the vehicle's armed state and clock as a second
+    witness, and the link the failure is injected on (the daemon owns the companion port)."""
+
+    def __init__(self, instance: int, sysid: int):
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14550 + instance}", source_system=254,
+                                               source_component=190, dialect="common")
+        self.sysid = sysid
+        self.armed = None
+        self.t_boot = None
+        self.acks = []
+        self.texts = []
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, daemon=True)
+        self._th.start()
+
+    def _run(self):
+        last_hb = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() - last_hb > 1.0:
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                last_hb = time.monotonic()
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            if m is None or m.get_srcSystem() != self.sysid:
+                continue
+            typ = m.get_type()
+            if typ == "HEARTBEAT" and m.get_srcComponent() == 1:
+                self.armed = bool(m.base_mode & 128)
+            elif typ in ("ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS") and hasattr(m, "time_boot_ms"):
+                self.t_boot = m.time_boot_ms * 1e-3
+            elif typ == "COMMAND_ACK":
+                self.acks.append((m.command, m.result))
+            elif typ == "STATUSTEXT":
+                self.texts.append(m.text)
+
+    def inject_gps_off(self, timeout_s: float = 3.0):
+        """MAV_CMD_INJECT_FAILURE(FAILURE_UNIT_SENSOR_GPS = 7, FAILURE_TYPE_OFF = 1); (result, vehicle s)."""
+        end = time.monotonic() + timeout_s
+        t = self.t_boot
+        while time.monotonic() < end:
+            self.conn.mav.command_long_send(self.sysid, 1, 420, 0, 7, 1, 0, 0, 0, 0, 0)
+            t_send = time.monotonic()
+            while time.monotonic() - t_send < 0.5:
+                acks = [r for c, r in self.acks if c == 420]
+                if acks:
+                    return acks[-1], t
+                time.sleep(0.02)
+        return None, t
+
+    def close(self):
+        self._stop.set()
+        self._th.join(2)
+        self.conn.close()
+
+
+GPS_LOSS_DEADLINE_S = 120.0
+
+
+@pytest.mark.real_sitl
+@needs_stack("px4")
+@pytest.mark.timeout(GPS_LOSS_DEADLINE_S + 90)
+def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lands(real_stack, tmp_path, request):
+    """PX4 SIH, EKF2_GPS_CTRL = 0, SYS_FAILURE_EN = 1, the daemon on the raw GPS holding at the
+    target: MAV_CMD_INJECT_FAILURE(GPS, off).  The daemon fails safe (position stale) within the
+    position timeout of its last fix, in the summary and in its log; the vehicle lands and disarms;
+    no non-finite SET_ATTITUDE_TARGET was ever sent."""
+    from vtol_offboard.config import Config
+
+    st = real_stack("px4", instance=INSTANCE)
+    params = set_params_on_fresh_link(st, GPS_PARAMS["px4"] + (("SYS_FAILURE_EN", 1, "INT32"),))
+    assert params["SYS_FAILURE_EN"] == 1 and params["EKF2_GPS_CTRL"] == 0
+    timeout_s = Config().failsafe.position_timeout_s
+    log_dir = tmp_path / "logs"
+    summary_path = tmp_path / "summary.json"
+    argv = daemon_argv("run", "--connect", st.url, "--target", "10,5,-8", "--hold", "60", "--land",
+                       "--log-dir", str(log_dir), "--summary-json", str(summary_path),
+                       *_link_args(st, tmp_path, GPS_CONFIG))
+    gcs = _GcsWatch(INSTANCE, st.sysid)
+    console_path = tmp_path / "daemon.log"
+    from real_fixtures import _attach
+    _attach(request.node, "daemon console", console_path)
+    injected = {"result": None, "t_boot": None, "wall": None}
+    try:
+        with open(console_path, "w") as out:
+            proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                    stdin=subprocess.DEVNULL, start_new_session=True)
+            # inject once holding: the status line says the mission phase and an error to the goal
+            # within 0.5 m for 3 s running (the hold is part of the mission phase); 60 s at most
+            t0, inside_since = time.monotonic(), None
+            status = re.compile(r"\]\s+mission\s.*e_goal=\s*([0-9.]+)m")
+
+            def pump():
+                nonlocal inside_since
+                for line in proc.stdout:
+                    out.write(line)
+                    out.flush()
+                    m = status.search(line)
+                    if m and injected["wall"] is None:
+                        if float(m.group(1)) <= 0.5:
+                            inside_since = inside_since or time.monotonic()
+                        else:
+                            inside_since = None
+            th = threading.Thread(target=pump, daemon=True)
+            th.start()
+            while proc.poll() is None and time.monotonic() - t0 < GPS_LOSS_DEADLINE_S:
+                if injected["wall"] is None and inside_since and time.monotonic() - inside_since >= 3.0:
+                    injected["wall"] = time.monotonic()
+                    injected["result"], injected["t_boot"] = gcs.inject_gps_off()
+                    out.write(f"\n[test] MAV_CMD_INJECT_FAILURE(GPS, off): result {injected['result']} "
+                              f"at vehicle {injected['t_boot']}\n")
+                time.sleep(0.05)
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+                proc.wait(15)
+            th.join(5)
+            code = proc.returncode
+        # the vehicle lands on the autopilot's own: wait for the disarm on the GCS link
+        end = time.monotonic() + 60
+        while gcs.armed is not False and time.monotonic() < end:
+            time.sleep(0.2)
+        armed_at_end = gcs.armed
+    finally:
+        gcs.close()
+    console = console_path.read_text(errors="replace")
+    summ = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    log = _flight_log(log_dir, code, console)
+    # in the log: the FAILSAFE event on the vehicle clock, and the last GPS fix before it
+    fs_t = None
+    if log.has("/log"):
+        tl = RM.log_vehicle_clock(log, "/log")
+        for tt, m in zip(tl, log.messages["/log"]):
+            if "FAILSAFE" in str(m.get("message", "")):
+                fs_t, fs_text = float(tt), m.get("message")
+                break
+    gps_t = RM.log_vehicle_clock(log, "/mavlink/in/GPS_RAW_INT")
+    last_fix = None
+    if gps_t is not None and fs_t is not None:   # the last 3D fix received before the failsafe
+        ok = (log.field("/mavlink/in/GPS_RAW_INT", "fix_type", 0) >= 3) & (gps_t <= fs_t)
+        last_fix = float(np.max(gps_t[ok], initial=-math.inf))
+    got = {"exit_code": code, "injected": injected, "summary_failsafe": summ.get("failsafe"),
+           "summary_phase": summ.get("phase"), "reason": summ.get("reason"), "failsafe_t": fs_t,
+           "last_fix_before_t": last_fix, "armed_at_end": armed_at_end,
+           "non_finite_sent": _non_finite_attitude_targets(log), "position_timeout_s": timeout_s}
+    print(f"px4 gps loss: measured {json.dumps(got, default=str)}")
+    tail = "\nmeasured: " + json.dumps(got, default=str) + "\nconsole tail:\n" + "\n".join(console.splitlines()[-20:])
+    assert injected["wall"] is not None, "never held within 0.5 m for 3 s: no failure injected" + tail
+    assert injected["result"] == 0, "MAV_CMD_INJECT_FAILURE not accepted (SYS_FAILURE_EN?)" + tail
+    fs = summ.get("failsafe")
+    assert fs and fs[0] == "position_stale", "no position-stale failsafe in the summary" + tail
+    assert fs[1] is not None and fs[1] <= timeout_s + 0.1, "failsafe later than the position timeout" + tail
+    assert fs_t is not None, "no FAILSAFE event in the log" + tail
+    assert last_fix is not None and fs_t - last_fix <= timeout_s + 0.15, \
+        "the log's failsafe is later than the position timeout after the last GPS fix" + tail
+    assert injected["t_boot"] is None or fs_t >= injected["t_boot"] - 0.5, "failsafe before the injection" + tail
+    assert code == 2, f"exit {code} (2, failsafe, expected)" + tail
+    assert armed_at_end is False, "the vehicle did not land and disarm after the failsafe" + tail
+    assert got["non_finite_sent"] == 0, "non-finite SET_ATTITUDE_TARGET sent" + tail
