@@ -82,6 +82,8 @@ class _Recorder:
         self.landed_state = None
         self.texts = []
         self.truth = []              # (vehicle s at arrival, lat 1e-7, lon 1e-7, alt raw)
+        self.truth_yaw = []          # (vehicle s at arrival, true yaw rad)
+        self.yaw = []                # (vehicle s, ATTITUDE yaw rad): the autopilot's estimate
         self.params = {}             # name -> value read back (PARAM_VALUE, decoded by type)
 
     def pump(self, timeout=0.02):
@@ -102,6 +104,7 @@ class _Recorder:
             t = m.time_boot_ms * 1e-3
             self.t_vehicle = t if self.t_vehicle is None else max(self.t_vehicle, t)
             self.att.append((t, m.roll, m.pitch, m.rollspeed, m.pitchspeed, m.yawspeed))
+            self.yaw.append((t, m.yaw))
         elif typ == "ATTITUDE_TARGET":
             self.tgt.append((m.time_boot_ms * 1e-3, m.body_roll_rate, m.body_pitch_rate,
                              m.body_yaw_rate, m.thrust))
@@ -114,9 +117,11 @@ class _Recorder:
             self.texts.append(m.text)
         elif typ == "HIL_STATE_QUATERNION" and self.t_vehicle is not None:   # time_usec reads 0: stamp on arrival
             self.truth.append((self.t_vehicle, m.lat, m.lon, m.alt))
+            self.truth_yaw.append((self.t_vehicle, float(RM.quat_yaw(m.attitude_quaternion)[0])))
         elif typ == "SIM_STATE" and self.t_vehicle is not None:              # no clock: stamp on arrival
             self.truth.append((self.t_vehicle, getattr(m, "lat_int", 0) or int(round(m.lat * 1e7)),
                                getattr(m, "lon_int", 0) or int(round(m.lon * 1e7)), m.alt))
+            self.truth_yaw.append((self.t_vehicle, m.yaw))
         elif typ == "PARAM_VALUE":
             self.params[m.param_id] = decode_param(m)
 
@@ -225,7 +230,7 @@ def set_params_on_fresh_link(st, params) -> dict:
 
 
 def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = None, params=(),
-               label: str | None = None) -> dict:
+               label: str | None = None, prepare=None) -> dict:
     """Fly the mission with the stack's own position controller; metrics and what happened.
 
     ``speed`` None: the goal is one position setpoint (a step).  Otherwise the leg: a setpoint
@@ -239,6 +244,8 @@ def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = No
     st = RealStack.start(kind, instance=instance)
     info = {"controller": label or f"{kind} native", "events": []}
     try:
+        if prepare is not None:        # on its own link, closed before the flight's
+            info["prepare"] = prepare(st)
         conn = mavutil.mavlink_connection(st.url, source_system=255, source_component=190, dialect="common")
         rec = _Recorder(conn, st.sysid)
         hb = conn.wait_heartbeat(timeout=30)
@@ -373,6 +380,7 @@ def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = No
         info["truth"] = RM.truth_metrics(tt, tned, goal, t_goal)
         if speed is not None:
             info["truth_leg"] = RM.truth_leg_metrics(tt, tned, goal, t_goal)
+        info["yaw"] = _yaw_window(info["truth"], t_goal, *_cols(rec.truth_yaw), *_cols(rec.yaw))
         tr, wr = rec.measured_rates()
         w = RM.window(tr, t_goal + RM.BENCH_WINDOW_S[0], t_goal + RM.BENCH_WINDOW_S[1])
         info["metrics"]["measured_rate_std_rad_s"] = RM.vector_std(wr[w])
@@ -399,7 +407,8 @@ def config_toml(sysid: int, sections: dict | None = None) -> str:
 
 def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bool = False,
                goal=GOAL, speed: float | None = None, params=(), config: dict | None = None,
-               estimate: str = "autopilot", label: str = "vtol-offboard (default config)") -> dict:
+               estimate: str = "autopilot", label: str = "vtol-offboard (default config)",
+               prepare=None) -> dict:
     """``vtol-offboard run`` on a fresh stack; metrics from its log (the log is deleted afterwards
     unless ``keep_logs``; then its path is in ``info["log"]``).  ``speed``: ``--speed`` for the leg
     (issue 13), leg metrics from the mission's first sample.  ``params``: (name, value, type) set
@@ -416,6 +425,8 @@ def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bo
     try:
         if params:
             info["params"] = set_params_on_fresh_link(st, params)
+        if prepare is not None:
+            info["prepare"] = prepare(st)
         summary = work / "summary.json"
         cfg = work / "bench.toml"
         cfg.write_text(config_toml(st.sysid, config))
@@ -446,6 +457,7 @@ def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bo
         info["truth"] = RM.truth_metrics(tt, tned, goal, fa.t_goal)
         if speed is not None:
             info["truth_leg"] = RM.truth_leg_metrics(tt, tned, goal, fa.t_goal)
+        info["yaw"] = _yaw_window(info["truth"], fa.t_goal, *RM.daemon_yaw(log, kind))
         if log.has("/mavlink/in/ATTITUDE"):
             t = log.field("/mavlink/in/ATTITUDE", "time_boot_ms", 0) * 1e-3
             wr = np.column_stack([log.field("/mavlink/in/ATTITUDE", k, 0) for k in ("rollspeed", "pitchspeed", "yawspeed")])
@@ -506,6 +518,21 @@ def _line(m: dict) -> str:
     return (f"hold p50 {_f(m.get('hold_error_p50_m'), '{:.3f}')} m, p95 {_f(m.get('hold_error_p95_m'), '{:.3f}')} m, "
             f"settle {_f(m.get('settling_time_s'), '{:.1f}')} s, tilt p95 {_f(m.get('tilt_p95_deg'), '{:.1f}')} deg, "
             f"rate std {_f(m.get('rate_std_rad_s'), '{:.3f}')} rad/s")
+
+
+def _cols(rows):
+    a = np.array(rows, dtype=float).reshape(-1, 2)
+    return a[:, 0], a[:, 1]
+
+
+def _yaw_window(truth: dict, t_goal, tt, yt, te, ye) -> dict:
+    """Yaw metrics over the truth's hold window (5-20 s after its arrival), else the bench window."""
+    if t_goal is None:
+        return RM.yaw_metrics(tt, yt, te, ye, np.inf, -np.inf)
+    if truth.get("truth_arrival_s") is not None:
+        t0 = t_goal + truth["truth_arrival_s"]
+        return RM.yaw_metrics(tt, yt, te, ye, t0 + RM.TRUTH_WINDOW_S[0], t0 + RM.TRUTH_WINDOW_S[1])
+    return RM.yaw_metrics(tt, yt, te, ye, t_goal + RM.BENCH_WINDOW_S[0], t_goal + RM.BENCH_WINDOW_S[1])
 
 
 def _tline(m: dict) -> str:

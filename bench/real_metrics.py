@@ -470,3 +470,75 @@ def daemon_truth(log, kind: str) -> tuple[np.ndarray, np.ndarray]:
     lat, lon, alt = truth_from_fields(kind, log.field(topic, flat, 0), log.field(topic, flon, 0),
                                       log.field(topic, falt, 0))
     return t, geodetic_to_ned(lat, lon, alt)
+
+
+# ----------------------------------------------------------------- heading (issue 18 item 6)
+def wrap_deg(a) -> np.ndarray:
+    """Angles in degrees wrapped to [-180, 180)."""
+    return (np.asarray(a, dtype=float) + 180.0) % 360.0 - 180.0
+
+
+def quat_yaw(q) -> np.ndarray:
+    """Yaw (rad, NED, ZYX Euler) of (n, 4) quaternions w, x, y, z."""
+    w, x, y, z = np.asarray(q, dtype=float).reshape(-1, 4).T
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def mag_heading_deg(xmag, ymag) -> np.ndarray:
+    """The heading a level magnetometer reads (deg, from magnetic north, clockwise): the body
+    field of a vehicle yawed by psi is (B_h cos psi, -B_h sin psi), so psi = atan2(-y, x)."""
+    return np.degrees(np.arctan2(-np.asarray(ymag, dtype=float), np.asarray(xmag, dtype=float)))
+
+
+def circular_mean_deg(a) -> float | None:
+    a = np.radians(np.asarray(a, dtype=float))
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return None
+    return float(np.degrees(np.arctan2(np.mean(np.sin(a)), np.mean(np.cos(a)))))
+
+
+def heading_shift_deg(mag_before, mag_after) -> float | None:
+    """How far the magnetometer's heading moved between two sets of level (x, y) samples of a
+    vehicle at rest (deg, wrapped): what a disturbance did to it as seen by every consumer."""
+    b = circular_mean_deg(mag_heading_deg(*np.asarray(mag_before, dtype=float).reshape(-1, 2).T))
+    a = circular_mean_deg(mag_heading_deg(*np.asarray(mag_after, dtype=float).reshape(-1, 2).T))
+    if a is None or b is None:
+        return None
+    return float(wrap_deg(a - b))
+
+
+def yaw_metrics(t_true, yaw_true, t_est, yaw_est, t0: float, t1: float) -> dict:
+    """In ``[t0, t1]``: the true yaw's circular mean and the estimate's yaw error (estimate minus
+    truth, at the estimate's samples, truth interpolated on the unwrapped angle), p50 and p95 of
+    its magnitude, degrees.  None where a stream is missing."""
+    out = {"true_yaw_deg": None, "yaw_error_p50_deg": None, "yaw_error_p95_deg": None}
+    tt, yt = np.asarray(t_true, dtype=float), np.asarray(yaw_true, dtype=float)
+    ok = np.isfinite(tt) & np.isfinite(yt)
+    tt, yt = tt[ok], yt[ok]
+    w = window(tt, t0, t1)
+    if np.any(w):
+        out["true_yaw_deg"] = circular_mean_deg(np.degrees(yt[w]))
+    te, ye = np.asarray(t_est, dtype=float), np.asarray(yaw_est, dtype=float)
+    we = window(te, t0, t1) & np.isfinite(ye)
+    if len(tt) > 1 and np.any(we):
+        order = np.argsort(tt, kind="stable")
+        y_on_est = np.interp(te[we], tt[order], np.unwrap(yt[order]))
+        err = np.abs(wrap_deg(np.degrees(ye[we] - y_on_est)))
+        out["yaw_error_p50_deg"], out["yaw_error_p95_deg"] = _pct(err, 50), _pct(err, 95)
+    return out
+
+
+def daemon_yaw(log, kind: str) -> tuple:
+    """(t, true yaw rad, t, estimated yaw rad) from a daemon log: the truth's attitude (PX4
+    HIL_STATE_QUATERNION; ArduPilot SIM_STATE yaw) and the autopilot's ATTITUDE yaw."""
+    topic = TRUTH_TOPICS[kind][0]
+    tt, yt = np.zeros(0), np.zeros(0)
+    if log.has(topic):
+        tt = log_vehicle_clock(log, topic)
+        yt = quat_yaw(log.field(topic, "attitude_quaternion", 4)) if kind == "px4" else log.field(topic, "yaw", 0)
+    te, ye = np.zeros(0), np.zeros(0)
+    if log.has("/mavlink/in/ATTITUDE"):
+        te = log.field("/mavlink/in/ATTITUDE", "time_boot_ms", 0) * 1e-3
+        ye = log.field("/mavlink/in/ATTITUDE", "yaw", 0)
+    return tt, yt, te, ye

@@ -175,63 +175,76 @@ def test_gps_source_without_the_autopilots_position_holds_on_truth(kind, real_st
 
 
 class _GcsWatch:
-    """PX4's GCS link (udpin 14550 + instance): the vehicle's armed state and clock as a second
-    witness, and the link the failure is injected on (the daemon owns the companion port)."""
+    """PX4's GCS link: the vehicle's armed state, clock and GPS as a second witness, and the link
+    the failure is injected on (the daemon owns the companion port).  That link listens on 18570 +
+    instance and, with no partner, sends to 14550 whatever the instance (px4-rc.mavlink starts it
+    without -o): we talk to 18570 + instance first, and it answers us.  Single-threaded: the test
+    calls ``pump`` from its loop."""
 
     def __init__(self, instance: int, sysid: int):
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink import mavutil
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14550 + instance}", source_system=254,
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}", source_system=254,
                                                source_component=190, dialect="common")
         self.sysid = sysid
         self.armed = None
         self.t_boot = None
         self.acks = []
         self.texts = []
-        self._stop = threading.Event()
-        self._th = threading.Thread(target=self._run, daemon=True)
-        self._th.start()
+        self.gps = []                # (vehicle s, fix_type) of GPS_RAW_INT on this link
+        self._hb = 0.0
 
-    def _run(self):
-        last_hb = 0.0
-        while not self._stop.is_set():
-            if time.monotonic() - last_hb > 1.0:
-                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
-                last_hb = time.monotonic()
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
-            if m is None or m.get_srcSystem() != self.sysid:
-                continue
-            typ = m.get_type()
-            if typ == "HEARTBEAT" and m.get_srcComponent() == 1:
-                self.armed = bool(m.base_mode & 128)
-            elif typ in ("ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS") and hasattr(m, "time_boot_ms"):
-                self.t_boot = m.time_boot_ms * 1e-3
-            elif typ == "COMMAND_ACK":
-                self.acks.append((m.command, m.result))
-            elif typ == "STATUSTEXT":
-                self.texts.append(m.text)
+    def pump(self):
+        if time.monotonic() - self._hb > 1.0:
+            self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+            self._hb = time.monotonic()
+        m = self.conn.recv_match(blocking=False)
+        while m is not None:
+            if m.get_srcSystem() == self.sysid:
+                typ = m.get_type()
+                if typ == "HEARTBEAT" and m.get_srcComponent() == 1:
+                    self.armed = bool(m.base_mode & 128)
+                elif typ in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                    self.t_boot = m.time_boot_ms * 1e-3
+                elif typ == "GPS_RAW_INT":
+                    self.gps.append((self.t_boot, m.fix_type))
+                elif typ == "COMMAND_ACK":
+                    self.acks.append((m.command, m.result))
+                elif typ == "STATUSTEXT":
+                    self.texts.append(m.text)
+            m = self.conn.recv_match(blocking=False)
+
+    def wait(self, seconds: float):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.pump()
+            time.sleep(0.01)
 
     def inject_gps_off(self, timeout_s: float = 3.0):
-        """MAV_CMD_INJECT_FAILURE(FAILURE_UNIT_SENSOR_GPS = 7, FAILURE_TYPE_OFF = 1); (result, vehicle s)."""
-        end = time.monotonic() + timeout_s
+        """MAV_CMD_INJECT_FAILURE(FAILURE_UNIT_SENSOR_GPS = 4, FAILURE_TYPE_OFF = 1), resent each
+        0.5 s until acknowledged; (result or None, vehicle s when first sent)."""
+        self.pump()
         t = self.t_boot
+        end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            self.conn.mav.command_long_send(self.sysid, 1, 420, 0, 7, 1, 0, 0, 0, 0, 0)
-            t_send = time.monotonic()
-            while time.monotonic() - t_send < 0.5:
-                acks = [r for c, r in self.acks if c == 420]
-                if acks:
-                    return acks[-1], t
-                time.sleep(0.02)
+            self.conn.mav.command_long_send(self.sysid, 1, 420, 0, 4, 1, 0, 0, 0, 0, 0)
+            self.wait(0.5)
+            acks = [r for c, r in self.acks if c == 420]
+            if acks:
+                return acks[-1], t
         return None, t
 
     def close(self):
-        self._stop.set()
-        self._th.join(2)
         self.conn.close()
 
 
 GPS_LOSS_DEADLINE_S = 120.0
+
+
+def _px4_shell(st, module: str, *args: str):
+    """A PX4 module command on the running instance (the px4 client: ``px4-MODULE --instance N``)."""
+    return subprocess.run([str(st.folder / "bin" / f"px4-{module}"), "--instance", str(st.instance), *args],
+                          cwd=st.folder / "rootfs", capture_output=True, text=True, timeout=15)
 
 
 @pytest.mark.real_sitl
@@ -239,9 +252,12 @@ GPS_LOSS_DEADLINE_S = 120.0
 @pytest.mark.timeout(GPS_LOSS_DEADLINE_S + 90)
 def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lands(real_stack, tmp_path, request):
     """PX4 SIH, EKF2_GPS_CTRL = 0, SYS_FAILURE_EN = 1, the daemon on the raw GPS holding at the
-    target: MAV_CMD_INJECT_FAILURE(GPS, off).  The daemon fails safe (position stale) within the
-    position timeout of its last fix, in the summary and in its log; the vehicle lands and disarms;
-    no non-finite SET_ATTITUDE_TARGET was ever sent."""
+    target: MAV_CMD_INJECT_FAILURE(FAILURE_UNIT_SENSOR_GPS = 4, FAILURE_TYPE_OFF = 1) on the GCS
+    link; where the build does not acknowledge it (PX4 main 752ecd3d1b's SIH has no GPS failure
+    handler: no ACK, and its own `failure gps off` times out), the receiver is turned off by
+    stopping SIH's GPS simulator (``px4-sensor_gps_sim stop``: GPS_RAW_INT stops).  The daemon fails
+    safe (position stale) within the position timeout of its last 3D fix, in the summary and in its
+    log; the vehicle lands and disarms; no non-finite SET_ATTITUDE_TARGET was ever sent."""
     from vtol_offboard.config import Config
 
     st = real_stack("px4", instance=INSTANCE)
@@ -283,10 +299,22 @@ def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lan
             while proc.poll() is None and time.monotonic() - t0 < GPS_LOSS_DEADLINE_S:
                 if injected["wall"] is None and inside_since and time.monotonic() - inside_since >= 3.0:
                     injected["wall"] = time.monotonic()
-                    injected["result"], injected["t_boot"] = gcs.inject_gps_off()
+                    injected["result"], injected["t_boot"] = gcs.inject_gps_off(timeout_s=1.5)
+                    injected["how"] = "MAV_CMD_INJECT_FAILURE(4, 1)"
                     out.write(f"\n[test] MAV_CMD_INJECT_FAILURE(GPS, off): result {injected['result']} "
                               f"at vehicle {injected['t_boot']}\n")
-                time.sleep(0.05)
+                    if injected["result"] is None:
+                        # this PX4 SIH build handles no GPS failure injection (no ACK; its
+                        # `failure gps off` says "Timeout waiting for ack"): turn the receiver off
+                        # instead by stopping SIH's GPS simulator, so GPS_RAW_INT stops
+                        r = _px4_shell(st, "sensor_gps_sim", "stop")
+                        gcs.pump()
+                        injected["how"] = f"px4-sensor_gps_sim stop (exit {r.returncode})"
+                        injected["result"], injected["t_boot"] = (0 if r.returncode == 0 else r.returncode), gcs.t_boot
+                        out.write(f"[test] no ACK: {injected['how']} at vehicle {injected['t_boot']}: "
+                                  f"{(r.stdout + r.stderr).strip()[-200:]}\n")
+                    out.flush()
+                gcs.wait(0.05)
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGTERM)
                 proc.wait(15)
@@ -295,8 +323,10 @@ def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lan
         # the vehicle lands on the autopilot's own: wait for the disarm on the GCS link
         end = time.monotonic() + 60
         while gcs.armed is not False and time.monotonic() < end:
-            time.sleep(0.2)
+            gcs.wait(0.2)
         armed_at_end = gcs.armed
+        if injected["t_boot"] is not None:   # did the GPS stop on the GCS link too?
+            injected["gcs_3d_fixes_after"] = sum(1 for t, f in gcs.gps if t is not None and t > injected["t_boot"] + 0.5 and f >= 3)
     finally:
         gcs.close()
     console = console_path.read_text(errors="replace")
@@ -322,7 +352,7 @@ def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lan
     print(f"px4 gps loss: measured {json.dumps(got, default=str)}")
     tail = "\nmeasured: " + json.dumps(got, default=str) + "\nconsole tail:\n" + "\n".join(console.splitlines()[-20:])
     assert injected["wall"] is not None, "never held within 0.5 m for 3 s: no failure injected" + tail
-    assert injected["result"] == 0, "MAV_CMD_INJECT_FAILURE not accepted (SYS_FAILURE_EN?)" + tail
+    assert injected["result"] == 0, "GPS not turned off (MAV_CMD_INJECT_FAILURE refused, module stop failed)" + tail
     fs = summ.get("failsafe")
     assert fs and fs[0] == "position_stale", "no position-stale failsafe in the summary" + tail
     assert fs[1] is not None and fs[1] <= timeout_s + 0.1, "failsafe later than the position timeout" + tail
