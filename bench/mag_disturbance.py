@@ -1,8 +1,8 @@
 """A magnetometer mounted wrongly or disturbed: PX4's own controller against the daemon, on the truth
 (issue 18 item 6; a measurement, not a pass/fail).
 
-    python -m bench.mag_disturbance                       # PX4 SIH, CAL_MAG0_ROT = 1 (yaw 45 deg), ~6 min
-    python -m bench.mag_disturbance --disturbance offset  # SIM_MAG_OFFSET_Y = 0.2 gauss (hard iron)
+    python -m bench.mag_disturbance                       # PX4 SIH, SIM_MAG_OFFSET_Y = 0.2 gauss, ~6 min
+    python -m bench.mag_disturbance --disturbance rot45   # CAL_MAG0_ROT = 1 (yaw 45 deg): no effect on SIH
     python -m bench.mag_disturbance --baseline --repeat 2 --instance 2 --json out.json
 
 Each flight on a fresh PX4 SIH: the disturbance is set over MAVLink once the stack is up and
@@ -19,8 +19,11 @@ yaw in that window and the autopilot's yaw error (ATTITUDE yaw minus the true ya
 
 What the disturbance does is measured, not assumed: on the ground, before and after setting it,
 the heading HIGHRES_IMU's magnetometer reads (``real_metrics.heading_shift_deg``).  PX4 applies
-CAL_MAGn_ROT only to a magnetometer it treats as external; the measured shift says whether SIH's
-was rotated.
+CAL_MAGn_ROT only to a magnetometer it treats as external, and SIH's is internal: CAL_MAG0_ROT = 1
+is accepted and read back, and the heading moves by -0.2 deg (noise; 2026-12-21).  The default is
+therefore a field disturbance SIH's own magnetometer simulator adds in the body frame:
+SIM_MAG_OFFSET_Y = 0.2 gauss (a hard-iron offset; at Zurich the horizontal field is 0.216 gauss),
+which moved the heading by -40 deg and |B| from 0.48 to 0.52 gauss.
 
 The law of Roberts & Tayebi uses the magnetometer as one of its two vector measurements and has
 no attitude estimate to corrupt; PX4's EKF fuses it into a heading that its position controller
@@ -191,7 +194,7 @@ def markdown(runs: list[dict], command: str, disturbance: str) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.mag_disturbance", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--disturbance", choices=sorted(DISTURBANCES), default="rot45")
+    p.add_argument("--disturbance", choices=sorted(DISTURBANCES), default="offset")
     p.add_argument("--flights", nargs="+", choices=FLIGHTS, default=list(FLIGHTS))
     p.add_argument("--repeat", type=int, default=1)
     p.add_argument("--baseline", action="store_true", help="fly each controller undisturbed too")

@@ -376,3 +376,97 @@ def test_daemon_truth_from_a_log_on_the_vehicle_clock(tmp_path, kind):
     fd, _ = RM.daemon_arrays(log, GOAL, estimate="daemon")
     assert RM.bench_metrics(fd)["hold_error_p50_m"] == pytest.approx(0.0, abs=1e-9)
     assert len(RM.daemon_truth(FlightLog.open(_record_flight(tmp_path / "none")), kind)[0]) == 0
+
+
+# ------------------------------------------------------------------ heading (issue 18 item 6)
+def test_heading_of_a_level_magnetometer_and_its_shift():
+    bh = 0.216
+    for psi in (0.0, 30.0, -100.0, 179.0):
+        x, y = bh * math.cos(math.radians(psi)), -bh * math.sin(math.radians(psi))
+        assert RM.mag_heading_deg(x, y) == pytest.approx(psi, abs=1e-9)
+    # a body-fixed offset of 0.2 gauss on y at yaw 0: the heading moves by -atan(0.2 / 0.216)
+    rng = np.random.default_rng(3)
+    before = np.column_stack([bh + rng.normal(0, 0.02, 500), rng.normal(0, 0.02, 500)])
+    after = before + [0.0, 0.2]
+    assert RM.heading_shift_deg(before, after) == pytest.approx(-math.degrees(math.atan2(0.2, bh)), abs=0.5)
+    # across the +-180 wrap: 175 deg -> -175 deg is +10, not -350
+    b = [[bh * math.cos(math.radians(175)), -bh * math.sin(math.radians(175))]]
+    a = [[bh * math.cos(math.radians(-175)), -bh * math.sin(math.radians(-175))]]
+    assert RM.heading_shift_deg(b, a) == pytest.approx(10.0, abs=1e-9)
+    assert RM.heading_shift_deg(np.zeros((0, 2)), a) is None
+
+
+def test_quat_yaw_and_wrap():
+    for yaw in (0.0, 0.7, -2.5, 3.1):
+        q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        assert RM.quat_yaw(q)[0] == pytest.approx(yaw, abs=1e-12)
+    assert RM.wrap_deg([190.0, -190.0, 45.0]) == pytest.approx([-170.0, 170.0, 45.0])
+    assert RM.circular_mean_deg([179.0, -179.0]) == pytest.approx(180.0, abs=1e-9) or \
+        RM.circular_mean_deg([179.0, -179.0]) == pytest.approx(-180.0, abs=1e-9)
+
+
+def test_yaw_metrics_error_of_the_estimate_against_the_truth():
+    t = np.arange(0.0, 30.0, 0.02)
+    true = np.radians(np.full_like(t, 178.0))           # near the wrap on purpose
+    est = np.radians(np.where(t < 20, 178.0 - 40.0, 178.0 + 10.0))   # 40 deg off, then 10 deg the other way
+    m = RM.yaw_metrics(t, true, t, est, 5.0, 25.0)      # 15 s at 40 deg, 5 s at 10 deg
+    assert m["true_yaw_deg"] == pytest.approx(178.0, abs=1e-6)
+    assert m["yaw_error_p50_deg"] == pytest.approx(40.0, abs=1e-6)
+    assert m["yaw_error_p95_deg"] == pytest.approx(40.0, abs=1e-6)
+    m = RM.yaw_metrics(t, true, t, est, 18.0, 28.0)     # 2 s at 40, 8 s at 10 (wrapped: 188 -> -172)
+    assert m["yaw_error_p50_deg"] == pytest.approx(10.0, abs=1e-6)
+    assert RM.yaw_metrics([], [], t, est, 0.0, 10.0)["yaw_error_p50_deg"] is None
+
+
+def test_bench_markdown_has_the_gps_column_the_truth_rows_and_the_parameters():
+    nat = {"metrics": {"hold_error_p50_m": 0.3}, "truth": {"truth_arrival_s": 3.0, "truth_h_p50_m": 0.6},
+           "landed_state": 1, "flight_s": 55}
+    dae = {"metrics": {"hold_error_p50_m": 0.2}, "truth": {"truth_h_p50_m": 0.3}, "exit_code": 0,
+           "summary": {"phase": "done"}, "final": {"armed": False, "landed_state": 1}}
+    gps = {"metrics": {"hold_error_p50_m": 0.15}, "truth": {"truth_h_p50_m": 0.12}, "exit_code": 2,
+           "summary": {"phase": "error", "reason": "geofence"}, "final": {"armed": True},
+           "params": {"EKF2_GPS_CTRL": 0}, "console_tail": ["x", "FAILSAFE geofence"]}
+    md = markdown({"px4": {"native": nat, "daemon": dae, "gps": gps}}, {}, "python -m bench real", instance=2)
+    assert "fresh instance 2" in md
+    assert "| metric | native | daemon | daemon / native | daemon gps, PX4 EKF2_GPS_CTRL=0 | gps / native |" in md
+    assert "| hold error p50 [m] | 0.300 | 0.200 | 0.67x | 0.150 | 0.50x |" in md
+    assert "| truth: horizontal error p50, 5–20 s after arrival [m] | 0.600 | 0.300 | 0.50x | 0.120 | 0.20x |" in md
+    assert "| truth: within 1 m of (N, E) after [s] | 3.0 | - | - | - | - |" in md
+    assert "daemon gps: parameters set over MAVLink before the flight and read back: EKF2_GPS_CTRL = 0" in md
+    assert "daemon gps: exit 2, ended in phase `error` (geofence)" in md and "FAILSAFE geofence" in md
+
+
+def test_config_toml_is_valid_and_carries_the_truth_and_the_instance():
+    import tomllib
+
+    from bench.bench_real import GPS_CONFIG, config_toml
+    cfg = tomllib.loads(config_toml(3, GPS_CONFIG))
+    assert cfg == {"streams": {"truth_hz": 50}, "link": {"system_id": 3, "target_system": 3},
+                   "position": {"source": "gps"}}
+    assert tomllib.loads(config_toml(1)) == {"streams": {"truth_hz": 50}}
+
+
+def test_param_encoding_round_trips_int32_bytes():
+    from types import SimpleNamespace
+
+    from bench.bench_real import decode_param, encode_param
+    for v in (0, 1, 7, -1, 197388):
+        f = encode_param(v, "INT32")
+        assert decode_param(SimpleNamespace(param_type=6, param_value=f)) == v
+    assert encode_param(0.2, "REAL32") == pytest.approx(0.2)
+    assert decode_param(SimpleNamespace(param_type=9, param_value=0.5)) == 0.5
+
+
+def test_mag_disturbance_markdown():
+    from bench import mag_disturbance as MD
+    runs = [{"who": "native", "disturbance": "offset", "run": 1, "prepare": {"heading_shift_deg": -40.0},
+             "truth": {"truth_h_p50_m": 0.9}, "yaw": {"true_yaw_deg": 2.0, "yaw_error_p50_deg": 35.0},
+             "landed_state": 1},
+            {"who": "gps", "disturbance": "offset", "run": 1, "exit_code": 0, "summary": {"phase": "done"},
+             "prepare": {"heading_shift_deg": -40.2}, "truth": {"truth_h_p50_m": 0.2}}]
+    md = MD.markdown(runs, "python -m bench.mag_disturbance", "offset")
+    assert "SIM_MAG_OFFSET_Y = 0.2" in md
+    assert "| heading shift on the ground [deg] | -40.0 | -40.2 |" in md
+    assert "| truth: horizontal p50, 5–20 s after arrival [m] | 0.900 | 0.200 |" in md
+    assert "| PX4 yaw estimate error p50 [deg] | 35.0 | - |" in md
+    assert "daemon, source = \"gps\", offset #1: exit 0" in md
