@@ -1,7 +1,8 @@
 """The real stacks' own position controllers as the anchor for the daemon (issue 11, item 3).
 
-    python -m bench real            # PX4 SIH and ArduCopter SITL, the step and the 40 m leg, ~16 min
+    python -m bench real            # PX4 SIH and ArduCopter SITL, the step, the gps row and the 40 m leg, ~20 min
     python -m bench.bench_real --kinds px4 --json out.json
+    python -m bench.bench_real --kinds arducopter --flights native gps --instance 2   # a subset, on instance 2
 
 For each stack that is installed (``bench/real_stacks.py``), in one run and each on a fresh
 instance 0 (the daemon's default configuration targets system 1 at 14540 / 5760):
@@ -15,9 +16,20 @@ instance 0 (the daemon's default configuration targets system 1 at 14540 / 5760)
    ``--hold 20`` (not 5) so that, once it has arrived, it is still holding through the same
    window as the native flight; it is stopped (SIGTERM: it hands over to the autopilot's hold)
    if it has not exited by the deadline.
+2b. **daemon gps** (issue 18 item 5): the same daemon mission with ``[position] source = "gps"``,
+   the autopilot's own horizontal position switched off first over MAVLink and read back (PX4
+   EKF2_GPS_CTRL = 0, an INT32 sent as its bytes; ArduCopter EK3_SRC1_POSXY = EK3_SRC1_VELXY = 0),
+   its estimate columns on the daemon's own position (``/controller/state``).
 3. **the leg** (issue 13), both again: the 40 m leg to (40, 0, -8) at 5 m/s.  Native: a setpoint
    moving at 5 m/s with the velocity as feedforward; daemon: ``--target 40,0,-8 --speed 5 --hold 5
    --land``.  Arrival within 0.5 m, mean speed, overshoot, tilt (``real_metrics.leg_metrics``).
+
+Every flight is also judged on the simulator's **ground truth** (HIL_STATE_QUATERNION on PX4 SIH,
+SIM_STATE on ArduCopter SITL, 50 Hz; native: asked on the bench's link; daemon: ``[streams]
+truth_hz = 50`` in its configuration, read from its log): the truth's displacement from the
+take-off spot against the target, arrival within 1 m, p50/p95 5-20 s after it
+(``real_metrics.truth_metrics``).  ``--instance N`` flies instance N (PX4: system N + 1, ports
+14540 + N; ArduCopter: tcp 5760 + 10 N); progress lines go to stderr.
 
 All metrics (``bench/real_metrics.py``) are on the stack's clock (time_boot_ms / time_usec) over
 the same window for everyone: 15 s to 30 s after the goal was commanded.  The native
