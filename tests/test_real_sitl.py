@@ -158,6 +158,13 @@ def test_gps_source_without_the_autopilots_position_holds_on_truth(kind, real_st
         failures.append(f"exit code {code} (0 expected)")
     if fin["armed"] is not False:
         failures.append(f"not disarmed at the end (armed={fin['armed']})")
+    elif fin["forced_disarm"] and fin["landed_state"] != 1:
+        # ArduCopter in GUIDED_NOGPS refused the plain disarm on the ground ("disarm failed", five
+        # times, landed_state still 2) and the daemon forced it: the truth must say it was down
+        h_end = None if len(ned) == 0 else float(-ned[-1, 2])
+        got["truth_height_at_end_m"] = h_end
+        if h_end is None or h_end > 0.3:
+            failures.append(f"disarm forced, the autopilot never said landed, truth height at the end {h_end} m")
     if len(t) == 0:
         failures.append("no truth in the log ([streams] truth_hz = 50)")
     p50 = truth["truth_h_p50_m"]
