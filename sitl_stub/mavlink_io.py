@@ -20,6 +20,11 @@ a wall-clock timeout without one (counted in `lockstep_timeouts`, reported in
 NAMED_VALUE_INT "LS_TMO" and on exit), it free-runs at `speed`, so a silent client never
 freezes the vehicle. Sockets are non-blocking and waited on with select(); nothing sleeps.
 
+GPS_RAW_INT follows the receiver's fixes (Server._gps_stream): PX4 sends only new fixes, at most
+at the asked rate; ArduPilot sends at the asked rate, repeating the newest fix (docs/gps.md).
+ESTIMATOR_STATUS (PX4) reports whether the estimator fuses the GPS. MAV_CMD_INJECT_FAILURE goes
+unanswered on PX4, as on PX4 SIH.
+
 Fault effects on links (packet loss %, added latency) come from the simulation's active faults,
 with latency counted in simulation time (so lockstep runs stay reproducible).
 """
@@ -79,6 +84,7 @@ GPS_RAW_INT = ID.MAVLINK_MSG_ID_GPS_RAW_INT
 BATTERY_STATUS = ID.MAVLINK_MSG_ID_BATTERY_STATUS
 ATTITUDE_TARGET = ID.MAVLINK_MSG_ID_ATTITUDE_TARGET
 HIL_STATE_QUATERNION = ID.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+SIM_STATE = ID.MAVLINK_MSG_ID_SIM_STATE    # ArduPilot SITL's ground truth (the ardupilot personality)
 AUTOPILOT_VERSION = ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 VFR_HUD = ID.MAVLINK_MSG_ID_VFR_HUD
 NAMED_VALUE_INT = ID.MAVLINK_MSG_ID_NAMED_VALUE_INT
@@ -99,7 +105,7 @@ PX4_GCS_STREAMS = {
 ARDUPILOT_STREAMS = {HEARTBEAT: 1.0}  # everything else is 0 until requested
 STREAMABLE = (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, HIGHRES_IMU,
               LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, ATTITUDE, GPS_RAW_INT,
-              BATTERY_STATUS, ATTITUDE_TARGET, HIL_STATE_QUATERNION, VFR_HUD, ESTIMATOR_STATUS)
+              BATTERY_STATUS, ATTITUDE_TARGET, HIL_STATE_QUATERNION, VFR_HUD, ESTIMATOR_STATUS, SIM_STATE)
 
 # REQUEST_DATA_STREAM groups as ArduCopter maps them (GCS_MAVLink streams), reduced to ours.
 DATA_STREAM_GROUPS = {
@@ -474,6 +480,17 @@ class Server:
             tm = 128 if sp.kind != "attitude" else 0
             return mav.attitude_target_encode(sim.time_boot_ms, tm, list(q), a.body_rate[0], a.body_rate[1],
                                               a.body_rate[2], a.thrust)
+        if mid == SIM_STATE:
+            if not self.ardupilot:
+                return None          # PX4 has no SIM_STATE (its truth is HIL_STATE_QUATERNION)
+            pl = sim.plant
+            lat, lon, alt = sim.geodetic(pl.p)
+            q, w, vv = pl.quat, pl.omega, pl.v
+            r, p_, y = euler_of(q)
+            f = pl.specific_force
+            return mav.sim_state_encode(q[0], q[1], q[2], q[3], r, p_, y, f[0], f[1], f[2], w[0], w[1], w[2],
+                                        lat, lon, alt, 0.0, 0.0, vv[0], vv[1], vv[2],
+                                        int(round(lat * 1e7)), int(round(lon * 1e7)))
         if mid == HIL_STATE_QUATERNION:
             pl = sim.plant
             lat, lon, alt = sim.geodetic(pl.p)
@@ -502,11 +519,22 @@ class Server:
     def _estimator_status(self, mav):
         """ESTIMATOR_STATUS as PX4 SIH's EKF2 sends it (docs/gps.md): flags 1023 and small test
         ratios while the GPS is fused; without horizontal aiding flags 229 (attitude, vertical
-        velocity and position, constant-position mode) and NaN horizontal ratios."""
+        velocity and position, constant-position mode) on the ground, 101 once airborne, 37
+        landed again, and NaN horizontal ratios."""
         sim = self.sim
+        s = sim.sensors
         if sim.horizontal_aiding and sim.position_valid:
-            return mav.estimator_status_encode(sim.time_usec, 1023, 0.045, 0.03, 0.015, 0.05, 0.0, 0.0, 0.29, 0.35)
-        return mav.estimator_status_encode(sim.time_usec, 229, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, 0.012, 0.35)
+            acc = s.params.estimate_h_accuracy
+            if acc is None:        # an idealised preset: no ESTIMATOR_STATUS, as before issue 18
+                return None
+            return mav.estimator_status_encode(sim.time_usec, 1023, 0.045, 0.03, 0.015, 0.05, 0.0, 0.0, acc, 0.35)
+        # once it has flown the constant-position mode is gone: 101 in the air, 37 landed again,
+        # and the accuracy it claims grows as 0.042 t^2 (measured: 1.4 m after 7 s, 95 m after 48 s)
+        flags, acc = 229, 0.012
+        if s.noaid_airborne:
+            flags = 37 if sim.plant.on_ground else 101
+            acc += 0.042 * (sim.t - s.noaid_airborne_t) ** 2
+        return mav.estimator_status_encode(sim.time_usec, flags, math.nan, math.nan, 0.0013, 0.05, 0.0, 0.0, acc, 0.35)
 
     def send(self, link: Link, mid: int) -> bool:
         m = self.build(link, mid)

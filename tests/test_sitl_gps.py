@@ -318,6 +318,35 @@ def test_px4_sih_baro_as_measured():
     h.close()
 
 
+@pytest.mark.parametrize("stack", ["px4-sih", "arducopter"])
+def test_baro_lag_in_a_climb_matches_the_stack(stack):
+    rec = measured(stack)["baro"]
+    ardu = stack == "arducopter"
+    h = Harness(vehicle=stack, autopilot="ardupilot" if ardu else "px4", seed=16).rate(HIGHRES_IMU, 100.0)
+    if ardu:
+        h.run(3.5)
+        assert h.v.set_mode(GUIDED, h.sim.t) == 0 and h.v.command(400, [1], h.sim.t) == 0
+        h.v.params.set("GUID_OPTIONS", 8)
+    else:
+        h.run(1.0)
+        h.v.on_attitude_target(h.sim.t, 0b111, (1.0, 0.0, 0.0, 0.0), (0, 0, 0), 0.6)
+        assert h.v.command(176, [1, 6], h.sim.t) == 0 and h.v.command(400, [1], h.sim.t) == 0
+    h.each_tick = lambda hh: hh.v.on_attitude_target(hh.sim.t, 0b111, (1.0, 0.0, 0.0, 0.0), (0, 0, 0),
+                                                     0.45 if ardu else 0.6)
+    t0 = h.sim.t
+    h.run(8.0)
+    tr = np.array(h.truth)
+    b = _baro(h, t0)
+    ch = np.nonzero(np.diff(b[:, 2]) != 0)[0] + 1
+    tc, vc = b[ch, 0], b[ch, 2] - h.sim.sensors.params.baro_alt_offset_m
+    truth_amsl = h.sim.cfg.home[2] - tr[:, 3]
+    climbing = np.abs(np.interp(tc, tr[:, 0], tr[:, 6])) > 0.5
+    assert climbing.sum() > 20
+    lag, _, _ = _best_lag(tc, vc[:, None], tr[:, 0], truth_amsl[:, None], climbing, np.arange(-0.05, 0.2, 0.005))
+    assert lag == pytest.approx(rec["lag_s"]["value"], abs=0.015)
+    h.close()
+
+
 def test_arducopter_baro_as_measured():
     rec = measured("arducopter")["baro"]
     h = Harness(autopilot="ardupilot", vehicle="arducopter", seed=6).rate(HIGHRES_IMU, 100.0).run(10.0)
@@ -337,6 +366,7 @@ def test_px4_ekf2_gps_ctrl_0_as_measured():
     h.run(3.0)
     es = h.msgs("ESTIMATOR_STATUS")
     assert es and all(m.flags == 1023 and math.isfinite(m.pos_horiz_ratio) for _, m in es)
+    assert all(m.pos_horiz_accuracy == pytest.approx(0.29, abs=0.01) for _, m in es)   # [rec] p50 0.290
     pv = h.param_set_int32_bytewise("EKF2_GPS_CTRL", 0)
     assert pv and pv[0].param_value == 0.0 and h.sim.horizontal_aiding is False
     t0 = h.sim.t
@@ -361,6 +391,47 @@ def test_px4_ekf2_gps_ctrl_0_as_measured():
     assert h.command(176, 1, 6) == mavlink.MAV_RESULT_ACCEPTED
     assert h.command(400, 1) == mavlink.MAV_RESULT_ACCEPTED
     # the frozen estimate is why the daemon must fly on the raw GPS: truth moves, LOCAL_POSITION_NED not
+    h.close()
+
+
+def test_px4_without_gps_fusion_the_estimate_wanders_once_airborne():
+    """Measured in a 50 s hop on attitude setpoints (docs/gps.md): held on the ground, then
+    LOCAL_POSITION_NED's horizontal part wanders off the truth by metres to tens of metres, its
+    velocity disagreeing with its own position; ESTIMATOR_STATUS flags 229 -> 101."""
+    h = Harness(vehicle="px4-sih", seed=15, no_position_estimate=True)
+    h.rate(mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 5.0).rate(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20.0)
+    h.run(2.0)
+    level = lambda hh: hh.v.on_attitude_target(hh.sim.t, 0b111, (1.0, 0.0, 0.0, 0.0), (0, 0, 0), 0.53)
+    level(h)
+    assert h.command(176, 1, 6) == mavlink.MAV_RESULT_ACCEPTED and h.command(400, 1) == mavlink.MAV_RESULT_ACCEPTED
+    h.each_tick = level
+    t0 = h.sim.t
+    h.run(25.0)
+    assert {m.flags for _, m in h.msgs("ESTIMATOR_STATUS", 0.5, t0)} == {229}
+    es = h.msgs("ESTIMATOR_STATUS", t0 + 1.0)
+    assert {m.flags for _, m in es} == {101}
+    # the accuracy it claims grows (measured 1.4 m after 7 s, 17 m after 22 s)
+    acc = [(t, m.pos_horiz_accuracy) for t, m in es]
+    assert acc[-1][1] > 10.0 and all(b[1] >= a[1] for a, b in zip(acc, acc[1:]))
+    tr = np.array(h.truth)
+    lp = h.msgs("LOCAL_POSITION_NED", t0 + 10.0)
+    t = np.array([x for x, _ in lp])
+    est = np.array([(m.x, m.y, m.vx, m.vy) for _, m in lp])
+    err = est[:, :2] - np.column_stack([np.interp(t, tr[:, 0], tr[:, k]) for k in (1, 2)])
+    assert np.median(np.hypot(err[:, 0], err[:, 1])) > 2.0          # measured: p50 17 m over 50 s
+    dpos = np.diff(est[:, :2], axis=0) / np.diff(t)[:, None]
+    assert np.sqrt(np.mean((dpos - est[1:, 2:]) ** 2)) > 0.5        # position and velocity disagree
+    h.close()
+
+
+def test_idealised_presets_send_estimator_status_only_without_aiding():
+    """iris / x500 have no measured accuracy: no ESTIMATOR_STATUS while aided (the daemon would
+    size its hold on it), flags 229 once EKF2_GPS_CTRL = 0."""
+    h = Harness(seed=17).rate(mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 5.0).run(2.0)
+    assert not h.msgs("ESTIMATOR_STATUS")
+    h.sim.params.set("EKF2_GPS_CTRL", 0)
+    h.run(1.0)
+    assert {m.flags for _, m in h.msgs("ESTIMATOR_STATUS")} == {229}
     h.close()
 
 
@@ -430,6 +501,26 @@ def test_ardupilot_without_a_position_source_as_measured():
     assert h.command(176, 1, LAND) == mavlink.MAV_RESULT_ACCEPTED
     h.run(30.0)
     assert not h.v.armed and h.sim.plant.on_ground                        # landed and disarmed
+    h.close()
+
+
+def test_ardupilot_sources_off_in_guided_flight_is_an_ekf_failsafe_to_land():
+    h = Harness(autopilot="ardupilot", vehicle="arducopter", seed=18, ekf_origin_delay=0.5, arm_ready_delay=0.5)
+    h.run(1.0)
+    assert h.v.set_mode(GUIDED, h.sim.t) == 0 and h.v.command(400, [1], h.sim.t) == 0
+    assert h.v.command(22, [0, 0, 0, 0, 0, 0, 5.0], h.sim.t) == 0
+    h.run(8.0)
+    assert h.sim.plant.p[2] < -3.0 and h.v.mode == GUIDED
+    for name in (b"EK3_SRC1_POSXY", b"EK3_SRC1_VELXY"):
+        h.send(h.tx.param_set_encode(1, 1, name, 0.0, mavlink.MAV_PARAM_TYPE_INT32))
+    t0 = h.sim.t
+    h.run(7.5)
+    assert h.v.mode == GUIDED and "EKF variance" not in h.texts(t0)
+    h.run(1.0)
+    assert "EKF variance" in h.texts(t0) and "EKF Failsafe: changed to LAND Mode" in h.texts(t0)
+    assert h.v.mode == LAND
+    h.run(25.0)
+    assert not h.v.armed and h.sim.plant.on_ground
     h.close()
 
 
