@@ -54,9 +54,7 @@ def test_gps_source_flies_the_mission_on_the_raw_gps(tmp_path, autopilot, mode):
     assert max(horiz) < 0.3 and sorted(horiz)[len(horiz) // 2] < 0.2, (max(horiz), sorted(horiz)[len(horiz) // 2])
     assert max(vert) < 0.25, max(vert)
     assert all_setpoints_finite(log)
-    # nothing from the autopilot's estimator entered: the law's p is not LOCAL_POSITION_NED's
-    # (the stub's estimate differs from the raw fixes it is made of), yet both stay near the truth
-    assert "LOCAL_POSITION_NED" not in log.metadata_json("vtol-offboard", "position_source", "")
+    assert log.metadata_json("vtol-offboard", "position_source") == "gps"   # the log says which source flew
 
 
 @pytest.mark.parametrize("vehicle,autopilot,mode", [("px4-sih", "px4", "OFFBOARD"),
@@ -96,6 +94,7 @@ def test_gps_loss_in_gps_mode_is_a_failsafe_that_lands(tmp_path):
         assert code == 2, f.report()
         s = f.summary
         assert s["failsafe"][0] == "position_stale", s["failsafe"]
+        assert s["failsafe_action"] == "land"
         reaction = s["failsafe"][1]           # vehicle time from the last fix used to the failsafe
         assert 0.5 <= reaction <= 0.52, reaction       # failsafe.position_timeout_s, seen at an IMU sample
         assert T <= s["failsafe_t"] <= T + 0.5 + 0.3, s["failsafe_t"]   # + the receiver's latency and a fix period

@@ -15,8 +15,8 @@ Pure: samples and vehicle-clock times (s) in, a ``PositionSample`` out; no clock
   measured on the spot: ``scatter_m`` (the hold tolerance grows to it, as it does to PX4's
   stated accuracy for an estimate).
 * **Horizontal, between fixes and over the latency** (5-10 Hz fixes, 0.1-0.2 s late, against
-  a 250 Hz law whose v_hat (36) has a bandwidth k1 = 20 rad/s: a held, late velocity flips the
-  vehicle): the state is predicted at every IMU sample with a = g e3 + R_d^T b2, the very
+  a 250 Hz law whose v_hat (36) has a bandwidth k1 = 15 rad/s: a held, late velocity loses
+  it: bench/gps_campaign.py): the state is predicted at every IMU sample with a = g e3 + R_d^T b2, the very
   acceleration v_hat integrates, using the law's own desired attitude R_d (no attitude is
   estimated: where R differs from R_d, the fixes say so through v - v_hat, as in the paper).
   Each fix is placed at its measurement time (``measured_at``: GPS_RAW_INT's own stamp on the

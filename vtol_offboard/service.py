@@ -993,6 +993,7 @@ class Daemon:
                              "converged": self.step.estimator.converged},
             "r1_source": self.r1_source,
             "position_source": self._position_source_text(),
+            "failsafe_action": self.safety.action.value,   # "land" with position.source = "gps"
             "gps": None if self.gps is None else {
                 "origin": self.gps.origin, "scatter_m": self.gps.scatter_m, "latency_s": self.gps.latency,
                 "counters": dict(self.gps.counters), "why": self.gps.why,
