@@ -121,3 +121,18 @@ def test_gps_jump_in_gps_mode_is_a_position_jump_failsafe(tmp_path):
         pts = f.truth_between(T, s["failsafe_t"])
         assert max(math.dist(p.p, HOLD) for p in pts) < 0.5     # the law never followed the jump
     assert all_setpoints_finite(f.open_log())
+
+
+@pytest.mark.parametrize("fault,why", [("gps_eph@12:5=5", "h_acc 5.0 m > gps.max_h_acc_m 3"),
+                                       ("gps_fix@12:5=2", "2D fix (fix type 2 < 3)")])
+def test_a_degraded_fix_fails_the_gate_and_is_a_failsafe(tmp_path, fault, why):
+    """The gate reads the receiver's own words: an accuracy worse than [gps] max_h_acc_m, or a
+    2D fix, is no fix for the law; 0.5 s of it is the position failsafe, and the detail says why."""
+    with E2EFlight(target="0,0,-5", hold=10, land=True, log_dir=tmp_path, config={
+            **GPS, "reference": {"arrive_radius_m": 0.5}}, sitl_args=["--fault", fault]) as f:
+        assert f.wait(120) == 2, f.report()
+        s = f.summary
+        assert s["failsafe"][0] == "position_stale", s["failsafe"]
+        assert 0.5 <= s["failsafe"][1] <= 0.52, s["failsafe"]
+        assert why in s["reason"], s["reason"]
+        assert f.texts(r"autopilot in AUTO.LAND"), f.report()
