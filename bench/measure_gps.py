@@ -159,6 +159,18 @@ def _cmd(rec, command, *params):
     rec.conn.mav.command_long_send(rec.sysid, 1, command, 0, *p)
 
 
+def _arm_tries(rec, tries: int, wait_s: float) -> list:
+    """Arm up to ``tries`` times, ``wait_s`` apart, until armed; the COMMAND_ACK results."""
+    acks = []
+    for _ in range(tries):
+        _cmd(rec, 400, 1)
+        acks.append(_ack(rec, 400))
+        rec.run(wait_s)
+        if rec.armed:
+            break
+    return acks
+
+
 def _ack(rec, command, timeout=3.0):
     n0 = len(rec.msgs["COMMAND_ACK"])
     end = time.monotonic() + timeout
@@ -428,14 +440,7 @@ def _ardu_experiments(rec) -> dict:
     rec.mark("exp: GUIDED arm without a position")
     _cmd(rec, 176, 1, 4)
     ex["guided_ack"] = _ack(rec, 176)
-    acks = []
-    for _ in range(4):
-        _cmd(rec, 400, 1)
-        acks.append(_ack(rec, 400))
-        rec.run(2.5)
-        if rec.armed:
-            break
-    ex["guided_arm_acks"] = acks
+    ex["guided_arm_acks"] = _arm_tries(rec, 4, 2.5)
     ex["guided_armed"] = rec.armed
     if rec.armed:
         _cmd(rec, 400, 0, 21196)
@@ -451,14 +456,7 @@ def _ardu_experiments(rec) -> dict:
     ex["guided_nogps_ack"] = _ack(rec, 176)
     rec.run(1)
     ex["mode_after_guided_nogps"] = rec.mode
-    acks = []
-    for _ in range(4):
-        _cmd(rec, 400, 1)
-        acks.append(_ack(rec, 400))
-        rec.run(2.0)
-        if rec.armed:
-            break
-    ex["guided_nogps_arm_acks"] = acks
+    ex["guided_nogps_arm_acks"] = _arm_tries(rec, 4, 2.0)
     ex["guided_nogps_armed"] = rec.armed
     if rec.armed:
         rec.mark("exp: SET_ATTITUDE_TARGET thrust 0.50 (hover 0.39) for 3 s")

@@ -87,39 +87,39 @@ def test_gps_source_flies_where_the_autopilot_has_no_position(tmp_path, vehicle,
     assert all_setpoints_finite(log)
 
 
-def test_gps_loss_in_gps_mode_is_a_failsafe_that_lands(tmp_path):
+def fault_flight(tmp_path, fault: str, reason: str):
+    """A gps-source hold at (0, 0, -5) with the sitl_stub ``fault``, failing safe with ``reason``
+    (exit 2); returns the flight (its processes stopped) and its summary."""
     with E2EFlight(target="0,0,-5", hold=10, land=True, log_dir=tmp_path, config={
-            **GPS, "reference": {"arrive_radius_m": 0.5}}, sitl_args=["--fault", f"gps_loss@{T}"]) as f:
-        code = f.wait(120)
-        assert code == 2, f.report()
-        s = f.summary
-        assert s["failsafe"][0] == "position_stale", s["failsafe"]
-        assert s["failsafe_action"] == "land"
-        reaction = s["failsafe"][1]           # vehicle time from the last fix used to the failsafe
-        assert 0.5 <= reaction <= 0.52, reaction       # failsafe.position_timeout_s, seen at an IMU sample
-        assert T <= s["failsafe_t"] <= T + 0.5 + 0.3, s["failsafe_t"]   # + the receiver's latency and a fix period
-        assert "no fix" in s["reason"], s["reason"]
-        # handed to the autopilot's LAND (its hold would need the position it may not have);
-        # the landing itself is the autopilot's: tests/test_real_sitl.py watches PX4 SIH do it
+            **GPS, "reference": {"arrive_radius_m": 0.5}}, sitl_args=["--fault", fault]) as f:
+        assert f.wait(120) == 2, f.report()
+        assert f.summary["failsafe"][0] == reason, f.summary["failsafe"]
         assert f.texts(r"autopilot in AUTO.LAND"), f.report()
-        assert s["failsafe_t"] < min(x.t for x in f.texts(r"autopilot in AUTO.LAND"))
+    return f, f.summary
+
+
+def test_gps_loss_in_gps_mode_is_a_failsafe_that_lands(tmp_path):
+    f, s = fault_flight(tmp_path, f"gps_loss@{T}", "position_stale")
+    assert s["failsafe_action"] == "land"
+    reaction = s["failsafe"][1]           # vehicle time from the last fix used to the failsafe
+    assert 0.5 <= reaction <= 0.52, reaction       # failsafe.position_timeout_s, seen at an IMU sample
+    assert T <= s["failsafe_t"] <= T + 0.5 + 0.3, s["failsafe_t"]   # + the receiver's latency and a fix period
+    assert "no fix" in s["reason"], s["reason"]
+    # handed to the autopilot's LAND (its hold would need the position it may not have);
+    # the landing itself is the autopilot's: tests/test_real_sitl.py watches PX4 SIH do it
+    assert s["failsafe_t"] < min(x.t for x in f.texts(r"autopilot in AUTO.LAND"))
     log = f.open_log()
     assert all_setpoints_finite(log)
     assert log_events(log, r"FAILSAFE position_stale")
 
 
 def test_gps_jump_in_gps_mode_is_a_position_jump_failsafe(tmp_path):
-    with E2EFlight(target="0,0,-5", hold=10, land=True, log_dir=tmp_path, config={
-            **GPS, "reference": {"arrive_radius_m": 0.5}}, sitl_args=["--fault", f"gps_glitch@{T}:3=20"]) as f:
-        code = f.wait(120)
-        assert code == 2, f.report()
-        s = f.summary
-        assert s["failsafe"][0] == "position_jump", s["failsafe"]
-        # two fixes refused in a row (gps.jump_fixes), 10 Hz, after the receiver's delay
-        assert s["failsafe_t"] - T <= 0.45, s["failsafe_t"]
-        assert s["gps"]["counters"]["refused_jump"] >= 2
-        pts = f.truth_between(T, s["failsafe_t"])
-        assert max(math.dist(p.p, HOLD) for p in pts) < 0.5     # the law never followed the jump
+    f, s = fault_flight(tmp_path, f"gps_glitch@{T}:3=20", "position_jump")
+    # two fixes refused in a row (gps.jump_fixes), 10 Hz, after the receiver's delay
+    assert s["failsafe_t"] - T <= 0.45, s["failsafe_t"]
+    assert s["gps"]["counters"]["refused_jump"] >= 2
+    pts = f.truth_between(T, s["failsafe_t"])
+    assert max(math.dist(p.p, HOLD) for p in pts) < 0.5     # the law never followed the jump
     assert all_setpoints_finite(f.open_log())
 
 
@@ -128,11 +128,6 @@ def test_gps_jump_in_gps_mode_is_a_position_jump_failsafe(tmp_path):
 def test_a_degraded_fix_fails_the_gate_and_is_a_failsafe(tmp_path, fault, why):
     """The gate reads the receiver's own words: an accuracy worse than [gps] max_h_acc_m, or a
     2D fix, is no fix for the law; 0.5 s of it is the position failsafe, and the detail says why."""
-    with E2EFlight(target="0,0,-5", hold=10, land=True, log_dir=tmp_path, config={
-            **GPS, "reference": {"arrive_radius_m": 0.5}}, sitl_args=["--fault", fault]) as f:
-        assert f.wait(120) == 2, f.report()
-        s = f.summary
-        assert s["failsafe"][0] == "position_stale", s["failsafe"]
-        assert 0.5 <= s["failsafe"][1] <= 0.52, s["failsafe"]
-        assert why in s["reason"], s["reason"]
-        assert f.texts(r"autopilot in AUTO.LAND"), f.report()
+    f, s = fault_flight(tmp_path, fault, "position_stale")
+    assert 0.5 <= s["failsafe"][1] <= 0.52, s["failsafe"]
+    assert why in s["reason"], s["reason"]
