@@ -365,7 +365,7 @@ class Px4Vehicle:
             return "Preflight Fail: Accel Sensor 0 missing"
         if not inp.horizontal_aiding and not self.params.get("COM_ARM_WO_GPS", 0):
             # EKF2_GPS_CTRL = 0 (measured, docs/gps.md): a mode that needs a position is not
-            # armable; OFFBOARD on attitude/rate setpoints is (REAL_SITL.md)
+            # armable; OFFBOARD on attitude/rate setpoints is (measured on PX4 SIH 2026-12-21, docs/gps.md)
             if self._mode_needs_position():
                 return "Arming denied: Resolve system health failures first"
         elif not inp.position_valid and not self.params.get("COM_ARM_WO_GPS", 0):
