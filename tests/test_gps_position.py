@@ -346,3 +346,11 @@ def test_without_the_acceleration_bias_arducopters_late_5_hz_receiver_drifts_off
     from vtol_offboard.gains import Gains
     p50, _, crashed = fly("arducopter", G.GpsConfig(accel_bias_tau_s=0.0), Gains(), seed=0)
     assert crashed or p50 > 1.0, p50
+
+
+def test_with_the_raw_gps_every_failsafe_lands_whatever_failsafe_action_says():
+    from vtol_offboard.safety import Action, SafetyMonitor
+    hold = from_dict({"failsafe": {"action": "hold"}})
+    assert SafetyMonitor.from_config(hold).action is Action.HOLD
+    gps = from_dict({"failsafe": {"action": "hold"}, "position": {"source": "gps"}})
+    assert SafetyMonitor.from_config(gps).action is Action.LAND

@@ -101,8 +101,10 @@ class SafetyMonitor:
     @classmethod
     def from_config(cls, cfg, geofence=None) -> "SafetyMonitor":
         f = cfg.failsafe
+        # with the raw GPS the autopilot may have no position to hold: its land, whatever is set
+        action = "land" if cfg.position.source == "gps" else f.action
         return cls(imu_timeout_s=f.imu_timeout_s, position_timeout_s=f.position_timeout_s,
-                   heartbeat_timeout_s=cfg.link.heartbeat_timeout_s, action=f.action,
+                   heartbeat_timeout_s=cfg.link.heartbeat_timeout_s, action=action,
                    geofence=geofence, max_bad_samples=f.max_setpoint_errors,
                    position_jump_m=f.position_jump_m)
 

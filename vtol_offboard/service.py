@@ -117,12 +117,10 @@ class Daemon:
         self.fence = Geofence.from_config(cfg.geofence)
         self.safety = SafetyMonitor.from_config(cfg, self.fence)
         # position.source = "gps": the raw GPS and the barometer, no autopilot estimate anywhere
-        # (gps_position.py); the failsafe lands, since the autopilot may have no position to hold
+        # (gps_position.py; the safety monitor then lands, SafetyMonitor.from_config)
         self.gps = None
         if cfg.position.source == "gps":
             self.gps = GpsBaroPosition(cfg.gps, on_ground=lambda: self.seq is None or not self.seq.armed)
-            if self.safety.action is not safety_mod.Action.LAND:
-                self.safety.action = safety_mod.Action.LAND
         self.seq: Sequencer | None = None
         self.dialect = None
         mf = cfg.magfield
@@ -735,7 +733,7 @@ class Daemon:
             why.append("for the World Magnetic Model r1")
         if self.cfg.position.source == "global":
             why.append('for the NED origin of position.source = "global"')
-        if self.gps is not None and why:
+        if self.gps is not None:
             return ""   # the raw GPS's own origin is the home (_on_gps_fix): nothing is asked
         return " and ".join(why)
 

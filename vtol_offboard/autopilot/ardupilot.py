@@ -9,7 +9,7 @@ With position.source = "gps" the daemon needs no EKF position: GUIDED_NOGPS (20)
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from .base import (ATTITUDE, ATTITUDE_TARGET, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                    SYS_STATUS, Command, Dialect)
@@ -54,8 +54,7 @@ class ArduPilot(Dialect):
         which lands without one (LOITER needs a position)."""
         d = super().for_position_source(source)
         if d.without_position:
-            import dataclasses
-            d = dataclasses.replace(d, control_mode="GUIDED_NOGPS")
+            d = replace(d, control_mode="GUIDED_NOGPS")
         return d
 
     def cmd_control_mode(self) -> Command:

@@ -5,7 +5,7 @@ messages for the bound autopilot.  Nothing here touches a socket.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
@@ -62,8 +62,7 @@ class Dialect:
     def for_position_source(self, source: str) -> "Dialect":
         """This dialect for a daemon whose position is ``source``: with "gps", one that asks
         the autopilot for nothing that needs its own position estimate."""
-        import dataclasses
-        return dataclasses.replace(self, without_position=source == "gps")
+        return replace(self, without_position=source == "gps")
 
     def hover_prior(self, params: dict) -> tuple:
         """(hover throttle or None, where it came from) from the parameters read."""

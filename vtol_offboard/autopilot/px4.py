@@ -7,7 +7,7 @@ when the stream stops: the sequence streams idle setpoints first.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from .base import MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Command, Dialect
 
@@ -58,8 +58,7 @@ class PX4(Dialect):
         EKF2_GPS_CTRL = 0: arming refused in AUTO.LOITER, granted in OFFBOARD)."""
         d = super().for_position_source(source)
         if d.without_position:
-            import dataclasses
-            d = dataclasses.replace(d, arm_before_mode=False)
+            d = replace(d, arm_before_mode=False)
         return d
 
     def cmd_hold(self) -> Command:

@@ -454,7 +454,7 @@ class Sequencer:
                     self._finish(Phase.DONE, 0, "landed and disarmed")
             elif self.landed_state not in (0, MAV_LANDED_STATE_ON_GROUND) and t - self.phase_since < 3.0:
                 pass  # zero thrust now: let the autopilot's land detector agree before asking
-            elif self.cfg.position.source == "gps" and t - self.phase_since < GPS_DISARM_WAIT_S:
+            elif self.d.without_position and t - self.phase_since < GPS_DISARM_WAIT_S:
                 pass  # not read with the raw GPS (EXTENDED_SYS_STATE is the estimator's): give
                       # its land detector the time it takes (PX4 SIH ~2 s, ArduCopter ~4 s)
             else:
@@ -543,7 +543,7 @@ class Sequencer:
                                               timeout_s=self.cfg.reference.waypoint_timeout_s,
                                               restart_margin=self.hold_margin)
                 if self.hold_radius > self.cfg.reference.arrive_radius_m:
-                    whose = ("the GPS fixes scatter by" if self.cfg.position.source == "gps"
+                    whose = ("the GPS fixes scatter by" if self.d.without_position
                              else "the autopilot reports its position accurate to")
                     self._note(5, f"hold tolerance {self.hold_radius:.2f} m: {whose} "
                                   f"{self.pos_accuracy:.2f} m (x "
