@@ -190,9 +190,13 @@ def test_link_cut_5s_reconnects_and_does_not_resume(tmp_path):
     log, rep = story(f)
     ev = [e["text"] for e in rep["failsafes"]]
     assert any("FAILSAFE link_lost" in e for e in ev), ev
-    # the story: no HIGHRES_IMU for 5 s, then the link back and no setpoint after it
+    # the story: the stream ran up to the cut, then no HIGHRES_IMU for the 5 s of it (a sample
+    # after the link came back is in the log only if one arrived before the daemon's exit: a
+    # race with the exit under load, so the gap is judged from the cut, not as a diff across it)
     imu = stream_times(log, "/mavlink/in/HIGHRES_IMU")
-    assert np.diff(imu).max() > 4.5
+    assert imu[imu <= T + 0.01].max() > T - 0.01
+    after = imu[imu > T + 0.01]
+    assert after.size == 0 or after.min() > T + 4.5, after[:3]
     sp = log.messages["/mavlink/out/SET_ATTITUDE_TARGET"][-1]["time_boot_ms"] * 1e-3
     assert sp < T + 0.01
 
