@@ -39,10 +39,41 @@ def missing_distributions(names) -> list[str]:
     return out
 
 
-def pytest_configure(config):
+def pytest_addoption(parser):
+    # pytest_addoption, not pytest_configure: it runs before the command line (and addopts'
+    # ``-n auto`` of pytest-xdist, a dev dependency) is parsed, so a Python without the install
+    # gets this message and not "unrecognized arguments: -n"
     missing = missing_distributions(required_distributions())
     if missing:
         raise pytest.UsageError(
             f"{sys.executable} lacks what the suite needs: {', '.join(missing)}. "
             f"Install the project into this Python first, from the repository root: {INSTALL} "
             f"(README, 'Set-up'), or run pytest with the Python you installed it into.")
+
+
+# ---------------------------------------------------------------- the suite in parallel (issue 21)
+# pytest-xdist runs the suite on several workers (addopts: ``-n auto --dist loadgroup``).  Most of
+# its time is lockstep flights (the daemon and sitl_stub alternate: one core per flight) and
+# real-stack flights (PX4 SIH and ArduCopter SITL run on the wall clock and mostly wait), so the
+# machine takes two workers more than it has cores.  Each real stack's flights share one
+# xdist_group (one instance, one after the other) and are handed out first: they are the longest
+# work units, and started last they would be the suite's tail.
+REAL_STACK_WORKERS = 2
+
+
+def pytest_xdist_auto_num_workers(config):
+    import os
+    return (os.cpu_count() or 1) + REAL_STACK_WORKERS
+
+
+def _start_order(item) -> tuple:
+    if item.get_closest_marker("real_sitl") is not None:
+        return (0, 0.0)
+    timeout = item.get_closest_marker("timeout")
+    if timeout is not None and timeout.args:
+        return (1, -float(timeout.args[0]))      # a longer declared timeout: a longer test
+    return (2, 0.0)
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=_start_order)                  # stable: collection order within each class

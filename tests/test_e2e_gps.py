@@ -19,10 +19,16 @@ HOLD = (0.0, 0.0, -5.0)
 
 
 def hold_window_truth(f, log, goal):
-    """Truth positions over the daemon's last hold at ``goal`` (the 5 s before the landing began)."""
-    land = [m for m in log.messages["/log"] if m["message"] == "phase land"]
+    """Truth positions over the daemon's last hold at ``goal`` (the 5 s before the landing began).
+
+    The landing's start is the IMU time of the first controller step in the land phase: the truth
+    is on the simulator's clock, which the IMU's time_usec is, while a log time is the daemon's
+    vehicle-clock estimate, 0.4 s off it in a quiet run and 1.5 s on a loaded machine (the window
+    then slid into the descent: 0.6 m "vertical error" at a hold of 0.1 m)."""
+    states = log.messages["/controller/state"]
+    land = [m for m in states if m["phase"] == "land"]
     assert land, f.report()
-    t_land = log.t("/log")[log.messages["/log"].index(land[0])]
+    t_land = land[0]["imu_time_usec"] * 1e-6
     pts = f.truth_between(t_land - 5.0, t_land)
     assert len(pts) > 50, f.report()
     return ([math.dist(s.p[:2], goal[:2]) for s in pts], [abs(s.p[2] - goal[2]) for s in pts])

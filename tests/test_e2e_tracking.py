@@ -246,11 +246,13 @@ def mission(tmp_path_factory):
     return f, rec, rows
 
 
+@pytest.mark.xdist_group("tracking-mission")   # one worker flies the module's mission once
 def test_mission_flies_and_lands(mission):
     f, rec, rows = mission
     landed(f, rec, LEGS[-1][0])
 
 
+@pytest.mark.xdist_group("tracking-mission")   # one worker flies the module's mission once
 def test_mission_legs_keep_up_with_the_plan_at_the_requested_cruise(mission):
     """What the vehicle can be asked: fly the reference's cruise at the requested speed (or the
     stated limit), within the issue's 10 %, and be within 0.5 m of each waypoint by the time the
@@ -263,6 +265,7 @@ def test_mission_legs_keep_up_with_the_plan_at_the_requested_cruise(mission):
         assert r["leg_s"] - r["departure_lag_s"] <= r["ref_leg_s"], r
 
 
+@pytest.mark.xdist_group("tracking-mission")   # one worker flies the module's mission once
 def test_mission_legs_mean_speed_within_10pct_of_the_request_or_the_stated_limit(mission):
     """Issue 13 as stated.  A rest-to-rest leg at the default max_accel 2.5, max_jerk 5 averages
     90 % of its cruise only from L = 9 V (V/A + A/J) (46 m at 3 m/s, 113 m at 5, 266 m at 8, and

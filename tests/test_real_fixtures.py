@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.mark.timeout(120)
 def test_real_sitl_tests_skip_with_the_reason_when_the_stacks_are_absent(tmp_path):
     env = dict(os.environ, VTOL_REAL_SITL_DIR="/nonexistent")
-    r = subprocess.run([sys.executable, "-m", "pytest", "-m", "real_sitl", "-rs", "-q", "-p", "no:cacheprovider",
+    r = subprocess.run([sys.executable, "-m", "pytest", "-m", "real_sitl", "-rs", "-q", "-p", "no:cacheprovider", "-n", "0",
                         "tests/test_real_sitl.py", "tests/test_real_fixtures.py"],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=110)
     out = r.stdout + r.stderr

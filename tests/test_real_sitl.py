@@ -61,7 +61,8 @@ INSTANCE = int(os.environ.get("VTOL_REAL_SITL_INSTANCE", "0"))
 
 def _case(kind: str, name: str, deadlines=None):
     deadlines = deadlines or DEADLINE_S
-    return pytest.param(kind, id=name, marks=[needs_stack(kind), pytest.mark.timeout(deadlines[kind] + 60)])
+    return pytest.param(kind, id=name, marks=[needs_stack(kind), pytest.mark.timeout(deadlines[kind] + 60),
+                                              pytest.mark.xdist_group(kind)])
 
 
 def _link_args(st, tmp_path, sections=None, always=False) -> list[str]:
@@ -256,6 +257,7 @@ def _px4_shell(st, module: str, *args: str):
 
 @pytest.mark.real_sitl
 @needs_stack("px4")
+@pytest.mark.xdist_group("px4")
 @pytest.mark.timeout(GPS_LOSS_DEADLINE_S + 90)
 def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lands(real_stack, tmp_path, request):
     """PX4 SIH, EKF2_GPS_CTRL = 0, SYS_FAILURE_EN = 1, the daemon on the raw GPS holding at the
