@@ -45,6 +45,7 @@ from typing import Callable, Deque, Dict, List, Optional, Tuple
 from pymavlink.dialects.v20 import common as mavlink
 
 from .fastpack import Prepacked, packer, parse_datagram
+from .missions import MissionStore, mission_current
 from .params import MAV_PARAM_TYPE_INT32
 from .sim import Simulation
 from .vehicle import (
@@ -89,6 +90,11 @@ AUTOPILOT_VERSION = ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 VFR_HUD = ID.MAVLINK_MSG_ID_VFR_HUD
 NAMED_VALUE_INT = ID.MAVLINK_MSG_ID_NAMED_VALUE_INT
 ESTIMATOR_STATUS = ID.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+MISSION_CURRENT = ID.MAVLINK_MSG_ID_MISSION_CURRENT
+MISSION_MESSAGES = ("MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_COUNT",
+                    "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_CLEAR_ALL")   # served by missions.py
+# broadcasts forwarded between the links (a companion's word to the GCS, its mission progress)
+FORWARDED = ("STATUSTEXT", "MISSION_CURRENT", "MISSION_ITEM_REACHED")
 MAV_CMD_INJECT_FAILURE = 420
 
 # Default stream rates [Hz]: PX4 "onboard" (companion) and "normal" (GCS) instances.
@@ -100,17 +106,18 @@ PX4_COMPANION_STREAMS = {
 PX4_GCS_STREAMS = {
     HEARTBEAT: 1.0, SYS_STATUS: 1.0, EXTENDED_SYS_STATE: 1.0, HOME_POSITION: 0.5,
     LOCAL_POSITION_NED: 10.0, GLOBAL_POSITION_INT: 10.0, ATTITUDE_QUATERNION: 10.0,
-    ATTITUDE: 10.0, GPS_RAW_INT: 1.0, BATTERY_STATUS: 0.5, VFR_HUD: 4.0,
+    ATTITUDE: 10.0, GPS_RAW_INT: 1.0, BATTERY_STATUS: 0.5, VFR_HUD: 4.0, MISSION_CURRENT: 1.0,
 }
 ARDUPILOT_STREAMS = {HEARTBEAT: 1.0}  # everything else is 0 until requested
 STREAMABLE = (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, HIGHRES_IMU,
               LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, ATTITUDE, GPS_RAW_INT,
-              BATTERY_STATUS, ATTITUDE_TARGET, HIL_STATE_QUATERNION, VFR_HUD, ESTIMATOR_STATUS, SIM_STATE)
+              BATTERY_STATUS, ATTITUDE_TARGET, HIL_STATE_QUATERNION, VFR_HUD, ESTIMATOR_STATUS, SIM_STATE,
+              MISSION_CURRENT)
 
 # REQUEST_DATA_STREAM groups as ArduCopter maps them (GCS_MAVLink streams), reduced to ours.
 DATA_STREAM_GROUPS = {
     1: (HIGHRES_IMU,),                               # RAW_SENSORS
-    2: (SYS_STATUS, GPS_RAW_INT, BATTERY_STATUS),    # EXTENDED_STATUS
+    2: (SYS_STATUS, GPS_RAW_INT, BATTERY_STATUS, MISSION_CURRENT),    # EXTENDED_STATUS
     6: (LOCAL_POSITION_NED, GLOBAL_POSITION_INT),    # POSITION
     10: (ATTITUDE, ATTITUDE_QUATERNION),             # EXTRA1
     11: (VFR_HUD,),                                  # EXTRA2
@@ -352,6 +359,7 @@ class Server:
             for s in self.streams.values():
                 s.set_rate(NAMED_VALUE_INT, 1.0)
         self.lockstep_engaged = False
+        self.missions = MissionStore(ardupilot=self.ardupilot)    # missions.py: on every link
         self.lockstep_steps = 0
         self.lockstep_timeouts = 0
         self._last_lockstep_wall = 0.0
@@ -508,6 +516,11 @@ class Server:
             hdg = int(math.degrees(yaw_of(sim.plant.quat)) % 360.0)
             return mav.vfr_hud_encode(math.hypot(vv[0], vv[1]), math.hypot(vv[0], vv[1]), hdg,
                                       int(sim.actuation.thrust * 100), sim.cfg.home[2] - sim.est_p[2], -vv[2])
+        if mid == MISSION_CURRENT:
+            ms = self.missions
+            state = 2 if ms.stored.get(0) else 1          # MISSION_STATE_NOT_STARTED / NO_MISSION
+            return mission_current(mav, ms.current, ms.total(), state, ms.mission_id,
+                                   signed=self.cfg.signing_key is not None)
         if mid == NAMED_VALUE_INT:
             return mav.named_value_int_encode(sim.time_boot_ms, b"LS_TMO", self.lockstep_timeouts)
         if mid == AUTOPILOT_VERSION:
@@ -633,11 +646,12 @@ class Server:
         """Forward like PX4's ``mavlink start -f`` (both SITL links have it): a message that is
         broadcast (no target), or addressed to another component of this system or to another
         system, goes out unchanged on the other links.  Limited to what a companion and a GCS
-        exchange through the autopilot: STATUSTEXT (the companion telling the operator) and
+        exchange through the autopilot: STATUSTEXT (the companion telling the operator), its
+        MISSION_CURRENT and MISSION_ITEM_REACHED (a plan view following its flight) and
         messages targeted at a component other than the autopilot (a GCS setpoint for the
         companion, component 191)."""
         typ = m.get_type()
-        if typ == "STATUSTEXT":
+        if typ in FORWARDED:
             pass
         elif hasattr(m, "target_component"):
             ts, tc = m.target_system, m.target_component
@@ -654,7 +668,7 @@ class Server:
         """Process one message; return True if it was a lockstep trigger (companion SAT)."""
         typ = m.get_type()
         sim, v = self.sim, self.v
-        if typ == "STATUSTEXT" or getattr(m, "target_component", None) not in (None, 0, self.cfg.compid):
+        if typ in FORWARDED or getattr(m, "target_component", None) not in (None, 0, self.cfg.compid):
             self.forward(link, m)
         if self.cfg.verbose and typ not in ("SET_ATTITUDE_TARGET", "HEARTBEAT", "TIMESYNC"):
             self.log(f"[{sim.t:8.3f}] {link.name} <- {m}")
@@ -680,6 +694,12 @@ class Server:
             self.ack(link, m, m.command, result)
             for fn in self._after_ack:  # requested messages follow their COMMAND_ACK
                 fn()
+            return False
+        if typ in MISSION_MESSAGES:
+            if self._for_us(m):
+                home = sim.geodetic(v.home) if v.home_set else None
+                for reply in self.missions.handle(link, m, link.mav, home):
+                    link.send(reply, sim.t)
             return False
         if typ == "TIMESYNC":
             if m.tc1 == 0:

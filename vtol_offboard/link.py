@@ -42,6 +42,9 @@ mavlink = mavutil.mavlink
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
+# what a GCS may send us through the autopilot: a live target; a mission upload or clear seen
+# (the daemon only notices it: mission_protocol.MissionWatch)
+GCS_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "MISSION_COUNT", "MISSION_CLEAR_ALL")
 
 
 def _finite_fields(msg) -> str:
@@ -161,13 +164,13 @@ class Link:
 
     def accept(self, msg) -> bool:
         """True for a message from the bound autopilot (any of its components' telemetry is
-        dropped except the autopilot's) or a GCS setpoint addressed to us."""
+        dropped except the autopilot's) or one of ``GCS_TYPES`` from a GCS."""
         if self.target_system is None:
             return True
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         if src == self.target_system and comp == self.target_component:
             return True
-        if src in self.gcs_system_ids and msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+        if src in self.gcs_system_ids and msg.get_type() in GCS_TYPES:
             return True
         self.stats["other_system"] += 1
         return False

@@ -22,6 +22,10 @@ class Waypoint:
     d: float
     hold_s: float = 0.0
     speed: float | None = None   # m/s, cruise of the leg to this waypoint (None: the default)
+    radius: float | None = None  # m, acceptance radius of its hold (None: reference.arrive_radius_m,
+                                 # widened by the estimate's accuracy); a mission item's param2
+    yaw_deg: float | None = None  # heading asked (a mission item's param4): carried, not flown (the
+                                  # law flies body rates about its own heading)
 
     @property
     def p(self) -> tuple:
@@ -230,10 +234,16 @@ class MissionTracker:
         if self.index >= len(self.waypoints):
             self.done = True
 
+    def radius_of(self, wp) -> float:
+        """The hold tolerance at ``wp``: its own acceptance radius when it has one."""
+        r = getattr(wp, "radius", None)
+        return self.radius if r is None else float(r)
+
     def update(self, t: float, p, planner) -> bool:
         if self.done:
             return True
         wp = self.current
+        radius = self.radius_of(wp)
         if self._started is None:
             self._started = t
             if getattr(wp, "speed", None) is not None:
@@ -248,7 +258,7 @@ class MissionTracker:
             if self._reached is None:
                 self._reached = t
             self._best = min(self._best, err)
-        if err <= self.radius and at_goal:
+        if err <= radius and at_goal:
             if self._inside_since is None:
                 self._inside_since = t
                 self.settle_times.append(t - self._started)
@@ -256,7 +266,7 @@ class MissionTracker:
             if t - self._inside_since >= wp.hold_s:
                 self._next()
                 return self.done
-        elif self._inside_since is not None and err > self.radius + self.restart_margin:
+        elif self._inside_since is not None and err > radius + self.restart_margin:
             # left the tolerance: the hold restarts, so a completed hold was within the radius
             # (plus the estimate's stated uncertainty, if any) for all of hold_s
             self._inside_since = None

@@ -99,10 +99,12 @@ class Console:
 class Daemon:
     def __init__(self, cfg: Config, url: str, waypoints, *, land=True, dry_run=False,
                  log_dir="logs", console: Console | None = None, recorder=None,
-                 status_period_s=1.0):
+                 status_period_s=1.0, mission_source: str | None = None):
         self.cfg = cfg
         self.url = url
         self.waypoints = list(waypoints)
+        self.mission_source = mission_source   # "autopilot": downloaded at bind (mission_protocol.py)
+        self.mission = None
         self.land = land
         self.dry_run = dry_run
         self.log_dir = log_dir
@@ -403,6 +405,7 @@ class Daemon:
         self._request_streams()
         self._request_home()
         self._home_progress()
+        self._mission_tick()
         self._apply(self.seq.tick(self.now()))
         self._check_rates()
         if self.seq.finished and not self._stop.is_set():
@@ -437,6 +440,8 @@ class Daemon:
             reqs.append((0, st.heartbeat_hz))
         if st.truth_hz > 0:
             reqs.append((self.dialect.truth_message, st.truth_hz))
+        if self.mission is not None:
+            reqs.append((42, 1.0))     # MISSION_CURRENT: a mission changed on the autopilot (MissionWatch)
         return reqs
 
     def _request_streams(self):
@@ -658,6 +663,10 @@ class Daemon:
             self.seq.on_statustext(text.rstrip("\x00"))
         elif typ == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_gcs_target(msg)
+        elif typ.startswith("MISSION_") and self.mission is not None:
+            ap = msg.get_srcSystem() == link.target_system and msg.get_srcComponent() == link.target_component
+            self._mission_out(self.mission.on_message(
+                time.monotonic(), msg, ap, f"system {msg.get_srcSystem()} component {msg.get_srcComponent()}"))
 
     def _pending_interval_ack(self, msg):
         # SET_MESSAGE_INTERVAL acks do not say which message: the requests go out together,
@@ -688,6 +697,11 @@ class Daemon:
             self.dialect = dialect_for(msg.autopilot).for_position_source(self.cfg.position.source)
             self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run,
                                  accel_budget=self.cfg.limits.max_feedforward_accel)
+            if self.mission_source == "autopilot":
+                from .mission_protocol import AutopilotMission
+                self.mission = AutopilotMission(skip_home=self.dialect.name == "ardupilot", fence=self.fence,
+                                                takeoff_alt_m=self.cfg.reference.takeoff_altitude_m)
+                self.seq.mission_wait = self.mission.wait_text
             if self._home_why() and not self.home_sel.decided:
                 self.seq.extra_wait = self.home_sel.waiting(self._home_why(), self.now())
         self._say(6, f"autopilot heartbeat from system {msg.get_srcSystem()} component "
@@ -697,6 +711,51 @@ class Daemon:
         self._stream_acks = {}
         self._stream_sent_wall = None
         self._request_streams()
+
+    # ---------------------------------------------------------------- --mission autopilot (mission_protocol.py)
+    def _mission_tick(self):
+        m, s = self.mission, self.seq
+        if m is None or not self.link.bound:
+            return
+        if m.plan is None and not m.error:
+            home = None if self.home_sel.home is None else self.home_sel.home.geo
+            # the vehicle stands on its home before take-off; the global source's frame is about it
+            local = (0.0, 0.0, 0.0) if self.cfg.position.source == "global" else self.p
+            self._mission_out(m.tick(time.monotonic(), home, local))
+            s.mission_wait = m.wait_text
+        elif m.plan is not None:
+            ph = s.phase.value
+            tr = s.tracker if ph in ("mission", "hold", "land", "disarm", "done") else None
+            self._mission_out(m.progress(time.monotonic(), ph, None if tr is None else tr.index))
+
+    def _mission_out(self, out):
+        """Send, say and decide what the mission side asks (``mission_protocol.MissionOut`` or a
+        list of progress sends)."""
+        sends, notes = (out, []) if isinstance(out, list) else (out.sends, out.notes)
+        link, mav = self.link, self.link.mav
+        ts, tc = link.target_system or 0, link.target_component or 0
+        for x in sends:
+            if isinstance(x, tuple):    # progress: broadcast, the autopilot forwards it to the GCS
+                kind, q = x
+                link.send(mav.mission_current_encode(q, self.mission.download.count or 0, 3, 0) if kind == "current"
+                          else mav.mission_item_reached_encode(q))
+                if kind == "reached":
+                    self._say(6, f"mission item {q} reached (MISSION_ITEM_REACHED)")
+            elif x.kind == "request_list":
+                link.send(mav.mission_request_list_encode(ts, tc, 0))
+            elif x.kind == "request_int":
+                link.send(mav.mission_request_int_encode(ts, tc, x.seq, 0))
+            elif x.kind == "ack":
+                link.send(mav.mission_ack_encode(ts, tc, x.result, 0))
+        for sev, text, gcs in notes:
+            self._say(sev, text, gcs=gcs)
+        if isinstance(out, list):
+            return
+        if out.plan is not None:
+            self.seq.set_waypoints(out.plan.waypoints, land=out.plan.land)
+            self._meta["waypoints"] = [w.__dict__ for w in self.seq.waypoints]
+        if out.error:
+            self.seq.refuse(4, out.error)
 
     def _on_gcs_target(self, msg):
         if msg.target_system != self.cfg.link.system_id or msg.target_component not in (0, self.cfg.link.component_id):
@@ -733,6 +792,8 @@ class Daemon:
             why.append("for the World Magnetic Model r1")
         if self.cfg.position.source == "global":
             why.append('for the NED origin of position.source = "global"')
+        if self.mission_source == "autopilot":
+            why.append("for the mission's geodetic positions")
         if self.gps is not None:
             return ""   # the raw GPS's own origin is the home (_on_gps_fix): nothing is asked
         return " and ".join(why)
@@ -984,6 +1045,7 @@ class Daemon:
             "thrust_saturations": self.step.saturations,
             "rate_clips": self.step.rate_clips,
             "warnings": list(s.warnings) if s else [],
+            "mission": None if self.mission is None else self.mission.summary(),
             "hold_radius_m": s.hold_radius if s else None,
             "hover_thrust": {"prior": self.step.estimator.prior.hover_thrust,
                              "prior_source": self.step.estimator.prior_source,

@@ -18,7 +18,7 @@ control stops and the autopilot is asked to hold or land; a pilot takeover stops
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 from ..reference import Geofence, MissionTracker, Waypoint
@@ -87,11 +87,7 @@ class Sequencer:
         self.dry_run = dry_run
         self._notes: list = []
         self.waypoints = []
-        for w in waypoints:
-            c = self.fence.clamp(w.p)
-            if tuple(c) != tuple(w.p):
-                self._note(4, f"target {w.p} outside the geofence: clamped to {c}")
-            self.waypoints.append(Waypoint(*c, w.hold_s, w.speed))
+        self.set_waypoints(waypoints)
         self.phase = Phase.WAIT_HEARTBEAT
         self.phase_since = 0.0
         self.t = 0.0
@@ -144,6 +140,26 @@ class Sequencer:
         self.tracker: MissionTracker | None = None   # settling / final error: settling.py, not here
         self.extra_wait = ""        # something else the service still waits for (the home for r1):
                                     # WAIT_ESTIMATE holds, so nothing is armed, until it is ""
+        self.mission_wait = ""      # likewise the mission from the autopilot (--mission autopilot)
+
+    def set_waypoints(self, waypoints, land: bool | None = None) -> None:
+        """The waypoints to fly (clamped into the geofence), e.g. a mission downloaded from the
+        autopilot before arming; ``land``: the flight ends on the ground (a NAV_LAND item)."""
+        self.waypoints = []
+        for w in waypoints:
+            c = self.fence.clamp(w.p)
+            if tuple(c) != tuple(w.p):
+                self._note(4, f"target {w.p} outside the geofence: clamped to {c}")
+            self.waypoints.append(replace(w, n=c[0], e=c[1], d=c[2]))
+        if land is not None:
+            self.land = self.land or bool(land)
+
+    def refuse(self, code: int, reason: str) -> None:
+        """End before anything is armed (a mission that cannot be flown): ``code`` and why."""
+        if self.phase in TERMINAL:
+            return
+        self._note(3, reason)
+        self._finish(Phase.ERROR, code, reason)
 
     # ---------------------------------------------------------------- inputs
     def on_heartbeat(self, t, base_mode, custom_mode):
@@ -362,7 +378,7 @@ class Sequencer:
         seq = self.cfg.sequence
         if ph is Phase.WAIT_ESTIMATE:
             self._streams(out, t)
-            if self.p is not None and self.imu_seen and not self.extra_wait:
+            if self.p is not None and self.imu_seen and not self.extra_wait and not self.mission_wait:
                 self.home = self.p
                 self._note(6, f"position estimate OK at N {self.p[0]:.2f} E {self.p[1]:.2f} D {self.p[2]:.2f}")
                 if self.d.params_to_set or self._hover_params():
@@ -379,11 +395,13 @@ class Sequencer:
                         "the position estimate" if self.imu_seen else "the IMU and position streams"]
                     if self.extra_wait:
                         what.append(self.extra_wait)
+                    if self.mission_wait:
+                        what.append(self.mission_wait)
                     self._note(5, f"waiting for {'; and for '.join(what)} ({t - self.phase_since:.0f} s"
                                   f"{'; ArduPilot needs tens of seconds' if self.d.name == 'ardupilot' else ''})")
                 if t - self.phase_since > seq.estimate_timeout_s:
                     self._finish(Phase.ERROR, 4, "no position estimate" if not estimate
-                                 else f"still waiting for {self.extra_wait}")
+                                 else f"still waiting for {self.extra_wait or self.mission_wait}")
         elif ph is Phase.CONFIGURE:
             self._streams(out, t)
             todo = [(n, bits) for n, bits in self.d.params_to_set.items() if n not in self._param_verified]
@@ -557,7 +575,7 @@ class Sequencer:
             if len(self.tracker.timeouts) > n_timeouts:
                 k, best, held = self.tracker.timeouts[-1]
                 w = (f"waypoint {k + 1}/{len(self.waypoints)}: hold not met within "
-                     f"{self.tracker.radius:.2f} m after {self.cfg.reference.waypoint_timeout_s:.0f} s "
+                     f"{self.tracker.radius_of(self.waypoints[k]):.2f} m after {self.cfg.reference.waypoint_timeout_s:.0f} s "
                      f"(best {best:.2f} m, held {held:.1f} s of {self.waypoints[k].hold_s:.1f} s); going on")
                 self.warnings.append(w)
                 self._note(4, w)

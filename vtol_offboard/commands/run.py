@@ -12,8 +12,10 @@ on any failsafe or error.  --position-source gps flies on the raw GPS and barome
 autopilot estimate (an autopilot with no position: PX4 EKF2_GPS_CTRL = 0, ArduCopter
 GUIDED_NOGPS).  Without --land: hold at the target until Ctrl-C / SIGTERM, then hand
 the vehicle to the autopilot's hold mode.  --dry-run connects, streams and records, never arms.
+--mission autopilot downloads the mission stored on the autopilot (QGroundControl's plan) and
+flies it, reporting MISSION_CURRENT / MISSION_ITEM_REACHED back to the GCS.
 Exit codes: 0 ok, 1 stopped before landing with --land, 2 failsafe, 3 link lost, 4 sequence
-error (refused/timeout), 5 no autopilot, 6 vehicle already armed, 7 take-off failed (no
+error (refused/timeout; a mission item that cannot be flown, a mission download that timed out), 5 no autopilot, 6 vehicle already armed, 7 take-off failed (no
 lift-off within [takeoff] max_thrust / timeout_s: disarmed), 8 landed, but a waypoint's hold was
 given up after reference.waypoint_timeout_s (the summary's warnings say which), 64 bad
 arguments/config, 70 internal error."""
@@ -22,7 +24,11 @@ arguments/config, 70 internal error."""
 def add_arguments(p):
     p.add_argument("--connect", required=True, metavar="URL", help="pymavlink URL of the autopilot link")
     p.add_argument("--target", metavar="N,E,D", help="target in local NED metres (D negative = up)")
-    p.add_argument("--mission", metavar="FILE", help="TOML mission ([[waypoint]] n, e, d|alt, hold)")
+    p.add_argument("--mission", metavar="FILE|autopilot",
+                   help="TOML mission ([[waypoint]] n, e, d|alt, hold), or 'autopilot': download the mission "
+                        "stored on the autopilot (planned and uploaded in QGroundControl) with the mission "
+                        "protocol before arming; items it cannot fly are refused, exit 4, nothing armed "
+                        "(README 'Missions planned in the ground station')")
     p.add_argument("--hold", type=float, default=0.0, metavar="SECONDS", help="hold time at the target")
     p.add_argument("--speed", type=float, default=None, metavar="M/S",
                    help="cruise speed to --target (horizontal; default reference.max_speed, 3 m/s); "
@@ -67,7 +73,10 @@ def build(args):
     if args.hold is not None and (args.hold < 0 or args.hold != args.hold):
         raise ValueError(f"--hold must be >= 0 seconds, got {args.hold}")
     waypoints = []
-    if args.mission:
+    if args.mission == "autopilot":
+        if args.target:
+            raise ValueError("--mission autopilot flies the autopilot's mission: --target cannot be added to it")
+    elif args.mission:
         waypoints = load_mission(args.mission)
     from ..reference import MAX_CRUISE_SPEED
     if args.speed is not None and not (0 < args.speed <= MAX_CRUISE_SPEED):
@@ -76,7 +85,7 @@ def build(args):
         waypoints.append(Waypoint(*parse_target(args.target), args.hold, args.speed))
     elif args.speed is not None:
         raise ValueError("--speed goes with --target (a mission file gives a speed per waypoint)")
-    if not waypoints and not args.dry_run:
+    if not waypoints and not args.dry_run and args.mission != "autopilot":
         raise ValueError("give --target N,E,D or --mission FILE (or --dry-run)")
     return cfg, waypoints
 
@@ -112,7 +121,8 @@ def main(args) -> int:
         return 64
     no_record = args.no_record or args.no_log
     code, summary = run_daemon(cfg, args.connect, waypoints, land=args.land, dry_run=args.dry_run,
-                               log_dir=None if no_record else args.log_dir)
+                               log_dir=None if no_record else args.log_dir,
+                               mission_source="autopilot" if args.mission == "autopilot" else None)
     print_summary(summary)
     if args.summary_json:
         import json
