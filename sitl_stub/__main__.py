@@ -135,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="MAVLink 2 signing key file (32 raw bytes or 64 hex characters): sign every message "
                          "and drop unsigned or wrongly signed ones, on both links")
+    ap.add_argument("--mission", metavar="FILE", default=None,
+                    help="a QGC WPL 110 plan stored at boot, as if uploaded before (PX4 keeps its mission "
+                         "across reboots); ardupilot: line 0 is the home")
     ap.add_argument("-v", "--verbose", action="store_true", help="log STATUSTEXTs on stderr")
     return ap
 
@@ -180,6 +183,12 @@ def main(argv=None) -> int:
                        speed=args.speed, lockstep=args.lockstep, lockstep_timeout=args.lockstep_timeout,
                        duration=args.duration, sysid=args.sysid, verbose=args.verbose, signing_key=key)
     srv = Server(sim, cfg)
+    if args.mission:
+        from .missions import load_wpl
+        try:
+            srv.missions.stored[0] = load_wpl(args.mission)
+        except (OSError, ValueError) as exc:
+            ap.error(f"--mission {args.mission}: {exc}")
 
     def stop(signum, frame):
         srv.running = False

@@ -44,6 +44,27 @@ def item_of(m) -> Item:
             float(m.param3), float(m.param4), int(x), int(y), float(m.z))
 
 
+def load_wpl(path: str) -> List[Item]:
+    """A QGC WPL 110 plan (what QGroundControl and MAVProxy's ``wp save`` write): a header line,
+    then per item ``seq current frame command p1 p2 p3 p4 lat lon alt autocontinue``."""
+    with open(path) as f:
+        lines = [ln.strip() for ln in f if ln.strip() and not ln.startswith("#")]
+    if not lines or lines[0] != "QGC WPL 110":
+        raise ValueError("not a QGC WPL 110 file (its first line must be 'QGC WPL 110')")
+    items = []
+    for k, ln in enumerate(lines[1:]):
+        a = ln.split()
+        if len(a) != 12:
+            raise ValueError(f"line {k + 2}: {len(a)} values, 12 expected")
+        if int(a[0]) != k:
+            raise ValueError(f"line {k + 2}: sequence {a[0]}, {k} expected")
+        frame = int(a[2])
+        scale = 1e4 if frame == 1 else 1e7
+        items.append((frame, int(a[3]), int(a[1]), int(a[11]), float(a[4]), float(a[5]), float(a[6]), float(a[7]),
+                      int(round(float(a[8]) * scale)), int(round(float(a[9]) * scale)), float(a[10])))
+    return items
+
+
 @dataclass
 class _Upload:
     peer: Tuple[int, int]

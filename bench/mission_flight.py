@@ -1,0 +1,283 @@
+"""A mission planned in the ground station, flown with ``--mission autopilot`` (issue 20):
+the plan (QGC WPL 110, what QGroundControl and MAVProxy write), its upload through the mission
+protocol as a GCS does it (pymavlink), and the judgement on the simulator's truth.
+
+    python -m bench.mission_flight px4 [--instance 2]          # PX4 SIH
+    python -m bench.mission_flight arducopter [--instance 2]   # ArduCopter SITL
+
+The plan: take-off to 5 m, a speed change (2 m/s), four waypoints on a 6 m square (two with a
+heading, acceptance radii 1 m and 0.75 m, holds), and a land.  Judged: exit 0, a
+MISSION_ITEM_REACHED for every navigation item on the GCS link (from the daemon, component
+191), and at each the truth (HIL_STATE_QUATERNION on PX4, SIM_STATE on ArduPilot, recorded in
+the daemon's log) within the item's acceptance radius of it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+HOME = (47.397742, 8.545594, 488.0)
+ALT_M = 5.0
+SPEED_M_S = 2.0
+# (north m, east m, hold s, acceptance radius m, yaw deg or nan)
+SQUARE = [(6.0, 0.0, 1.0, 1.0, 90.0), (6.0, 6.0, 1.0, 1.0, 180.0), (0.0, 6.0, 0.0, 0.75, math.nan),
+          (0.0, 0.0, 0.0, 0.75, math.nan)]
+TAKEOFF_RADIUS_M = 1.0     # the judgement's tolerance for the take-off item (it has none of its own)
+LAND_RADIUS_M = 1.0        # likewise for the touchdown beside the last waypoint
+
+
+def _geo(n, e, home=HOME):
+    import pymap3d
+    lat, lon, _ = pymap3d.ned2geodetic(n, e, 0.0, *home)
+    return lat, lon
+
+
+def four_waypoint_wpl(home=HOME, ardupilot: bool = False, square=SQUARE, alt=ALT_M, speed=SPEED_M_S) -> str:
+    """The plan as QGC WPL 110 text.  Line 0 is the home on ArduPilot (as QGroundControl and
+    MAVProxy write it there); PX4 stores every line as an item, so it starts with the take-off."""
+    rows = []
+    if ardupilot:
+        rows.append((0, 16, 0, 0, 0, 0, home[0], home[1], home[2]))
+    rows.append((6, 22, 0, 0, 0, math.nan, 0.0, 0.0, alt))
+    rows.append((2, 178, 1, speed, -1, 0, 0.0, 0.0, 0.0))
+    for n, e, hold, radius, yaw in square:
+        lat, lon = _geo(n, e, home)
+        rows.append((6, 16, hold, radius, 0, yaw, lat, lon, alt))
+    lat, lon = _geo(*square[-1][:2], home)
+    rows.append((6, 21, 0, 0, 0, math.nan, lat, lon, 0.0))
+    lines = ["QGC WPL 110"]
+    for k, (frame, cmd, p1, p2, p3, p4, x, y, z) in enumerate(rows):
+        lines.append("\t".join([str(k), "1" if k == 0 else "0", str(frame), str(cmd)]
+                               + [f"{v:.8f}" for v in (p1, p2, p3, p4, x, y, z)] + ["1"]))
+    return "\n".join(lines) + "\n"
+
+
+def nav_targets(wpl_text: str, home=HOME, ardupilot: bool = False) -> dict:
+    """{seq: (N, E, up, radius)} of the plan's navigation items about ``home`` (truth frame);
+    the land's radius is ``LAND_RADIUS_M``, the take-off's ``TAKEOFF_RADIUS_M``."""
+    import pymap3d
+    out = {}
+    for ln in wpl_text.splitlines()[1:]:
+        a = ln.split()
+        seq, frame, cmd = int(a[0]), int(a[2]), int(a[3])
+        if ardupilot and seq == 0:
+            continue
+        p2, lat, lon, z = float(a[5]), float(a[8]), float(a[9]), float(a[10])
+        if cmd == 22:
+            out[seq] = (0.0, 0.0, z, TAKEOFF_RADIUS_M)
+        elif cmd == 16:
+            n, e, _ = pymap3d.geodetic2ned(lat, lon, home[2], *home)
+            out[seq] = (float(n), float(e), z, p2 or 0.2)
+        elif cmd == 21:
+            n, e, _ = pymap3d.geodetic2ned(lat, lon, home[2], *home)
+            out[seq] = (float(n), float(e), 0.0, LAND_RADIUS_M)
+    return out
+
+
+# ------------------------------------------------------------------ the upload (a GCS's side)
+def upload(conn, items, target_system: int, target_component: int = 1, timeout_s: float = 30.0,
+           mission_type: int = 0) -> int:
+    """Upload ``items`` (``sitl_stub.missions`` tuples) over a pymavlink connection as a GCS
+    does: MISSION_COUNT (again every 1.5 s until the first request), MISSION_ITEM_INT for each
+    MISSION_REQUEST_INT / MISSION_REQUEST, until MISSION_ACK; its result (0 accepted)."""
+    mav = conn.mav
+    end = time.monotonic() + timeout_s
+    sent_count = -math.inf
+    requested = False
+    while time.monotonic() < end:
+        if not requested and time.monotonic() - sent_count > 1.5:
+            mav.mission_count_send(target_system, target_component, len(items), mission_type)
+            sent_count = time.monotonic()
+        m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
+                            timeout=0.5)
+        if m is None or m.get_srcSystem() != target_system:
+            continue
+        if m.get_type() == "MISSION_ACK":
+            if requested or m.type != 0:
+                return int(m.type)
+            continue
+        requested = True
+        f, c, cur, ac, p1, p2, p3, p4, x, y, z = items[m.seq]
+        mav.mission_item_int_send(target_system, target_component, m.seq, f, c, cur, ac, p1, p2, p3, p4, x, y, z,
+                                  mission_type)
+    raise TimeoutError(f"mission upload: no MISSION_ACK within {timeout_s:g} s")
+
+
+# ------------------------------------------------------------------ the judgement
+def judge(kind: str, code: int, log, reached_gcs: list, targets: dict, home=HOME) -> tuple[list, dict]:
+    """(failures, measured): exit 0, every navigation item reached on the GCS link, and at each
+    MISSION_ITEM_REACHED the daemon sent the truth within the item's radius."""
+    import pymap3d
+    failures = []
+    got = {"exit": code, "reached_on_gcs": reached_gcs, "errors_m": {}}
+    if code != 0:
+        failures.append(f"exit {code}")
+    missing = sorted(set(targets) - set(reached_gcs))
+    if missing:
+        failures.append(f"no MISSION_ITEM_REACHED on the GCS link for item(s) {missing}")
+    truth_topic = "/mavlink/in/HIL_STATE_QUATERNION" if kind == "px4" else "/mavlink/in/SIM_STATE"
+    out_topic = "/mavlink/out/MISSION_ITEM_REACHED"
+    if not log.has(truth_topic) or not log.has(out_topic):
+        failures.append(f"the log lacks {truth_topic if not log.has(truth_topic) else out_topic}")
+        return failures, got
+    tt = log.t(truth_topic)
+    tm = log.messages[truth_topic]
+    for t_r, m in zip(log.t(out_topic), log.messages[out_topic]):
+        seq = int(m["seq"])
+        if seq not in targets:
+            continue
+        k = min(range(len(tt)), key=lambda i: abs(tt[i] - t_r))
+        s = tm[k]
+        if kind == "px4":
+            lat, lon, alt = s["lat"] * 1e-7, s["lon"] * 1e-7, s["alt"] * 1e-3
+        else:
+            lat, lon, alt = s["lat"], s["lon"], s["alt"]
+        n, e, d = pymap3d.geodetic2ned(lat, lon, alt, *home)
+        tn, te, up, radius = targets[seq]
+        err = math.dist((n, e, -d), (tn, te, up)) if seq != max(targets) else math.hypot(n - tn, e - te)
+        got["errors_m"][seq] = round(err, 3)
+        if err > radius:
+            failures.append(f"item {seq}: truth {err:.2f} m from it at its MISSION_ITEM_REACHED (radius {radius:g} m)")
+    return failures, got
+
+
+class GcsWatch:
+    """A GCS link's MISSION_ITEM_REACHED / MISSION_CURRENT (from the daemon, component 191) and
+    STATUSTEXTs, read by a thread; PX4: udpout to 18570 + instance, ArduPilot: tcp 5762 + 10 N."""
+
+    def __init__(self, url: str, sysid: int):
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="common")
+        self.sysid = sysid
+        self.reached: list = []
+        self.current: list = []
+        self.texts: list = []
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = None
+
+    def start(self):
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self):
+        hb = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() - hb > 1.0:
+                with self._lock:
+                    self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                hb = time.monotonic()
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is None or m.get_srcSystem() != self.sysid:
+                continue
+            typ = m.get_type()
+            if typ == "MISSION_ITEM_REACHED" and m.get_srcComponent() == 191:
+                self.reached.append(int(m.seq))
+            elif typ == "MISSION_CURRENT" and m.get_srcComponent() == 191:
+                if not self.current or self.current[-1] != m.seq:
+                    self.current.append(int(m.seq))
+            elif typ == "STATUSTEXT" and m.get_srcComponent() == 191:
+                self.texts.append(m.text)
+
+    def upload(self, items, timeout_s: float = 30.0) -> int:
+        """The upload on this link, the reader paused."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2)
+        try:
+            return upload(self.conn, items, self.sysid, 1, timeout_s)
+        finally:
+            self._stop.clear()
+            self.start()
+
+    def close(self):
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2)
+        self.conn.close()
+
+
+def gcs_url(kind: str, instance: int) -> str:
+    return f"udpout:127.0.0.1:{18570 + instance}" if kind == "px4" else f"tcp:127.0.0.1:{5762 + 10 * instance}"
+
+
+def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None) -> tuple[list, dict]:
+    """Start the stack, upload the plan on its GCS link, fly it with ``--mission autopilot``,
+    judge.  (failures, measured)."""
+    import subprocess
+    from bench.bench_real import config_toml
+    from bench.real_stacks import RealStack
+    from sitl_stub.missions import load_wpl
+    from vtol_offboard.review.logfile import FlightLog
+
+    folder.mkdir(parents=True, exist_ok=True)
+    ardu = kind == "arducopter"
+    text = four_waypoint_wpl(ardupilot=ardu)
+    plan = folder / "plan.waypoints"
+    plan.write_text(text)
+    with RealStack.start(kind, instance=instance, folder=str(folder / "stack")) as st:
+        gcs = GcsWatch(gcs_url(kind, instance), st.sysid)
+        try:
+            if not ardu:
+                time.sleep(1.0)     # PX4 answers a GCS link once it has heard it (the heartbeat)
+            t0 = time.monotonic()
+            result = None
+            while result is None and time.monotonic() - t0 < 60:
+                try:
+                    result = gcs.upload(load_wpl(str(plan)), timeout_s=20.0)
+                except TimeoutError:
+                    result = None
+            if result != 0:
+                return [f"upload: MISSION_ACK {result}"], {}
+            gcs.start()
+            cfg = folder / "flight.toml"
+            cfg.write_text(config_toml(st.sysid, sections))
+            log_dir = folder / "logs"
+            argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", st.url, "--mission", "autopilot",
+                    "--land", "--config", str(cfg), "--log-dir", str(log_dir),
+                    "--summary-json", str(folder / "summary.json")]
+            with open(folder / "daemon.log", "w") as out:
+                p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=str(Path(__file__).parent.parent))
+                try:
+                    code = p.wait(deadline_s)
+                except subprocess.TimeoutExpired:
+                    p.terminate()
+                    code = p.wait(15)
+            time.sleep(1.0)
+        finally:
+            gcs.close()
+    logs = sorted(log_dir.glob("*.mcap"))
+    if not logs:
+        return [f"exit {code}, no log"], {}
+    failures, got = judge(kind, code, FlightLog.open(str(logs[-1])), gcs.reached,
+                          nav_targets(text, ardupilot=ardu))
+    got["current_on_gcs"] = gcs.current
+    got["daemon_texts_on_gcs"] = len(gcs.texts)
+    return failures, got
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("kind", choices=("px4", "arducopter"))
+    ap.add_argument("--instance", type=int, default=2)
+    ap.add_argument("--folder", default=None)
+    ap.add_argument("--deadline", type=float, default=None, metavar="S")
+    a = ap.parse_args(argv)
+    folder = Path(a.folder or f"/tmp/mission-{a.kind}-{a.instance}-{int(time.time())}")
+    deadline = a.deadline or (120.0 if a.kind == "px4" else 200.0)
+    failures, got = fly(a.kind, a.instance, folder, deadline)
+    print(json.dumps(got, default=str))
+    print("FAIL: " + "; ".join(failures) if failures else "OK", f"(folder {folder})")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
