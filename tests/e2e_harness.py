@@ -154,10 +154,17 @@ class E2EFlight:
         self.close()
 
     def start(self, ready_timeout: float = 20.0) -> "E2EFlight":
+        self._start_daemon("udpin:127.0.0.1:0", ready_timeout)
+        self._open_gcs_socket()
+        self._start_sitl(companion_port=0, gcs_port=0, ready_timeout=ready_timeout)
+        return self
+
+    def _start_daemon(self, connect: str, ready_timeout: float) -> None:
+        """The daemon on ``connect``; returns once it has said which port it bound."""
         os.makedirs(self.workdir, exist_ok=True)
         self.config_path = write_config(os.path.join(self.workdir, "e2e-config.toml"), self.config)
         self.summary_path = os.path.join(self.workdir, "e2e-summary.json")
-        argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", "udpin:127.0.0.1:0",
+        argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", connect,
                 "--config", self.config_path, "--summary-json", self.summary_path]
         if self.target:
             argv += ["--target", self.target, "--hold", str(self.hold)]
@@ -174,19 +181,20 @@ class E2EFlight:
                                        cwd=REPO, env=env)
         self._spawn(self._read_console)
         self._spawn(self._read_daemon_stderr)
+        self._daemon_threads = self._threads[-2:]
         with self._lock:
             ok = self._lock.wait_for(lambda: self.daemon_port is not None or self.daemon.poll() is not None,
                                      ready_timeout)
         if not ok or self.daemon_port is None:
             self.close()
             raise RuntimeError(f"daemon did not start: {self.console[-5:]} {self.stderr[-2000:]}")
+
+    def _open_gcs_socket(self) -> None:
         self._gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._gcs_sock.bind(("127.0.0.1", 0))
         self._gcs_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self._gcs_sock.settimeout(0.2)
         self._spawn(self._read_gcs)
-        self._start_sitl(companion_port=0, gcs_port=0, ready_timeout=ready_timeout)
-        return self
 
     def _spawn(self, fn) -> None:
         t = threading.Thread(target=fn, daemon=True)
@@ -263,7 +271,7 @@ class E2EFlight:
                 self.daemon.kill()
                 self.daemon.wait(5)
             self.exit_code = -1
-        for t in self._threads[:2]:
+        for t in self._daemon_threads:
             t.join(5)
         if os.path.exists(self.summary_path):
             with open(self.summary_path) as f:
