@@ -9,7 +9,8 @@ The plan: take-off to 5 m, a speed change (2 m/s), four waypoints on a 6 m squar
 heading, acceptance radii 1 m and 0.75 m, holds), and a land.  Judged: exit 0, a
 MISSION_ITEM_REACHED for every navigation item on the GCS link (from the daemon, component
 191), and at each the truth (HIL_STATE_QUATERNION on PX4, SIM_STATE on ArduPilot, recorded in
-the daemon's log) within the item's acceptance radius of it.
+the daemon's log) within the item's acceptance radius of it horizontally (the radius is
+horizontal, as PX4's NAV_ACC_RAD; the height error is reported apart).
 """
 from __future__ import annotations
 
@@ -140,10 +141,15 @@ def judge(kind: str, code: int, log, reached_gcs: list, targets: dict, home=HOME
             lat, lon, alt = s["lat"], s["lon"], s["alt"]
         n, e, d = pymap3d.geodetic2ned(lat, lon, alt, *home)
         tn, te, up, radius = targets[seq]
-        err = math.dist((n, e, -d), (tn, te, up)) if seq != max(targets) else math.hypot(n - tn, e - te)
+        # the acceptance radius is horizontal (as PX4's NAV_ACC_RAD; its altitude has its own,
+        # NAV_MC_ALT_RAD): the height error is measured apart
+        err = math.hypot(n - tn, e - te)
         got["errors_m"][seq] = round(err, 3)
+        if seq != max(targets):
+            got.setdefault("height_errors_m", {})[seq] = round(-d - up, 3)
         if err > radius:
-            failures.append(f"item {seq}: truth {err:.2f} m from it at its MISSION_ITEM_REACHED (radius {radius:g} m)")
+            failures.append(f"item {seq}: truth {err:.2f} m from it horizontally at its MISSION_ITEM_REACHED "
+                            f"(radius {radius:g} m)")
     return failures, got
 
 
@@ -228,6 +234,7 @@ def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None
         try:
             if not ardu:
                 time.sleep(1.0)     # PX4 answers a GCS link once it has heard it (the heartbeat)
+            gcs.start()
             t0 = time.monotonic()
             result = None
             while result is None and time.monotonic() - t0 < 60:
@@ -237,7 +244,6 @@ def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None
                     result = None
             if result != 0:
                 return [f"upload: MISSION_ACK {result}"], {}
-            gcs.start()
             cfg = folder / "flight.toml"
             cfg.write_text(config_toml(st.sysid, sections))
             log_dir = folder / "logs"

@@ -128,18 +128,22 @@ def test_no_mission_is_refused():
         mp.plan_from_items([mp.MissionItem(0, 0, 16, 0, 0, 0, 0, 0, 0, 0.0)], home_geo=HOME, skip_home=True)
 
 
-def test_a_waypoints_own_radius_decides_its_hold():
+def test_a_waypoints_own_radius_only_tightens_the_hold():
     class AtGoal:
         at_goal = True
 
         def set_goal(self, goal, speed=None):
             pass
-    tr = MissionTracker([Waypoint(0, 0, -5, 0.0, radius=1.0), Waypoint(9, 0, -5, 0.0)], arrive_radius=0.2)
-    assert not tr.update(0.0, (1.2, 0, -5), AtGoal())
-    tr.update(0.1, (0.9, 0, -5), AtGoal())
-    assert tr.index == 1                      # 0.9 m is inside its 1 m
-    tr.update(0.2, (8.5, 0, -5), AtGoal())
-    assert tr.index == 1                      # the next one keeps the daemon's 0.2 m
+    tr = MissionTracker([Waypoint(0, 0, -5, 0.0, radius=0.1), Waypoint(9, 0, -5, 0.0, radius=2.0),
+                         Waypoint(0, 0, -5, 0.0)], arrive_radius=0.2)
+    tr.update(0.0, (0.15, 0, -5), AtGoal())
+    assert tr.index == 0                      # inside the daemon's 0.2 m, not the item's 0.1 m
+    tr.update(0.1, (0.05, 0, -5), AtGoal())
+    assert tr.index == 1
+    tr.update(0.2, (8.0, 0, -5), AtGoal())
+    assert tr.index == 1                      # 1 m is inside the item's 2 m: not enough, 0.2 m holds
+    tr.update(0.3, (8.85, 0, -5), AtGoal())
+    assert tr.index == 2
 
 
 # ---------------------------------------------------------------------------- progress and changes

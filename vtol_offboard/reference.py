@@ -22,8 +22,9 @@ class Waypoint:
     d: float
     hold_s: float = 0.0
     speed: float | None = None   # m/s, cruise of the leg to this waypoint (None: the default)
-    radius: float | None = None  # m, acceptance radius of its hold (None: reference.arrive_radius_m,
-                                 # widened by the estimate's accuracy); a mission item's param2
+    radius: float | None = None  # m, acceptance radius (a mission item's param2): the hold tolerance is
+                                 # the smaller of it and the daemon's (reference.arrive_radius_m,
+                                 # widened by the estimate's accuracy)
     yaw_deg: float | None = None  # heading asked (a mission item's param4): carried, not flown (the
                                   # law flies body rates about its own heading)
 
@@ -235,9 +236,11 @@ class MissionTracker:
             self.done = True
 
     def radius_of(self, wp) -> float:
-        """The hold tolerance at ``wp``: its own acceptance radius when it has one."""
+        """The hold tolerance at ``wp``: its own acceptance radius when that is tighter than the
+        tracker's (a mission item's radius may only tighten it: the tracker's already allows for
+        the estimate's accuracy, so "reached" stays within the item's radius on the vehicle too)."""
         r = getattr(wp, "radius", None)
-        return self.radius if r is None else float(r)
+        return self.radius if r is None else min(self.radius, float(r))
 
     def update(self, t: float, p, planner) -> bool:
         if self.done:
