@@ -138,7 +138,7 @@ def judge(kind: str, code: int, log, reached_gcs: list, targets: dict, home=HOME
         if kind == "px4":
             lat, lon, alt = s["lat"] * 1e-7, s["lon"] * 1e-7, s["alt"] * 1e-3
         else:
-            lat, lon, alt = s["lat"], s["lon"], s["alt"]
+            lat, lon, alt = s["lat_int"] * 1e-7, s["lon_int"] * 1e-7, s["alt"]
         n, e, d = pymap3d.geodetic2ned(lat, lon, alt, *home)
         tn, te, up, radius = targets[seq]
         # the acceptance radius is horizontal (as PX4's NAV_ACC_RAD; its altitude has its own,
@@ -229,37 +229,48 @@ def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None
     text = four_waypoint_wpl(ardupilot=ardu)
     plan = folder / "plan.waypoints"
     plan.write_text(text)
+    cfg = folder / "flight.toml"
+    log_dir = folder / "logs"
     with RealStack.start(kind, instance=instance, folder=str(folder / "stack")) as st:
-        gcs = GcsWatch(gcs_url(kind, instance), st.sysid)
-        try:
-            if not ardu:
+        cfg.write_text(config_toml(st.sysid, sections))
+        argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", st.url, "--mission", "autopilot",
+                "--land", "--config", str(cfg), "--log-dir", str(log_dir),
+                "--summary-json", str(folder / "summary.json")]
+        gcs = None
+        with open(folder / "daemon.log", "w") as out:
+            start = lambda: subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,  # noqa: E731
+                                             cwd=str(Path(__file__).parent.parent))
+            # ArduCopter SITL opens its GCS port (SERIAL1) only once SERIAL0 has a client: the daemon
+            # connects first and downloads once its EKF has a home (~20 s), well after the upload
+            p = start() if ardu else None
+            try:
+                if ardu:
+                    time.sleep(3.0)
+                gcs = GcsWatch(gcs_url(kind, instance), st.sysid)
+                gcs.start()
                 time.sleep(1.0)     # PX4 answers a GCS link once it has heard it (the heartbeat)
-            gcs.start()
-            t0 = time.monotonic()
-            result = None
-            while result is None and time.monotonic() - t0 < 60:
-                try:
-                    result = gcs.upload(load_wpl(str(plan)), timeout_s=20.0)
-                except TimeoutError:
-                    result = None
-            if result != 0:
-                return [f"upload: MISSION_ACK {result}"], {}
-            cfg = folder / "flight.toml"
-            cfg.write_text(config_toml(st.sysid, sections))
-            log_dir = folder / "logs"
-            argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", st.url, "--mission", "autopilot",
-                    "--land", "--config", str(cfg), "--log-dir", str(log_dir),
-                    "--summary-json", str(folder / "summary.json")]
-            with open(folder / "daemon.log", "w") as out:
-                p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=str(Path(__file__).parent.parent))
+                t0 = time.monotonic()
+                result = None
+                while result is None and time.monotonic() - t0 < 60:
+                    try:
+                        result = gcs.upload(load_wpl(str(plan)), timeout_s=20.0)
+                    except TimeoutError:
+                        result = None
+                if result != 0:
+                    return [f"upload: MISSION_ACK {result}"], {}
+                p = p or start()
                 try:
                     code = p.wait(deadline_s)
                 except subprocess.TimeoutExpired:
                     p.terminate()
                     code = p.wait(15)
-            time.sleep(1.0)
-        finally:
-            gcs.close()
+                time.sleep(1.0)
+            finally:
+                if p is not None and p.poll() is None:
+                    p.terminate()
+                    p.wait(15)
+                if gcs is not None:
+                    gcs.close()
     logs = sorted(log_dir.glob("*.mcap"))
     if not logs:
         return [f"exit {code}, no log"], {}

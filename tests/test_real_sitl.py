@@ -370,3 +370,24 @@ def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lan
     assert code == 2, f"exit {code} (2, failsafe, expected)" + tail
     assert armed_at_end is False, "the vehicle did not land and disarm after the failsafe" + tail
     assert got["non_finite_sent"] == 0, "non-finite SET_ATTITUDE_TARGET sent" + tail
+
+
+# ------------------------------------------------------------------ issue 20: a ground station's mission
+MISSION_DEADLINE_S = {"px4": 120.0, "arducopter": 200.0}
+
+
+@pytest.mark.real_sitl
+@pytest.mark.parametrize("kind", [_case("px4", "px4-sih", MISSION_DEADLINE_S),
+                                  _case("arducopter", "arducopter-sitl", MISSION_DEADLINE_S)])
+def test_the_ground_stations_mission_is_flown_on_the_real_stack(kind, tmp_path):
+    """The 4-waypoint plan (take-off, a speed change, two headings, a land) uploaded on the
+    stack's GCS link through the mission protocol, flown with ``--mission autopilot``: exit 0,
+    a MISSION_ITEM_REACHED for each navigation item seen on the GCS link, and at each the truth
+    within the item's acceptance radius (``bench/mission_flight.py``)."""
+    from bench.mission_flight import fly
+    failures, got = fly(kind, INSTANCE, tmp_path, MISSION_DEADLINE_S[kind])
+    print(f"{kind} mission: measured {json.dumps(got, default=str)}")
+    tail = ""
+    if (tmp_path / "daemon.log").exists():
+        tail = "\nconsole tail:\n" + "\n".join((tmp_path / "daemon.log").read_text().splitlines()[-20:])
+    assert not failures, f"{kind} mission: " + "; ".join(failures) + f"\nmeasured: {json.dumps(got, default=str)}" + tail

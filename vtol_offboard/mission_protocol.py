@@ -499,8 +499,10 @@ class MissionOut:
 
 class AutopilotMission:
     """``--mission autopilot`` from the bind to the landing, as the service drives it: the
-    download (``tick``), the conversion once the home and the position are known (``tick``
-    with them), the progress (``progress``) and the changes (``on_message``).  Times are the
+    download and the conversion (``tick``, from the moment the home and the position are known:
+    the plan is placed about them, and the mission flown is the one on the autopilot just
+    before arming, with time to upload it after the daemon connected), the progress
+    (``progress``) and the changes (``on_message``).  Times are the
     service's wall clock (a link protocol: its timeouts count real time)."""
 
     def __init__(self, *, skip_home: bool = False, fence=None, takeoff_alt_m: float = 2.5,
@@ -521,8 +523,8 @@ class AutopilotMission:
         """What the sequencer still waits for ("" once decided)."""
         if self.plan is not None or self.error:
             return ""
-        if self.download.done:
-            return "the home, to place the mission downloaded from the autopilot"
+        if not self.download.started:
+            return "the home and the position, then the mission from the autopilot"
         return f"the mission from the autopilot ({self.download.progress})"
 
     def tick(self, t: float, home_geo=None, home_local=None) -> MissionOut:
@@ -531,6 +533,8 @@ class AutopilotMission:
             return out
         d = self.download
         if not d.started:
+            if home_geo is None or home_local is None:
+                return out       # the download waits for what places the plan (and the latest upload)
             out.sends += d.start(t)
             out.notes.append((6, "downloading the mission from the autopilot (MISSION_REQUEST_LIST)", False))
             return out
