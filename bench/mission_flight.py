@@ -6,7 +6,7 @@ protocol as a GCS does it (pymavlink), and the judgement on the simulator's trut
     python -m bench.mission_flight arducopter [--instance 2]   # ArduCopter SITL
 
 The plan: take-off to 5 m, a speed change (2 m/s), four waypoints on a 6 m square (two with a
-heading, acceptance radii 1 m and 0.75 m, holds), and a land.  Judged: exit 0, a
+heading and a 1 s hold, acceptance radius 1 m), and a land.  Judged: exit 0, a
 MISSION_ITEM_REACHED for every navigation item on the GCS link (from the daemon, component
 191), and at each the truth (HIL_STATE_QUATERNION on PX4, SIM_STATE on ArduPilot, recorded in
 the daemon's log) within the item's acceptance radius of it horizontally (the radius is
@@ -26,9 +26,12 @@ from pathlib import Path
 HOME = (47.397742, 8.545594, 488.0)
 ALT_M = 5.0
 SPEED_M_S = 2.0
-# (north m, east m, hold s, acceptance radius m, yaw deg or nan)
-SQUARE = [(6.0, 0.0, 1.0, 1.0, 90.0), (6.0, 6.0, 1.0, 1.0, 180.0), (0.0, 6.0, 0.0, 0.75, math.nan),
-          (0.0, 0.0, 0.0, 0.75, math.nan)]
+# (north m, east m, hold s, acceptance radius m, yaw deg or nan).  1 m: PX4 SIH's estimate is
+# off its truth by up to 0.7 m (docs/real_stacks.md: p95 0.56-0.69 m), so a tighter radius is not
+# one any controller flying on it can meet on the truth (0.75 m was missed by 0.04-0.16 m on 2 of
+# 3 PX4 flights, 2026-12-21); PX4's own default NAV_ACC_RAD is 2 m
+SQUARE = [(6.0, 0.0, 1.0, 1.0, 90.0), (6.0, 6.0, 1.0, 1.0, 180.0), (0.0, 6.0, 0.0, 1.0, math.nan),
+          (0.0, 0.0, 0.0, 1.0, math.nan)]
 TAKEOFF_RADIUS_M = 1.0     # the judgement's tolerance for the take-off item (it has none of its own)
 LAND_RADIUS_M = 1.0        # likewise for the touchdown beside the last waypoint
 

@@ -25,6 +25,8 @@ from typing import Dict, List, Optional, Tuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from .fastpack import Prepacked
+
 MISSION_ACCEPTED = 0
 MISSION_ERROR = 1
 MISSION_INVALID_SEQUENCE = 13
@@ -178,14 +180,4 @@ def mission_current(mav, seq: int, total: int, state: int, mission_id: int, sign
     head[1] = len(payload)
     crc = mavlink.x25crc(bytes(head[1:]) + payload)
     crc.accumulate(bytes((mavlink.MAVLink_mission_current_message.crc_extra,)))
-    return _Raw(bytes(head) + payload + struct.pack("<H", crc.crc))
-
-
-class _Raw:
-    __slots__ = ("buf",)
-
-    def __init__(self, buf: bytes):
-        self.buf = buf
-
-    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
-        return self.buf
+    return Prepacked(bytes(head) + payload + struct.pack("<H", crc.crc))

@@ -83,6 +83,17 @@ def write_config(path: str, sections: dict) -> str:
     return path
 
 
+def terminate(proc, timeout: float = 5.0) -> None:
+    """SIGTERM a child still running, SIGKILL after ``timeout`` s."""
+    if proc is not None and proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout)
+
+
 def geodetic_to_ned(lat, lon, alt, home=HOME):
     import pymap3d
     return pymap3d.geodetic2ned(lat, lon, alt, home[0], home[1], home[2])
@@ -232,13 +243,7 @@ class E2EFlight:
         raise RuntimeError(f"sitl_stub did not start: {err[-2000:]}")
 
     def stop_sitl(self, timeout: float = 5.0) -> None:
-        if self.sitl is not None and self.sitl.poll() is None:
-            self.sitl.terminate()
-            try:
-                self.sitl.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.sitl.kill()
-                self.sitl.wait(timeout)
+        terminate(self.sitl, timeout)
         if self.sitl is not None and self.sitl.stderr is not None:
             try:
                 self.sitl_stderr += self.sitl.stderr.read() or ""
@@ -279,12 +284,7 @@ class E2EFlight:
         return self.exit_code
 
     def close(self) -> None:
-        if self.daemon is not None and self.daemon.poll() is None:
-            self.daemon.terminate()
-            try:
-                self.daemon.wait(5)
-            except subprocess.TimeoutExpired:
-                self.daemon.kill()
+        terminate(self.daemon)
         self.stop_sitl()
         self._stop.set()
         for t in self._threads:

@@ -22,7 +22,7 @@ import time
 import pytest
 
 from bench.mission_flight import four_waypoint_wpl, nav_targets
-from e2e_harness import E2EFlight
+from e2e_harness import E2EFlight, terminate
 
 MAVPROXY = shutil.which("mavproxy.py")
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150),
@@ -75,12 +75,7 @@ class MavproxyFlight(E2EFlight):
             return self._lock.wait_for(lambda: any(rx.search(x) for x in self.mavproxy_lines), timeout)
 
     def close(self):
-        if self.mavproxy is not None and self.mavproxy.poll() is None:
-            self.mavproxy.terminate()
-            try:
-                self.mavproxy.wait(10)
-            except subprocess.TimeoutExpired:
-                self.mavproxy.kill()
+        terminate(self.mavproxy, 10)
         super().close()
 
 
