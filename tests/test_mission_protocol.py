@@ -228,3 +228,60 @@ def test_stub_store_upload_download_clear(ardupilot):
 
 def dataclass_key(it):
     return (it.seq, it.frame, it.command, it.x, it.y, it.z, it.param2, it.param4 if math.isfinite(it.param4) else None)
+
+
+# ---------------------------------------------------------------------------- the daemon's side
+def _msg(mav, m):
+    parser = mavlink.MAVLink(None)
+    return parser.parse_buffer(m.pack(mav))[0]
+
+
+def test_autopilot_mission_waits_for_the_home_then_downloads_and_places_the_plan():
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    am = mp.AutopilotMission(fence=Geofence())
+    assert am.tick(0.0, None, None).sends == [] and "the home and the position" in am.wait_text
+    out = am.tick(0.1, HOME, (0.0, 0.0, 0.0))
+    assert out.sends == [mp.Send("request_list")]
+    items = four_waypoints()
+    out = am.on_message(0.2, _msg(ap, ap.mission_count_encode(1, 191, len(items), 0)), True)
+    assert out.sends == [mp.Send("request_int", 0)]
+    for it in items:
+        out = am.on_message(0.3, _msg(ap, ap.mission_item_int_encode(
+            1, 191, it.seq, it.frame, it.command, 0, 1, it.param1, it.param2, it.param3, it.param4,
+            it.x, it.y, it.z, 0)), True)
+    assert out.sends == [mp.Send("ack", result=0)]
+    out = am.tick(0.4, HOME, (0.0, 0.0, 0.0))
+    assert out.plan is not None and len(out.plan.waypoints) == 4 and not am.wait_text
+    assert any("mission from the autopilot: 6 item(s) -> 4 waypoint(s), then land (item 5)" in n[1]
+               for n in out.notes), out.notes
+    # a GCS's MISSION_COUNT seen afterwards (an upload): said, to the GCS too
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    out = am.on_message(5.0, _msg(gcs, gcs.mission_count_encode(1, 0, 3, 0)), False, "system 255 component 190")
+    assert out.notes and out.notes[0][2] and "MISSION_COUNT 3 from system 255" in out.notes[0][1]
+
+
+def test_autopilot_mission_refusal_and_timeout_are_errors_with_the_reason():
+    am = mp.AutopilotMission(fence=Geofence(), timeout_s=1.0, retries=1)
+    am.tick(0.0, HOME, (0, 0, 0))
+    am.tick(1.0, HOME, (0, 0, 0))
+    out = am.tick(2.0, HOME, (0, 0, 0))
+    assert out.error.startswith("mission download timed out: no MISSION_COUNT after 2 x MISSION_REQUEST_LIST")
+    am = mp.AutopilotMission()
+    am.tick(0.0, HOME, (0, 0, 0))
+    am.download.on_count(0.1, 1)
+    am.download.on_item(0.2, mp.MissionItem(0, 2, 177, 1, 1, 0, 0, 0, 0, 0.0))
+    out = am.tick(0.3, HOME, (0, 0, 0))
+    assert "mission refused before arming: 1 item(s) cannot be flown: item 0: DO_JUMP" in out.error
+    assert (3, "mission item 0 refused: DO_JUMP is not supported (supported: NAV_TAKEOFF, NAV_WAYPOINT, "
+               "DO_CHANGE_SPEED, NAV_LAND, NAV_RETURN_TO_LAUNCH)", True) in out.notes
+
+
+def test_run_arguments_for_the_autopilots_mission():
+    import argparse
+    from vtol_offboard.commands import run
+    p = argparse.ArgumentParser()
+    run.add_arguments(p)
+    cfg, wps = run.build(p.parse_args(["--connect", "udpin:127.0.0.1:0", "--mission", "autopilot"]))
+    assert wps == []
+    with pytest.raises(ValueError, match="--mission autopilot flies the autopilot's mission"):
+        run.build(p.parse_args(["--connect", "x", "--mission", "autopilot", "--target", "1,2,-3"]))
