@@ -66,13 +66,12 @@ def nav_targets(wpl_text: str, home=HOME, ardupilot: bool = False) -> dict:
     """{seq: (N, E, up, radius)} of the plan's navigation items about ``home`` (truth frame);
     the land's radius is ``LAND_RADIUS_M``, the take-off's ``TAKEOFF_RADIUS_M``."""
     import pymap3d
+    from sitl_stub.missions import parse_wpl
     out = {}
-    for ln in wpl_text.splitlines()[1:]:
-        a = ln.split()
-        seq, frame, cmd = int(a[0]), int(a[2]), int(a[3])
+    for seq, (frame, cmd, _, _, _, p2, _, _, x, y, z) in enumerate(parse_wpl(wpl_text)):
         if ardupilot and seq == 0:
             continue
-        p2, lat, lon, z = float(a[5]), float(a[8]), float(a[9]), float(a[10])
+        lat, lon = x * 1e-7, y * 1e-7
         if cmd == 22:
             out[seq] = (0.0, 0.0, z, TAKEOFF_RADIUS_M)
         elif cmd == 16:

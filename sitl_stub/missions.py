@@ -47,10 +47,15 @@ def item_of(m) -> Item:
 
 
 def load_wpl(path: str) -> List[Item]:
-    """A QGC WPL 110 plan (what QGroundControl and MAVProxy's ``wp save`` write): a header line,
-    then per item ``seq current frame command p1 p2 p3 p4 lat lon alt autocontinue``."""
+    """A QGC WPL 110 plan file (what QGroundControl and MAVProxy's ``wp save`` write)."""
     with open(path) as f:
-        lines = [ln.strip() for ln in f if ln.strip() and not ln.startswith("#")]
+        return parse_wpl(f.read())
+
+
+def parse_wpl(text: str) -> List[Item]:
+    """QGC WPL 110 text: a header line, then per item ``seq current frame command p1 p2 p3 p4
+    lat lon alt autocontinue``."""
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
     if not lines or lines[0] != "QGC WPL 110":
         raise ValueError("not a QGC WPL 110 file (its first line must be 'QGC WPL 110')")
     items = []

@@ -125,11 +125,13 @@ class MissionItem:
 @dataclass(frozen=True)
 class Send:
     """A message for the autopilot: ``kind`` "request_list" | "request_int" (``seq``) | "ack"
-    (``result``)."""
+    (``result``); or a broadcast the autopilot forwards to the GCS: "current" (MISSION_CURRENT
+    ``seq`` of ``total``) | "reached" (MISSION_ITEM_REACHED ``seq``)."""
 
     kind: str
     seq: int = 0
     result: int = MISSION_ACCEPTED
+    total: int = 0
 
 
 class MissionDownload:
@@ -491,7 +493,7 @@ class MissionWatch:
 # ---------------------------------------------------------------------------- the daemon's side
 @dataclass
 class MissionOut:
-    sends: list = field(default_factory=list)    # Send, or ("current" | "reached", seq)
+    sends: list = field(default_factory=list)    # Send
     notes: list = field(default_factory=list)    # (severity, text, to the GCS too)
     plan: Plan | None = None                     # decided now: fly it
     error: str = ""                              # decided now: refuse the flight (exit 4)
@@ -608,11 +610,18 @@ class AutopilotMission:
             out.notes.append((4, text, True))
         return out
 
-    def progress(self, t: float, phase: str, index: int | None) -> list:
-        """("current" | "reached", seq) due now (``MissionProgress.update``)."""
+    def progress(self, t: float, phase: str, tracker=None) -> MissionOut:
+        """MISSION_CURRENT / MISSION_ITEM_REACHED due now (``MissionProgress.update``) from the
+        sequencer's phase and its tracker (the mission's from the mission phase on)."""
+        out = MissionOut()
         if self.progress_ is None:
-            return []
-        return self.progress_.update(phase, index, t)
+            return out
+        mine = tracker is not None and phase in ("mission", "hold", "land", "disarm", "done")
+        for kind, seq in self.progress_.update(phase, tracker.index if mine else None, t):
+            out.sends.append(Send(kind, seq, total=self.download.count or 0))
+            if kind == "reached":
+                out.notes.append((6, f"mission item {seq} reached (MISSION_ITEM_REACHED)", False))
+        return out
 
     def summary(self) -> dict:
         """For the end-of-flight summary: what was downloaded, refused, reached, noticed."""

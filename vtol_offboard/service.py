@@ -103,7 +103,7 @@ class Daemon:
         self.cfg = cfg
         self.url = url
         self.waypoints = list(waypoints)
-        self.mission_source = mission_source   # "autopilot": downloaded at bind (mission_protocol.py)
+        self.mission_source = mission_source   # "autopilot": downloaded before arming (mission_protocol.py)
         self.mission = None
         self.land = land
         self.dry_run = dry_run
@@ -724,33 +724,22 @@ class Daemon:
             self._mission_out(m.tick(time.monotonic(), home, local))
             s.mission_wait = m.wait_text
         elif m.plan is not None:
-            ph = s.phase.value
-            tr = s.tracker if ph in ("mission", "hold", "land", "disarm", "done") else None
-            self._mission_out(m.progress(time.monotonic(), ph, None if tr is None else tr.index))
+            self._mission_out(m.progress(time.monotonic(), s.phase.value, s.tracker))
 
     def _mission_out(self, out):
-        """Send, say and decide what the mission side asks (``mission_protocol.MissionOut`` or a
-        list of progress sends)."""
-        sends, notes = (out, []) if isinstance(out, list) else (out.sends, out.notes)
+        """Send, say and decide what the mission side asks (``mission_protocol.MissionOut``)."""
         link, mav = self.link, self.link.mav
         ts, tc = link.target_system or 0, link.target_component or 0
-        for x in sends:
-            if isinstance(x, tuple):    # progress: broadcast, the autopilot forwards it to the GCS
-                kind, q = x
-                link.send(mav.mission_current_encode(q, self.mission.download.count or 0, 3, 0) if kind == "current"
-                          else mav.mission_item_reached_encode(q))
-                if kind == "reached":
-                    self._say(6, f"mission item {q} reached (MISSION_ITEM_REACHED)")
-            elif x.kind == "request_list":
-                link.send(mav.mission_request_list_encode(ts, tc, 0))
-            elif x.kind == "request_int":
-                link.send(mav.mission_request_int_encode(ts, tc, x.seq, 0))
-            elif x.kind == "ack":
-                link.send(mav.mission_ack_encode(ts, tc, x.result, 0))
-        for sev, text, gcs in notes:
+        encode = {"request_list": lambda x: mav.mission_request_list_encode(ts, tc, 0),
+                  "request_int": lambda x: mav.mission_request_int_encode(ts, tc, x.seq, 0),
+                  "ack": lambda x: mav.mission_ack_encode(ts, tc, x.result, 0),
+                  # broadcasts: the autopilot forwards them to the GCS
+                  "current": lambda x: mav.mission_current_encode(x.seq, x.total, 3, 0),
+                  "reached": lambda x: mav.mission_item_reached_encode(x.seq)}
+        for x in out.sends:
+            link.send(encode[x.kind](x))
+        for sev, text, gcs in out.notes:
             self._say(sev, text, gcs=gcs)
-        if isinstance(out, list):
-            return
         if out.plan is not None:
             self.seq.set_waypoints(out.plan.waypoints, land=out.plan.land)
             self._meta["waypoints"] = [w.__dict__ for w in self.seq.waypoints]
