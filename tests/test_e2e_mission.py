@@ -69,7 +69,17 @@ def test_an_item_the_daemon_cannot_fly_is_refused_before_arming(tmp_path):
         assert not f.console_lines(r"^phase arming|^armed"), f.report()
         assert not any(b.base_mode & 128 for b in f.heartbeats if b.src_component == 1)   # never armed
         assert "mission refused before arming" in f.summary["reason"], f.summary
+        assert f.console_lines(r"^phase error \(mission refused before arming: 2 item\(s\) cannot be flown: item 3"), \
+            f.report()
         assert [s for s, _ in f.summary["mission"]["refused"]] == [3, 4]
+
+
+def test_no_mission_on_the_autopilot_is_refused_before_arming(tmp_path):
+    with E2EFlight(target=None, mission="autopilot", land=True, log_dir=None, workdir=tmp_path) as f:
+        code = f.wait(60)
+        assert code == 4, f.report()
+        assert f.console_lines(r"mission item 0 refused: the autopilot holds no mission to fly"), f.report()
+        assert not any(b.base_mode & 128 for b in f.heartbeats if b.src_component == 1)
 
 
 def _gcs_upload(f, items, timeout=20.0):

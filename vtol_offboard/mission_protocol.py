@@ -549,7 +549,6 @@ class AutopilotMission:
         if d.error:
             self.error = d.error
             out.error = d.error
-            out.notes.append((3, d.error, True))
             return out
         if not d.done or home_geo is None or home_local is None:
             return out
@@ -562,8 +561,7 @@ class AutopilotMission:
                 out.notes.append((3, f"mission item {r.seq} refused: {r.reason}", True))
             self.error = (f"mission refused before arming: {len(exc.refusals)} item(s) cannot be flown: "
                           + "; ".join(str(r) for r in exc.refusals))
-            out.error = self.error
-            out.notes.append((3, self.error, False))
+            out.error = self.error       # the sequencer ends with it ("phase error (...)")
             return out
         p = self.plan
         self.watch = MissionWatch(d.count, self._first_id)

@@ -158,8 +158,7 @@ class Sequencer:
         """End before anything is armed (a mission that cannot be flown): ``code`` and why."""
         if self.phase in TERMINAL:
             return
-        self._note(3, reason)
-        self._finish(Phase.ERROR, code, reason)
+        self._finish(Phase.ERROR, code, reason)      # "phase error (reason)", to the GCS too
 
     # ---------------------------------------------------------------- inputs
     def on_heartbeat(self, t, base_mode, custom_mode):
