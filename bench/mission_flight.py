@@ -217,9 +217,11 @@ def gcs_url(kind: str, instance: int) -> str:
     return f"udpout:127.0.0.1:{18570 + instance}" if kind == "px4" else f"tcp:127.0.0.1:{5762 + 10 * instance}"
 
 
-def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None) -> tuple[list, dict]:
+def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None,
+        change_after: int | None = None) -> tuple[list, dict]:
     """Start the stack, upload the plan on its GCS link, fly it with ``--mission autopilot``,
-    judge.  (failures, measured)."""
+    judge.  (failures, measured).  ``change_after``: once that item is reached, upload the plan
+    again 3 m higher (a mission changed mid-flight): the daemon must say so and fly on."""
     import subprocess
     from bench.bench_real import config_toml
     from bench.real_stacks import RealStack
@@ -261,6 +263,13 @@ def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None
                 if result != 0:
                     return [f"upload: MISSION_ACK {result}"], {}
                 p = p or start()
+                if change_after is not None:
+                    end = time.monotonic() + deadline_s
+                    while change_after not in gcs.reached and p.poll() is None and time.monotonic() < end:
+                        time.sleep(0.2)
+                    higher = [it[:10] + (it[10] + 3.0,) if it[1] == 16 and (not ardu or k) else it
+                              for k, it in enumerate(load_wpl(str(plan)))]
+                    gcs.changed_upload = gcs.upload(higher, timeout_s=20.0)
                 try:
                     code = p.wait(deadline_s)
                 except subprocess.TimeoutExpired:
@@ -280,6 +289,12 @@ def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None
                           nav_targets(text, ardupilot=ardu))
     got["current_on_gcs"] = gcs.current
     got["daemon_texts_on_gcs"] = len(gcs.texts)
+    if change_after is not None:
+        said = [t for t in gcs.texts if t.startswith("the mission on the autopilot changed")]
+        got["changed_upload_ack"] = getattr(gcs, "changed_upload", None)
+        got["change_said_on_gcs"] = said[:1]
+        if not said:
+            failures.append("the mission changed mid-flight was not said on the GCS link")
     return failures, got
 
 
@@ -289,10 +304,12 @@ def main(argv=None) -> int:
     ap.add_argument("--instance", type=int, default=2)
     ap.add_argument("--folder", default=None)
     ap.add_argument("--deadline", type=float, default=None, metavar="S")
+    ap.add_argument("--change-after", type=int, default=None, metavar="SEQ",
+                    help="upload the plan again 3 m higher once item SEQ is reached (a mission changed mid-flight)")
     a = ap.parse_args(argv)
     folder = Path(a.folder or f"/tmp/mission-{a.kind}-{a.instance}-{int(time.time())}")
     deadline = a.deadline or (120.0 if a.kind == "px4" else 200.0)
-    failures, got = fly(a.kind, a.instance, folder, deadline)
+    failures, got = fly(a.kind, a.instance, folder, deadline, change_after=a.change_after)
     print(json.dumps(got, default=str))
     print("FAIL: " + "; ".join(failures) if failures else "OK", f"(folder {folder})")
     return 1 if failures else 0
