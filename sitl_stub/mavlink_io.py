@@ -519,7 +519,8 @@ class Server:
         if mid == MISSION_CURRENT:
             ms = self.missions
             state = 2 if ms.stored.get(0) else 1          # MISSION_STATE_NOT_STARTED / NO_MISSION
-            return mission_current(mav, ms.current, ms.total(), state, ms.mission_id,
+            # ArduCopter's MISSION_CURRENT stops at mission_mode (GCS_Common.cpp send_mission_current)
+            return mission_current(mav, ms.current, ms.total(), state, 0 if self.ardupilot else ms.mission_id,
                                    signed=self.cfg.signing_key is not None)
         if mid == NAMED_VALUE_INT:
             return mav.named_value_int_encode(sim.time_boot_ms, b"LS_TMO", self.lockstep_timeouts)

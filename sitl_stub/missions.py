@@ -9,7 +9,8 @@ as sent.  MISSION_CURRENT carries ``total`` and ``mission_id`` (a CRC32 of the i
 extension is newer than pymavlink's common dialect, so it is packed here by hand).
 Mission types other than 0 (fence, rally) are stored apart and never flown.
 
-ArduCopter (AP_Mission): item 0 is the home.  A download always starts with it (the home as
+ArduCopter (AP_Mission): item 0 is the home; MISSION_CURRENT has ``total`` (the home left out)
+but no ``mission_id``, and its "Flight plan received" goes only to the uploading link.  A download always starts with it (the home as
 set, MAV_FRAME_GLOBAL, altitude AMSL; 0, 0, 0 before the home is set), so an empty mission
 has a MISSION_COUNT of 1; an uploaded item 0 takes the home's place and is not flown.
 

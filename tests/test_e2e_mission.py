@@ -95,23 +95,31 @@ def _gcs_upload(f, items, timeout=20.0):
     assert f.wait_until(lambda: any(m.get_type() == "MISSION_ACK" for _, m in f.gcs_messages[n0:]), timeout)
 
 
-def test_a_mission_changed_mid_flight_is_said_and_the_flight_goes_on(tmp_path):
+@pytest.mark.parametrize("autopilot, how", [("px4", r"MISSION_CURRENT mission_id"),
+                                            ("ardupilot", r"its items differ from the ones flown")])
+def test_a_mission_changed_mid_flight_is_said_and_the_flight_goes_on(tmp_path, autopilot, how):
+    """PX4's MISSION_CURRENT carries a mission_id; ArduCopter's does not, so the daemon asks for
+    the mission again in flight and compares (its home item, moved at arming, left out)."""
     from sitl_stub.missions import load_wpl
-    text = four_waypoint_wpl()
+    ardu = autopilot == "ardupilot"
+    text = four_waypoint_wpl(ardupilot=ardu)
     plan = tmp_path / "plan.waypoints"
     plan.write_text(text)
     items = load_wpl(str(plan))
-    changed = [it[:10] + (it[10] + 3.0,) if it[1] == 16 else it for it in items]   # same count, 3 m higher
-    with E2EFlight(target=None, mission="autopilot", land=True, log_dir=tmp_path,
+    changed = [it[:10] + (it[10] + 3.0,) if it[1] == 16 and (k or not ardu) else it
+               for k, it in enumerate(items)]   # same count, 3 m higher
+    first = 3 if ardu else 2
+    with E2EFlight(target=None, mission="autopilot", land=True, log_dir=tmp_path, autopilot=autopilot,
                    sitl_args=["--mission", str(plan)]) as f:
-        assert f.wait_console(r"mission item 2 reached", 60), f.report()
+        assert f.wait_console(rf"mission item {first} reached", 90), f.report()
+        assert not f.console_lines(r"the mission on the autopilot changed"), f.report()   # no false alarm
         _gcs_upload(f, changed)
-        assert f.wait_console(r"the mission on the autopilot changed \(MISSION_CURRENT mission_id", 20), f.report()
+        assert f.wait_console(rf"the mission on the autopilot changed \({how}", 30), f.report()
         code = f.wait(120)
         assert code == 0, f.report()
         assert f.texts(r"^the mission on the autopilot changed"), [t.text for t in f.statustexts]
         reached = [s for _, s in _reached_on_gcs(f)]
-        assert reached == sorted(nav_targets(text)), reached
+        assert reached == sorted(nav_targets(text, ardupilot=ardu)), reached
         # the old mission's altitude (5 m) was flown on, not the new one's 8 m
         assert max(-s.p[2] for s in f.truth) < 6.0
         assert len(f.summary["mission"]["changes"]) == 1, f.summary["mission"]

@@ -285,3 +285,34 @@ def test_run_arguments_for_the_autopilots_mission():
     assert wps == []
     with pytest.raises(ValueError, match="--mission autopilot flies the autopilot's mission"):
         run.build(p.parse_args(["--connect", "x", "--mission", "autopilot", "--target", "1,2,-3"]))
+
+
+def _download(am, ap, items, t):
+    out = am.on_message(t, _msg(ap, ap.mission_count_encode(1, 191, len(items), 0)), True)
+    for it in items:
+        out = am.on_message(t, _msg(ap, ap.mission_item_int_encode(
+            1, 191, it.seq, it.frame, it.command, 0, 1, it.param1, it.param2, it.param3, it.param4,
+            it.x, it.y, it.z, 0)), True)
+    return out
+
+
+def test_without_a_mission_id_the_mission_is_asked_again_in_flight_and_compared():
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    home = mp.MissionItem(0, 0, mp.NAV_WAYPOINT, 0, 0, 0, 0, *geo(0, 0), 488.0)
+    items = [home] + four_waypoints(first=1)
+    am = mp.AutopilotMission(skip_home=True, recheck_s=5.0)
+    am.tick(0.0, HOME, (0, 0, 0), vt=10.0)
+    _download(am, ap, items, 0.1)
+    flown = am.tick(0.2, HOME, (0, 0, 0), vt=10.2).plan.waypoints
+    assert am.tick(0.3, vt=14.9).sends == []                        # the period is on the vehicle clock
+    assert am.tick(0.4, vt=15.2).sends == [mp.Send("request_list")]
+    moved_home = [mp.MissionItem(0, 0, mp.NAV_WAYPOINT, 0, 0, 0, 0, *geo(1, 1), 489.0)] + items[1:]
+    out = _download(am, ap, moved_home, 0.5)                         # ArduCopter moves its home at arming
+    assert out.sends[-1] == mp.Send("ack") and out.notes == []
+    assert am.tick(0.6, vt=20.3).sends == [mp.Send("request_list")]
+    higher = items[:3] + [mp.MissionItem(3, 6, 16, 1, 1, 0, 90, items[3].x, items[3].y, 9.0)] + items[4:]
+    out = _download(am, ap, higher, 0.7)
+    assert len(out.notes) == 1 and "its items differ from the ones flown" in out.notes[0][1], out.notes
+    am.tick(0.8, vt=25.4)
+    assert _download(am, ap, higher, 0.9).notes == []                # said once per change
+    assert am.summary()["changes"] and am.plan.waypoints == flown      # the flight keeps its plan

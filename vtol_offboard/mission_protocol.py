@@ -29,8 +29,9 @@ them at once, before anything is armed.
 Progress (``MissionProgress``): MISSION_CURRENT (the item flown now) and MISSION_ITEM_REACHED
 (each navigation item done) from the daemon's flight state.  ``MissionWatch`` notices the
 mission on the autopilot changing after the download (MISSION_CURRENT's ``total`` or
-``mission_id``, an unsolicited MISSION_COUNT or MISSION_CLEAR_ALL): the flight goes on with the
-mission downloaded, the service says so.
+``mission_id``, a GCS's MISSION_COUNT or MISSION_CLEAR_ALL seen through the autopilot, or, where
+MISSION_CURRENT has no ``mission_id`` (ArduCopter), the mission downloaded again every 5 s in
+flight (vehicle clock) and compared): the flight goes on with the mission downloaded, the service says so.
 """
 from __future__ import annotations
 
@@ -462,7 +463,7 @@ class MissionWatch:
                                          # PX4 counts every item, ArduPilot leaves the home out)
         self.changes: list = []
 
-    def _changed(self, what: str) -> str:
+    def changed(self, what: str) -> str:
         text = (f"the mission on the autopilot changed ({what}); flying on with the mission downloaded at "
                 f"start ({self.count} items): restart the daemon to fly the new one")
         self.changes.append(what)
@@ -474,20 +475,20 @@ class MissionWatch:
                 self.mission_id = mission_id      # the first id seen is the downloaded mission's
             elif mission_id != self.mission_id:
                 old, self.mission_id = self.mission_id, mission_id
-                return self._changed(f"MISSION_CURRENT mission_id {old:#010x} -> {mission_id:#010x}")
+                return self.changed(f"MISSION_CURRENT mission_id {old:#010x} -> {mission_id:#010x}")
         if total is not None and int(total) != 0xFFFF:
             if self.total is None:
                 self.total = int(total)
             elif int(total) != self.total:
                 old, self.total = self.total, int(total)
-                return self._changed(f"MISSION_CURRENT total {old} -> {int(total)}")
+                return self.changed(f"MISSION_CURRENT total {old} -> {int(total)}")
         return ""
 
     def on_count(self, count: int, source: str) -> str:
-        return self._changed(f"MISSION_COUNT {int(count)} from {source}: an upload")
+        return self.changed(f"MISSION_COUNT {int(count)} from {source}: an upload")
 
     def on_clear(self, source: str) -> str:
-        return self._changed(f"MISSION_CLEAR_ALL from {source}")
+        return self.changed(f"MISSION_CLEAR_ALL from {source}")
 
 
 # ---------------------------------------------------------------------------- the daemon's side
@@ -508,7 +509,7 @@ class AutopilotMission:
     service's wall clock (a link protocol: its timeouts count real time)."""
 
     def __init__(self, *, skip_home: bool = False, fence=None, takeoff_alt_m: float = 2.5,
-                 timeout_s: float = TIMEOUT_S, retries: int = RETRIES):
+                 timeout_s: float = TIMEOUT_S, retries: int = RETRIES, recheck_s: float | None = 5.0):
         self.skip_home = skip_home
         self.fence = fence
         self.takeoff_alt_m = takeoff_alt_m
@@ -519,6 +520,11 @@ class AutopilotMission:
         self.watch: MissionWatch | None = None
         self.progress_: MissionProgress | None = None
         self._first_id = None       # MISSION_CURRENT mission_id seen during the download
+        self.recheck_s = recheck_s  # None: never download again in flight
+        self._recheck: MissionDownload | None = None
+        self._recheck_at = -math.inf
+        self._said = None
+        self.rechecks_failed = 0
 
     @property
     def wait_text(self) -> str:
@@ -529,9 +535,14 @@ class AutopilotMission:
             return "the home and the position, then the mission from the autopilot"
         return f"the mission from the autopilot ({self.download.progress})"
 
-    def tick(self, t: float, home_geo=None, home_local=None) -> MissionOut:
+    def tick(self, t: float, home_geo=None, home_local=None, vt: float | None = None) -> MissionOut:
+        """``t`` the wall clock (the protocol's timeouts), ``vt`` the vehicle clock (the recheck's
+        period: the same flight in lockstep whatever the machine's speed; ``t`` when None)."""
+        vt = t if vt is None else vt
+        if self.plan is not None:
+            return self._recheck_tick(t, vt)
         out = MissionOut()
-        if self.plan is not None or self.error:
+        if self.error:
             return out
         d = self.download
         if not d.started:
@@ -566,6 +577,7 @@ class AutopilotMission:
         p = self.plan
         self.watch = MissionWatch(d.count, self._first_id)
         self.progress_ = MissionProgress(p)
+        self._recheck_at = vt
         out.plan = p
         out.notes.append((6, f"mission from the autopilot: {d.count} item(s) -> {p.describe()}", True))
         for w, cur, reached in zip(p.waypoints, p.current, p.reached):
@@ -577,36 +589,86 @@ class AutopilotMission:
             out.notes.append((6, f"  item {cur}: N {w.n:.1f} E {w.e:.1f} D {w.d:.1f}{extra}", False))
         return out
 
+    @staticmethod
+    def _feed(dl: MissionDownload, t: float, msg) -> list:
+        """A download's answer from the autopilot: its sends."""
+        typ = msg.get_type()
+        if getattr(msg, "mission_type", 0) != MISSION_TYPE_MISSION:
+            return []
+        if typ == "MISSION_COUNT":
+            return dl.on_count(t, msg.count)
+        if typ in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            return dl.on_item(t, MissionItem.from_msg(msg))
+        if typ == "MISSION_ACK":
+            return dl.on_ack(t, msg.type)
+        return []
+
     def on_message(self, t: float, msg, from_autopilot: bool, source: str = "") -> MissionOut:
         """A MISSION_* message (from the bound autopilot, or a GCS's seen through it)."""
         out = MissionOut()
         typ = msg.get_type()
         d = self.download
         if from_autopilot and d.active:
-            if typ == "MISSION_COUNT" and getattr(msg, "mission_type", 0) == MISSION_TYPE_MISSION:
-                out.sends += d.on_count(t, msg.count)
+            if typ == "MISSION_CURRENT":
+                self._first_id = mission_current_id(msg.get_msgbuf()) or self._first_id
+            else:
+                out.sends += self._feed(d, t, msg)
                 if d.done and d.count == 0:
                     out.notes.append((5, "the autopilot holds no mission (MISSION_COUNT 0)", False))
-            elif typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and getattr(msg, "mission_type", 0) == MISSION_TYPE_MISSION:
-                out.sends += d.on_item(t, MissionItem.from_msg(msg))
-            elif typ == "MISSION_ACK":
-                d.on_ack(t, msg.type)
-            elif typ == "MISSION_CURRENT":
-                self._first_id = mission_current_id(msg.get_msgbuf()) or self._first_id
             return out
         w = self.watch
         if w is None:
             return out
+        rc = self._recheck
+        if from_autopilot and rc is not None and rc.active and typ != "MISSION_CURRENT":
+            out.sends += self._feed(rc, t, msg)
+            if rc.done:
+                self._compare(out)
+            return out
         text = ""
         if typ == "MISSION_CURRENT" and from_autopilot:
             text = w.on_current(getattr(msg, "total", None), mission_current_id(msg.get_msgbuf()))
-        elif typ == "MISSION_COUNT" and getattr(msg, "mission_type", 0) == MISSION_TYPE_MISSION:
+        elif typ == "MISSION_COUNT" and not from_autopilot and getattr(msg, "mission_type", 0) == MISSION_TYPE_MISSION:
             text = w.on_count(msg.count, source)
-        elif typ == "MISSION_CLEAR_ALL" and getattr(msg, "mission_type", 0) in (MISSION_TYPE_MISSION, 255):
+        elif typ == "MISSION_CLEAR_ALL" and not from_autopilot and getattr(msg, "mission_type", 0) in (0, 255):
             text = w.on_clear(source)
         if text:
             out.notes.append((4, text, True))
         return out
+
+    # ---- the recheck: autopilots whose MISSION_CURRENT carries no mission_id (ArduCopter, and
+    # "Flight plan received" goes only to the uploading link) are asked for their mission again
+    # every recheck_s while it is flown, and the items compared with the ones downloaded
+    def _recheck_tick(self, t: float, vt: float) -> MissionOut:
+        out = MissionOut()
+        w, rc = self.watch, self._recheck
+        if w is None or w.mission_id is not None or self.recheck_s is None:
+            return out
+        if rc is not None and rc.active:
+            out.sends += rc.tick(t)
+            if rc.error:
+                self.rechecks_failed += 1
+                self._recheck_at = vt
+            return out
+        if vt - self._recheck_at >= self.recheck_s:
+            self._recheck = MissionDownload(self.download.timeout_s, 1)
+            out.sends += self._recheck.start(t)
+            self._recheck_at = vt
+        return out
+
+    def _compare(self, out: MissionOut) -> None:
+        """A recheck done: said once if its items differ from the flown mission's (the home
+        item, which ArduCopter moves at arming, and the ``current`` flags left out)."""
+        def key(items):
+            skip = 1 if self.skip_home else 0
+            return [(i.seq, i.frame, i.command, *(None if not math.isfinite(v) else round(v, 4) for v in
+                                                  (i.param1, i.param2, i.param3, i.param4, i.z)), i.x, i.y)
+                    for i in items[skip:]]
+        new = key(self._recheck.items)
+        if new != key(self.download.items) and new != self._said:
+            self._said = new
+            out.notes.append((4, self.watch.changed(f"its items differ from the ones flown ({self._recheck.count} "
+                                                     f"now, MISSION_REQUEST_LIST again)"), True))
 
     def progress(self, t: float, phase: str, tracker=None) -> MissionOut:
         """MISSION_CURRENT / MISSION_ITEM_REACHED due now (``MissionProgress.update``) from the
@@ -628,4 +690,5 @@ class AutopilotMission:
                 "refused": [] if self.refused is None else [(r.seq, r.reason) for r in self.refused.refusals],
                 "waypoints": None if p is None else len(p.waypoints), "land_seq": None if p is None else p.land_seq,
                 "reached": [] if self.progress_ is None else list(self.progress_.reached),
-                "changes": [] if self.watch is None else list(self.watch.changes)}
+                "changes": [] if self.watch is None else list(self.watch.changes),
+                "rechecks_failed": self.rechecks_failed}

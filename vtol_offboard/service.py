@@ -717,14 +717,12 @@ class Daemon:
         m, s = self.mission, self.seq
         if m is None or not self.link.bound:
             return
-        if m.plan is None and not m.error:
-            home = None if self.home_sel.home is None else self.home_sel.home.geo
-            # the vehicle stands on its home before take-off; the global source's frame is about it
-            local = (0.0, 0.0, 0.0) if self.cfg.position.source == "global" else self.p
-            self._mission_out(m.tick(time.monotonic(), home, local))
-            s.mission_wait = m.wait_text
-        elif m.plan is not None:
-            self._mission_out(m.progress(time.monotonic(), s.phase.value, s.tracker))
+        home = None if self.home_sel.home is None else self.home_sel.home.geo
+        # the vehicle stands on its home before take-off; the global source's frame is about it
+        local = (0.0, 0.0, 0.0) if self.cfg.position.source == "global" else self.p
+        self._mission_out(m.tick(time.monotonic(), home, local, vt=self.now()))
+        s.mission_wait = m.wait_text
+        self._mission_out(m.progress(time.monotonic(), s.phase.value, s.tracker))
 
     def _mission_out(self, out):
         """Send, say and decide what the mission side asks (``mission_protocol.MissionOut``)."""
