@@ -505,8 +505,9 @@ class AutopilotMission:
     download and the conversion (``tick``, from the moment the home and the position are known:
     the plan is placed about them, and the mission flown is the one on the autopilot just
     before arming, with time to upload it after the daemon connected), the progress
-    (``progress``) and the changes (``on_message``).  Times are the
-    service's wall clock (a link protocol: its timeouts count real time)."""
+    (``progress``) and the changes (``on_message``).  ``t`` is the service's wall clock (a
+    link protocol: its timeouts count real time); the in-flight recheck is paced on the vehicle
+    clock (``tick(vt=...)``)."""
 
     def __init__(self, *, skip_home: bool = False, fence=None, takeoff_alt_m: float = 2.5,
                  timeout_s: float = TIMEOUT_S, retries: int = RETRIES, recheck_s: float | None = 5.0):
