@@ -1,9 +1,11 @@
 """A real ground-station client (MAVProxy, a dev dependency) plans the flight: it uploads a QGC
 WPL 110 file with ``wp load`` (typed on its console, stdin, once it shows "online system 1": a
 ``--cmd`` runs before the vehicle is known) on the stub's GCS port, then the daemon flies it with
-``--mission autopilot`` while MAVProxy watches: the vehicle, its mode, the daemon's STATUSTEXT
-and the mission progress (MISSION_CURRENT, MISSION_ITEM_REACHED) as MAVProxy received them (its
-console and its own tlog).  Lockstep stub: the stub's clock holds at 0 until the daemon speaks,
+``--mission autopilot`` while MAVProxy watches: the vehicle and its mode (its console: "online
+system 1", "Mode OFFBOARD"), the progress (its console prints "waypoint N" for each MISSION_CURRENT
+change: the daemon's, alternating with the autopilot's own item 0), and the daemon's STATUSTEXT
+and MISSION_ITEM_REACHED as MAVProxy received them (its own tlog: its console prints only the
+autopilot component's texts).  Lockstep stub: the stub's clock holds at 0 until the daemon speaks,
 so the upload happens before any simulated time passes.
 
 MAVProxy owns the stub's GCS link (the stub answers whoever spoke last); it forwards everything
