@@ -83,6 +83,17 @@ def write_config(path: str, sections: dict) -> str:
     return path
 
 
+def terminate(proc, timeout: float = 5.0) -> None:
+    """SIGTERM a child still running, SIGKILL after ``timeout`` s."""
+    if proc is not None and proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout)
+
+
 def geodetic_to_ned(lat, lon, alt, home=HOME):
     import pymap3d
     return pymap3d.geodetic2ned(lat, lon, alt, home[0], home[1], home[2])
@@ -154,10 +165,17 @@ class E2EFlight:
         self.close()
 
     def start(self, ready_timeout: float = 20.0) -> "E2EFlight":
+        self._start_daemon("udpin:127.0.0.1:0", ready_timeout)
+        self._open_gcs_socket()
+        self._start_sitl(companion_port=0, gcs_port=0, ready_timeout=ready_timeout)
+        return self
+
+    def _start_daemon(self, connect: str, ready_timeout: float) -> None:
+        """The daemon on ``connect``; returns once it has said which port it bound."""
         os.makedirs(self.workdir, exist_ok=True)
         self.config_path = write_config(os.path.join(self.workdir, "e2e-config.toml"), self.config)
         self.summary_path = os.path.join(self.workdir, "e2e-summary.json")
-        argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", "udpin:127.0.0.1:0",
+        argv = [sys.executable, "-m", "vtol_offboard.cli", "run", "--connect", connect,
                 "--config", self.config_path, "--summary-json", self.summary_path]
         if self.target:
             argv += ["--target", self.target, "--hold", str(self.hold)]
@@ -174,19 +192,20 @@ class E2EFlight:
                                        cwd=REPO, env=env)
         self._spawn(self._read_console)
         self._spawn(self._read_daemon_stderr)
+        self._daemon_threads = self._threads[-2:]
         with self._lock:
             ok = self._lock.wait_for(lambda: self.daemon_port is not None or self.daemon.poll() is not None,
                                      ready_timeout)
         if not ok or self.daemon_port is None:
             self.close()
             raise RuntimeError(f"daemon did not start: {self.console[-5:]} {self.stderr[-2000:]}")
+
+    def _open_gcs_socket(self) -> None:
         self._gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._gcs_sock.bind(("127.0.0.1", 0))
         self._gcs_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self._gcs_sock.settimeout(0.2)
         self._spawn(self._read_gcs)
-        self._start_sitl(companion_port=0, gcs_port=0, ready_timeout=ready_timeout)
-        return self
 
     def _spawn(self, fn) -> None:
         t = threading.Thread(target=fn, daemon=True)
@@ -224,13 +243,7 @@ class E2EFlight:
         raise RuntimeError(f"sitl_stub did not start: {err[-2000:]}")
 
     def stop_sitl(self, timeout: float = 5.0) -> None:
-        if self.sitl is not None and self.sitl.poll() is None:
-            self.sitl.terminate()
-            try:
-                self.sitl.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.sitl.kill()
-                self.sitl.wait(timeout)
+        terminate(self.sitl, timeout)
         if self.sitl is not None and self.sitl.stderr is not None:
             try:
                 self.sitl_stderr += self.sitl.stderr.read() or ""
@@ -263,7 +276,7 @@ class E2EFlight:
                 self.daemon.kill()
                 self.daemon.wait(5)
             self.exit_code = -1
-        for t in self._threads[:2]:
+        for t in self._daemon_threads:
             t.join(5)
         if os.path.exists(self.summary_path):
             with open(self.summary_path) as f:
@@ -271,12 +284,7 @@ class E2EFlight:
         return self.exit_code
 
     def close(self) -> None:
-        if self.daemon is not None and self.daemon.poll() is None:
-            self.daemon.terminate()
-            try:
-                self.daemon.wait(5)
-            except subprocess.TimeoutExpired:
-                self.daemon.kill()
+        terminate(self.daemon)
         self.stop_sitl()
         self._stop.set()
         for t in self._threads:
