@@ -463,3 +463,110 @@ def test_beta_schedule_reaches_the_paper_gains_for_large_v_tilde_and_is_off_at_f
         assert a == b
     with pytest.raises(ValueError, match="gamma2_floor"):
         Gains(gamma2_floor=1.5).validate()
+
+
+# --- the heading reference chi: (Y1)-(Y4), (34'') (docs/tracking.md "The heading") ----------
+
+def test_heading_law_with_chi_zero_is_exactly_the_law_without_it():
+    # chi = chi_dot = 0 passed explicitly: command for command the same as not passing them
+    rng = np.random.default_rng(RNG_SEED + 10)
+    r1 = np.array([0.17, 0.01, 0.47])
+    for gains in (Gains(), Gains(ki=0.8, gamma2_floor=0.15, gamma2_vtilde=1.2)):
+        a_ctrl = ObserverFreeController(gains, r1=r1)
+        b_ctrl = ObserverFreeController(gains, r1=r1)
+        for _ in range(200):
+            p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, _, _ = _random_extended(rng, gains)
+            a = a_ctrl.update(0.004, p, v, b1, b2, p_ref, v_ref, a_ref, j_ref)
+            b = b_ctrl.update(0.004, p, v, b1, b2, p_ref, v_ref, a_ref, j_ref, chi=0.0, chi_dot=0.0)
+            assert a == b
+        assert a_ctrl.v_hat == b_ctrl.v_hat and a_ctrl.zeta == b_ctrl.zeta
+
+
+def test_fast_heading_update_equals_reference_equations():
+    from vtol_offboard.controller import ZETA_MAX
+
+    rng = np.random.default_rng(RNG_SEED + 11)
+    r1 = np.array([0.17, 0.01, 0.47])
+    for gains in (Gains(), Gains(ki=0.8), Gains(ki=0.5, gamma2_floor=0.15, gamma2_vtilde=1.2)):
+        for _ in range(150):
+            p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, v_hat, zeta = _random_extended(rng, gains)
+            chi, chi_dot = rng.uniform(-7.0, 7.0), rng.normal() * 1.5
+            ctrl = ObserverFreeController(gains, r1=r1, v_hat0=v_hat)
+            z0 = zeta if np.linalg.norm(zeta) <= ZETA_MAX else zeta / np.linalg.norm(zeta) * ZETA_MAX
+            ctrl.reset(v_hat, z0)
+            a_ref[2] = min(a_ref[2], 0.9 * ctrl.a_ref_down_max)
+            a_ref = a_ref if np.linalg.norm(a_ref) < ctrl.a_ref_max else a_ref * 0.5 * ctrl.a_ref_max / np.linalg.norm(a_ref)
+            dt = 1e-4
+            cmd = ctrl.update(dt, p, v, b1, b2, p_ref, v_ref, a_ref, j_ref, chi=chi, chi_dot=chi_dot)
+            u_t, omega, vh_next = eq.reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref,
+                                                    v_ref, a_ref, j_ref, z0, True, chi, chi_dot)
+            assert cmd.thrust == pytest.approx(u_t, rel=1e-12)
+            np.testing.assert_allclose(cmd.body_rate, omega, rtol=1e-9, atol=1e-9)
+            # v_hat (36) with R_d^chi: the ZOH step (fast) and Euler (reference) agree to O(k1 dt)
+            # relative on the increment
+            inc, inc_ref = np.array(cmd.v_hat) - v_hat, vh_next - v_hat
+            np.testing.assert_allclose(inc, inc_ref, rtol=0, atol=gains.k1 * dt * np.abs(inc_ref).max() + 1e-15)
+            mu_d = np.array(cmd.mu_d)
+            np.testing.assert_allclose(cmd.q_d, eq.desired_attitude_heading(mu_d, g, chi), atol=1e-12)
+            # the quaternion and the rotation of (Y2) say the same
+            np.testing.assert_allclose(rotation_paper(cmd.q_d[0], cmd.q_d[1:]),
+                                       eq.desired_rotation_heading(mu_d, g, chi), atol=1e-12)
+
+
+def test_heading_keeps_the_thrust_direction_17_and_sets_the_heading():
+    rng = np.random.default_rng(RNG_SEED + 12)
+    for _ in range(100):
+        mu_d, chi = random_mu_d(rng, 6.0), rng.uniform(-np.pi, np.pi)
+        R0, Rc = eq.desired_rotation(mu_d, g), eq.desired_rotation_heading(mu_d, g, chi)
+        u_t = eq.thrust_from_mu_d(mu_d, g)
+        np.testing.assert_allclose(g * E3 - u_t * Rc.T @ E3, mu_d, atol=1e-12)      # (17)
+        np.testing.assert_allclose(Rc.T @ E3, R0.T @ E3, atol=1e-12)
+    # at hover (mu_d = 0) the body x axis points to chi, and R_d^chi r1 is r1 turned by -chi
+    for chi in (0.0, 0.5, np.pi / 2, -2.0, np.pi):
+        Rc = eq.desired_rotation_heading(np.zeros(3), g, chi)
+        np.testing.assert_allclose(Rc.T @ np.array([1.0, 0, 0]), [np.cos(chi), np.sin(chi), 0.0], atol=1e-12)
+        r1 = np.array([0.2, 0.05, 0.45])
+        np.testing.assert_allclose(Rc @ r1, eq.heading_rotation(-chi) @ r1, atol=1e-12)
+
+
+def test_heading_rate_term_is_the_derivative_of_the_turned_attitude():
+    # (Y4): along mu_d(t) and chi(t) on polynomials, d/dt (R_d^chi r1) = -S(omega_d^chi) R_d^chi r1
+    # with omega_d^chi = Z^T M(mu_d) mu_d_dot + chi_dot e3 (central differences); and the
+    # quaternion Q_d^chi(t) differentiates to the same body rate (22)
+    rng = np.random.default_rng(RNG_SEED + 13)
+    r1 = np.array([0.17, 0.01, 0.47]) / np.linalg.norm([0.17, 0.01, 0.47])
+    h_ = 1e-6
+    for _ in range(50):
+        mu0, mu1, mu2 = random_mu_d(rng, 5.0), rng.normal(size=3), rng.normal(size=3) * 0.3
+        c0, c1, c2 = rng.uniform(-np.pi, np.pi), rng.normal() * 1.5, rng.normal() * 2.0
+        mu = lambda t: mu0 + mu1 * t + mu2 * t * t / 2
+        chi = lambda t: c0 + c1 * t + c2 * t * t / 2
+        Rr = lambda t: eq.desired_rotation_heading(mu(t), g, chi(t)) @ r1
+        fd = (Rr(h_) - Rr(-h_)) / (2 * h_)
+        w = eq.desired_rate_heading(eq.M_matrix(mu0, g), mu1, c0, c1)
+        np.testing.assert_allclose(fd, -np.cross(w, Rr(0.0)), atol=1e-7)
+        Q = lambda t: eq.desired_attitude_heading(mu(t), g, chi(t))
+        w_q = body_rate_from_quat_derivative(Q(0.0), (Q(h_) - Q(-h_)) / (2 * h_))
+        np.testing.assert_allclose(w_q, w, atol=1e-7)
+
+
+def test_fast_heading_rate_feedforward_is_chi_dot_on_the_body_z_axis():
+    # the only trace of chi_dot in omega is chi_dot e3, whatever chi
+    rng = np.random.default_rng(RNG_SEED + 14)
+    r1 = np.array([0.17, 0.01, 0.47])
+    for _ in range(50):
+        p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, v_hat, _ = _random_extended(rng, Gains())
+        chi, wz = rng.uniform(-4, 4), rng.normal()
+        a = ObserverFreeController(Gains(), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref, chi=chi)
+        b = ObserverFreeController(Gains(), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref, chi=chi,
+                                                                         chi_dot=wz)
+        assert a.body_rate[:2] == b.body_rate[:2]
+        assert b.body_rate[2] - a.body_rate[2] == pytest.approx(wz, abs=1e-12)
+
+
+@pytest.mark.parametrize("chi, chi_dot", [(math.nan, 0.0), (0.0, math.inf), ("north", 0.0)])
+def test_non_finite_heading_is_rejected(chi, chi_dot):
+    ctrl = ObserverFreeController(Gains(), r1=(0.2, 0.0, 0.45))
+    with pytest.raises((InvalidMeasurement, ValueError)):
+        ctrl.update(0.004, (0, 0, -5), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -9.8), (0, 0, -5), chi=chi, chi_dot=chi_dot)
+    assert ctrl.v_hat == (0.0, 0.0, 0.0)

@@ -13,6 +13,11 @@ has the derivation, what is proven and what is checked by campaign only):
 * bounded integral action: zeta_dot = (ki / kI) e_p while |e_p| < ki_window_m (frozen when the
   caller says so, and at |zeta| = ZETA_MAX when growing), entering mu_d through kI h(zeta),
   |kI h(zeta)| < kI.
+* a heading reference chi (rad, NED: 0 north, pi/2 east) with its rate chi_dot: the desired
+  attitude is turned about its own thrust axis, R_d^chi = Z(chi)^T R_d (Y2), so that beta (35)
+  aligns R_d^chi r1, r1 turned by chi about the vertical at hover, with b1; omega gets
+  Z(chi)^T on its tracking term and chi_dot e3 fed forward (34'').  chi = chi_dot = 0 is the
+  law without it, to the last bit (docs/tracking.md, "The heading").
 f_mu_d (33) becomes (33'): j_r - kp phi(e_p) e_v - kv phi(e_v) (mu_d - a_r) - kI phi(zeta) zeta_dot,
 and omega (34') uses phi(e_v) in place of phi(v).  With v_r = a_r = j_r = 0 and ki = 0 this is
 (26), (33), (34) to the last bit (tests/test_controller_equations.py holds it so).
@@ -58,7 +63,8 @@ class ControlCommand:
     body_rate: omega of (34), rad/s, FRD (roll, pitch, yaw rate).
     mu_d:      desired acceleration (26), m/s^2, NED.
     q_d:       desired attitude (eta_d, q_d1, q_d2, q_d3) of (20)-(21), inertial to body; as
-               MAVLink [w, x, y, z] it is the desired body-to-NED attitude.
+               MAVLink [w, x, y, z] it is the desired body-to-NED attitude.  With a heading
+               reference chi it is Q_d^chi of (Y3), the attitude turned by chi about its thrust axis.
     v_hat:     adaptive state (36) *after* this step, m/s, NED.
     v_tilde:   v - v_hat used in beta (35), m/s, NED.
     beta:      the vector-measurement correction term (35), rad/s, FRD.
@@ -162,18 +168,28 @@ class ObserverFreeController:
         self._z = _vec3("zeta0", zeta0)
 
     def update(self, dt, p, v, b1, b2, p_ref, v_ref=None, a_ref=None, j_ref=None, *,
-               integrate: bool = True) -> ControlCommand:
+               integrate: bool = True, chi: float = 0.0, chi_dot: float = 0.0) -> ControlCommand:
         """One sample of the law; see the module docstring for frames and units.
 
         ``v_ref``, ``a_ref``, ``j_ref``: the reference's velocity, acceleration and jerk (NED;
         None = 0, the paper's constant reference).  ``integrate``: advance the integral state
         (False freezes it: on the ground, during a take-off ramp, while the thrust saturates).
+        ``chi``, ``chi_dot``: the heading reference [rad, rad/s; 0 = north, pi/2 = east] and its
+        rate: the desired attitude is R_d^chi = Z(chi)^T R_d (Y2) and chi_dot e3 is fed forward
+        (34''); chi = chi_dot = 0 is the law without them, to the last bit.
         Raises ``InvalidMeasurement`` (a ``ValueError``) for a non-finite input, a zero-length
         b1 or b2, or dt outside (0, max_dt]; the state is then unchanged.
         """
         dt = float(dt)
         if not (0.0 < dt <= self.max_dt):
             raise InvalidMeasurement(f"dt must be in (0, {self.max_dt}] s, got {dt!r}")
+        chi, chi_dot = float(chi), float(chi_dot)
+        if (chi - chi) + (chi_dot - chi_dot) != 0.0:
+            raise InvalidMeasurement(f"the heading reference must be finite, got chi={chi!r}, chi_dot={chi_dot!r}")
+        yaw = chi != 0.0
+        if yaw:
+            # Z(chi) = exp(chi S(e3)) (Y1): Z x = (c x1 - s x2, s x1 + c x2, x3)
+            zc, zs = math.cos(chi), math.sin(chi)
         px, py, pz = _vec3("p", p)
         vx, vy, vz = _vec3("v", v)
         m1, m2, m3 = _vec3("b1", b1)
@@ -264,8 +280,10 @@ class ObserverFreeController:
 
         # R_d x = x + 2 q x (q x x) - 2 eta q x x   (3);  R_d^T x flips the sign of the eta term.
         # With q_d3 = 0:  q x x = (qy x3, -qx x3, qx x2 - qy x1).
-        # d = R_d^T (b2 + u_t e3)
+        # d = R_d^T (b2 + u_t e3); with a heading, R_d^chi^T (b2 + u_t e3) = R_d^T (Z b2 + u_t e3) (34'')
         dx, dy, dz = ax, ay, az + u_t
+        if yaw:
+            dx, dy = zc * ax - zs * ay, zs * ax + zc * ay
         cx, cy, cz = qy * dz, -qx * dz, qx * dy - qy * dx
         ccx, ccy, ccz = qy * cz, -qx * cz, qx * cy - qy * cx
         Dx = dx + 2.0 * ccx + 2.0 * eta * cx
@@ -291,6 +309,9 @@ class ObserverFreeController:
         ox *= sM
         oy *= sM
         oz *= sM
+        if yaw:     # (34'') Z^T M(mu_d) (...): the tracking term of the turned attitude
+            ox, oy = zc * ox + zs * oy, zc * oy - zs * ox
+        oz += chi_dot   # ... + chi_dot e3: the heading's rate, fed forward (Y4)
 
         # (35) beta = gamma1 S(R_d r1) b1 + gamma2 k1 S(R_d (v - v_hat)) b2
         r1x, r1y, r1z = self.r1
@@ -299,6 +320,8 @@ class ObserverFreeController:
         Rr_x = r1x + 2.0 * ccx - 2.0 * eta * cx
         Rr_y = r1y + 2.0 * ccy - 2.0 * eta * cy
         Rr_z = r1z + 2.0 * ccz - 2.0 * eta * cz
+        if yaw:     # R_d^chi r1 = Z^T (R_d r1)  (Y2)
+            Rr_x, Rr_y = zc * Rr_x + zs * Rr_y, zc * Rr_y - zs * Rr_x
         vhx, vhy, vhz = self._vh
         tx, ty, tz = vx - vhx, vy - vhy, vz - vhz
         cx, cy, cz = qy * tz, -qx * tz, qx * ty - qy * tx
@@ -306,6 +329,8 @@ class ObserverFreeController:
         Rt_x = tx + 2.0 * ccx - 2.0 * eta * cx
         Rt_y = ty + 2.0 * ccy - 2.0 * eta * cy
         Rt_z = tz + 2.0 * ccz - 2.0 * eta * cz
+        if yaw:
+            Rt_x, Rt_y = zc * Rt_x + zs * Rt_y, zc * Rt_y - zs * Rt_x
         gk = gamma2 * k1
         if self._g2s is not None:     # beta's gains scheduled on |v_tilde| (docs/gains.md)
             lo, vs = self._g2s
@@ -329,6 +354,8 @@ class ObserverFreeController:
         dx = ax + s * (ay * bz - az * by)
         dy = ay + s * (az * bx - ax * bz)
         dz = az + s * (ax * by - ay * bx)
+        if yaw:     # R_d^chi^T x = R_d^T (Z x)
+            dx, dy = zc * dx - zs * dy, zs * dx + zc * dy
         cx, cy, cz = qy * dz, -qx * dz, qx * dy - qy * dx
         ccx, ccy, ccz = qy * cz, -qx * cz, qx * cy - qy * cx
         Ax = dx + 2.0 * ccx + 2.0 * eta * cx
@@ -351,6 +378,10 @@ class ObserverFreeController:
                 c = ZETA_MAX / math.sqrt(n2)
                 nzx, nzy, nzz = nzx * c, nzy * c, nzz * c
             self._z = (nzx, nzy, nzz)
-        return ControlCommand(u_t, omega, (mux, muy, muz), (eta, qx, qy, 0.0), vh,
+        q_d = (eta, qx, qy, 0.0)
+        if yaw:     # Q_d^chi = Q_d (x) (cos chi/2, 0, 0, sin chi/2)  (Y3)
+            hc, hs = math.cos(0.5 * chi), math.sin(0.5 * chi)
+            q_d = (eta * hc, hc * qx + hs * qy, hc * qy - hs * qx, eta * hs)
+        return ControlCommand(u_t, omega, (mux, muy, muz), q_d, vh,
                               (tx, ty, tz), (bx, by, bz), (ex, ey, ez), dt,
                               (uvx, uvy, uvz), z_used, (mix, miy, miz), (arx, ary, arz))

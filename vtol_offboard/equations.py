@@ -132,8 +132,48 @@ def v_hat_dot(v, v_hat, R_d, b2, beta_, k1: float, g: float) -> np.ndarray:
     return g * E3 + R_d.T @ b2 + k1 * (np.asarray(v, float) - v_hat) + R_d.T @ np.cross(b2, beta_) / k1
 
 
+def heading_rotation(chi: float) -> np.ndarray:
+    """Z(chi) = exp(chi S(e3)), eq. (Y1) (docs/tracking.md): turns a vector by chi about e3.
+
+    chi [rad] is the heading, NED: 0 north, pi/2 east.  Z e3 = e3, Z_dot = chi_dot S(e3) Z."""
+    c, s = np.cos(chi), np.sin(chi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def desired_rotation_heading(mu_d, g: float, chi: float) -> np.ndarray:
+    """R_d^chi = Z(chi)^T R_d, eq. (Y2): R_d of (20)-(21) turned by chi about its thrust axis.
+
+    Same thrust direction (R_d^chi^T e3 = R_d^T e3, so (17) still holds) and heading chi;
+    R_d^chi r1 is r1 turned by -chi about the vertical when R_d = I (hover)."""
+    return heading_rotation(chi).T @ desired_rotation(mu_d, g)
+
+
+def desired_attitude_heading(mu_d, g: float, chi: float) -> np.ndarray:
+    """Q_d^chi = Q_d (x) (cos chi/2, 0, 0, sin chi/2), eq. (Y3), [eta, q1, q2, q3]: the
+    quaternion of R_d^chi (as MAVLink [w, x, y, z]: the desired body-to-NED attitude)."""
+    from .geometry import quat_multiply
+
+    eta_d, q_d = desired_attitude(mu_d, g)
+    return quat_multiply(np.r_[eta_d, q_d], np.array([np.cos(chi / 2), 0.0, 0.0, np.sin(chi / 2)]))
+
+
+def desired_rate_heading(M, mu_d_dot, chi: float, chi_dot: float) -> np.ndarray:
+    """omega_d^chi = Z(chi)^T M(mu_d) mu_d_dot + chi_dot e3, eq. (Y4): R_d^chi_dot = -S(omega_d^chi) R_d^chi."""
+    return heading_rotation(chi).T @ (M @ np.asarray(mu_d_dot, float)) + chi_dot * E3
+
+
+def body_rate_heading(M, f_mu, e_v, R_d_chi, b2, u_t: float, kv: float, beta_, chi: float,
+                      chi_dot: float) -> np.ndarray:
+    """omega = Z^T M(mu_d) (f_mu_d - k_v phi(e_v) R_d^chi^T (b_2 + u_t e_3)) + chi_dot e_3 + beta, eq. (34'').
+
+    beta is (35) with R_d^chi in place of R_d.  With chi = chi_dot = 0 it is (34')."""
+    Z = heading_rotation(chi)
+    x = f_mu - kv * phi(e_v) @ (R_d_chi.T @ (np.asarray(b2, float) + u_t * E3))
+    return Z.T @ (M @ x) + chi_dot * E3 + beta_
+
+
 def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_ref=None, j_ref=None,
-                   zeta=None, integrate=True):
+                   zeta=None, integrate=True, chi=0.0, chi_dot=0.0):
     """One step of the whole law written straightforwardly in numpy (the benchmark's baseline).
 
     Returns (u_t, omega, v_hat_next).  v_hat is integrated with forward Euler here; the fast
@@ -141,6 +181,7 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     this to O(dt^2).  With v_ref, a_ref, j_ref (NED) and the integral state zeta it is the
     extended law (26'), (33'), (34'); zeta_dot = (ki / kI) e_p inside |e_p| < ki_window_m,
     unless frozen (``integrate`` False) or at the clamp |zeta| = ZETA_MAX and growing.
+    ``chi``, ``chi_dot``: the heading reference and its rate, (Y2) and (34'').
     """
     from .controller import ZETA_MAX
 
@@ -161,11 +202,11 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     zeta_dot = gains.ki / kI * e_p if (integrate and gains.ki > 0 and inside and not growing) else z3
     u_t = thrust_from_mu_d(mu_d, g)
     eta_d, q_d = desired_attitude(mu_d, g)
-    R_d = rotation_paper(eta_d, q_d)
+    R_d = heading_rotation(chi).T @ rotation_paper(eta_d, q_d)          # (Y2)
     M = M_matrix(mu_d, g, u_t, eta_d)
     f_mu = f_mu_d_tracking(e_p, e_v, zeta, zeta_dot, mu_d, a_ref, j_ref, gains.kp, gains.kv, kI)
     sg = beta_schedule(np.asarray(v, float) - v_hat, gains.gamma2_floor, gains.gamma2_vtilde)
     beta_ = beta(R_d, r1, b1, v, v_hat, b2, gains.k1, sg * gains.gamma1, sg * gains.gamma2)
-    omega = body_rate(M, f_mu, e_v, R_d, b2, u_t, gains.kv, beta_)
+    omega = body_rate_heading(M, f_mu, e_v, R_d, b2, u_t, gains.kv, beta_, chi, chi_dot)
     v_hat_next = v_hat + dt * v_hat_dot(v, v_hat, R_d, b2, beta_, gains.k1, g)
     return u_t, omega, v_hat_next
