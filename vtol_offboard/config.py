@@ -100,6 +100,13 @@ class ReferenceConfig:
                                        # with a warning, and the exit code says so
     takeoff_altitude_m: float = 5.0
     land_speed: float = 0.5       # m/s, descent speed of the landing reference
+    # the heading reference (--yaw, a waypoint's yaw; vtol_offboard/heading.py): it turns at
+    # most this fast and accelerates its turn at most this much, so the attitude the law steers
+    # to moves smoothly
+    yaw_rate_max_deg_s: float = 45.0
+    yaw_accel_max_deg_s2: float = 90.0
+    yaw_travel_min_speed: float = 1.0   # m/s: yaw = "travel" faces the reference's horizontal
+                                        # velocity when faster than this; slower, the heading holds
 
 
 @dataclass(frozen=True)
@@ -327,6 +334,12 @@ def _check_value(section, k, key, v):
     if s == "reference":
         if k == "accuracy_factor":
             return float(_num(key, v, lo=0.0, hi=10.0))
+        if k == "yaw_rate_max_deg_s":
+            return float(_num(key, v, lo=0.0, lo_open=True, hi=360.0))
+        if k == "yaw_accel_max_deg_s2":
+            return float(_num(key, v, lo=0.0, lo_open=True, hi=1440.0))
+        if k == "yaw_travel_min_speed":
+            return float(_num(key, v, lo=0.0, lo_open=True, hi=15.0))
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "failsafe":
         if k == "action":

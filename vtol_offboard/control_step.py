@@ -42,12 +42,15 @@ class ImuReading:
 
 @dataclass(frozen=True)
 class Reference:
-    """The reference the law tracks at this sample: p, v, a, j (NED; v = a = j = 0: constant)."""
+    """The reference the law tracks at this sample: p, v, a, j (NED; v = a = j = 0: constant)
+    and the heading chi [rad, 0 north, pi/2 east] with its rate chi_dot [rad/s] (heading.py)."""
 
     p: tuple
     v: tuple = ZERO3
     a: tuple = ZERO3
     j: tuple = ZERO3
+    chi: float = 0.0
+    chi_dot: float = 0.0
 
 
 @dataclass
@@ -95,6 +98,7 @@ class ControlStep:
         self.ctrl: ObserverFreeController | None = None
         self.ramp: LiftoffRamp | None = None
         self.b1 = None
+        self.chi = 0.0                 # the heading reference of the last control step (held in the ramp)
         self.last_us = None
         self.last_thrust = 0.0         # the thrust sent last: what acts until the next sample
         self.last_sat = False
@@ -192,8 +196,10 @@ class ControlStep:
         res.ref = ref
         res.integrated = integrate and not self.last_sat
         try:
+            chi = getattr(ref, "chi", 0.0)
             cmd = self.ctrl.update(dt, p, v, self.b1, acc, ref.p, ref.v, ref.a, ref.j,
-                                   integrate=res.integrated)
+                                   integrate=res.integrated, chi=chi, chi_dot=getattr(ref, "chi_dot", 0.0))
+            self.chi = chi
         except InvalidMeasurement as exc:
             res.kind, res.error = "rejected", str(exc)
             return res
@@ -245,7 +251,7 @@ class ControlStep:
         rates = ZERO3
         if self.ctrl is not None and self.b1 is not None and r.state is not LiftoffState.FAILED:
             try:
-                cmd = self.ctrl.update(dt, p, v, self.b1, acc, self._ramp_p, integrate=False)
+                cmd = self.ctrl.update(dt, p, v, self.b1, acc, self._ramp_p, integrate=False, chi=self.chi)
                 lim = self.max_body_rate
                 w = cmd.body_rate
                 rates = (min(max(w[0], -lim), lim), min(max(w[1], -lim), lim), min(max(w[2], -lim), lim))

@@ -22,6 +22,23 @@ class Waypoint:
     d: float
     hold_s: float = 0.0
     speed: float | None = None   # m/s, cruise of the leg to this waypoint (None: the default)
+    # heading from this waypoint on (vtol_offboard/heading.py; docs/tracking.md "The heading"):
+    # yaw_deg NED degrees, 0 north, 90 east, in [-360, 360] (MAV_CMD_NAV_WAYPOINT param4);
+    # yaw_travel True: face the direction of travel on the leg to it (yaw_deg is then None);
+    # both unset: the heading holds what it was (north at the start)
+    yaw_deg: float | None = None
+    yaw_travel: bool = False
+
+    def __post_init__(self):
+        if self.yaw_travel and self.yaw_deg is not None:
+            raise ValueError("a waypoint's yaw is either degrees or travel, not both")
+        if not isinstance(self.yaw_travel, bool):
+            raise ValueError(f"waypoint yaw_travel: must be True or False, got {self.yaw_travel!r}")
+        if self.yaw_deg is not None:
+            y = parse_yaw(self.yaw_deg, "waypoint yaw_deg")
+            if y == "travel":
+                raise ValueError('waypoint yaw_deg: degrees; say "travel" with yaw_travel=True')
+            object.__setattr__(self, "yaw_deg", y)
 
     @property
     def p(self) -> tuple:
@@ -68,11 +85,46 @@ def parse_target(text: str) -> tuple:
     return vals
 
 
+MAX_YAW_DEG = 360.0
+
+
+def parse_yaw(value, what: str = "--yaw"):
+    """A heading in NED degrees (0 north, 90 east) in [-360, 360] -> float, or the word
+    "travel" -> "travel"; ValueError naming ``what`` and the rule otherwise."""
+    if isinstance(value, str):
+        text = value.strip()
+        if text.lower() == "travel":
+            return "travel"
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{what}: must be a heading in degrees (NED: 0 north, 90 east, within "
+                             f"[-360, 360]) or \"travel\", got {value!r}") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{what}: must be a finite heading in degrees (NED: 0 north, 90 east) or "
+                         f"\"travel\", got {value!r}")
+    if not -MAX_YAW_DEG <= value <= MAX_YAW_DEG:
+        raise ValueError(f"{what}: must be within [-360, 360] degrees (NED: 0 north, 90 east), got {value!r}")
+    return float(value)
+
+
+def yaw_fields(value, what: str = "--yaw") -> dict:
+    """``Waypoint`` keyword arguments (yaw_deg, yaw_travel) for a --yaw / mission ``yaw`` value
+    (None: nothing, the heading holds)."""
+    if value is None:
+        return {}
+    y = parse_yaw(value, what)
+    return {"yaw_travel": True} if y == "travel" else {"yaw_deg": y}
+
+
 def load_mission(path: str) -> list[Waypoint]:
     """A TOML mission: ``[[waypoint]]`` tables with ``n``, ``e``, ``d`` [m] and ``hold`` [s].
 
     ``d`` may be replaced by ``alt`` (metres above home, positive up); ``speed`` [m/s], the
-    cruise of the leg to the waypoint, is optional.
+    cruise of the leg to the waypoint, is optional.  ``yaw`` (optional): the heading from this
+    waypoint's leg on, NED degrees (0 north, 90 east, within [-360, 360]), or "travel" to face
+    the direction of travel on the leg (the leg starts once the nose points along it; below
+    reference.yaw_travel_min_speed the heading holds); absent: the heading holds.
     """
     import tomllib
 
@@ -90,9 +142,10 @@ def mission_from_dict(data: dict, source: str = "mission") -> list[Waypoint]:
         where = f"{source}: waypoint[{i}]"
         if not isinstance(w, dict):
             raise ValueError(f"{where}: must be a table")
-        unknown = set(w) - {"n", "e", "d", "alt", "hold", "speed"}
+        unknown = set(w) - {"n", "e", "d", "alt", "hold", "speed", "yaw"}
         if unknown:
-            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} (known: n, e, d, alt, hold, speed)")
+            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} (known: n, e, d, alt, hold, speed, yaw)")
+        yaw = yaw_fields(w.get("yaw"), f"{where}.yaw")
         if ("d" in w) == ("alt" in w):
             raise ValueError(f"{where}: give exactly one of d (down, m) or alt (up, m)")
         vals = {}
@@ -113,7 +166,7 @@ def mission_from_dict(data: dict, source: str = "mission") -> list[Waypoint]:
             raise ValueError(f"{where}.speed: must be a finite number in (0, {MAX_CRUISE_SPEED:g}] m/s "
                              f"(reference.max_speed's bound), got {speed}")
         d = vals["d"] if "d" in vals else -vals["alt"]
-        out.append(Waypoint(vals["n"], vals["e"], d, hold, speed))
+        out.append(Waypoint(vals["n"], vals["e"], d, hold, speed, **yaw))
     return out
 
 

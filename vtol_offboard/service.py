@@ -38,6 +38,7 @@ from .autopilot.sequence import Phase, Sequencer
 from .config import Config, load_signing_key
 from . import config as config_mod
 from .control_step import ControlStep, ImuReading
+from .heading import heading_deg
 from .gps_position import GpsBaroPosition, decode_gps_raw, pressure_altitude, pressure_hpa
 from .home import Home, HomeSelector
 from .link import Link, RateMeter
@@ -170,6 +171,7 @@ class Daemon:
         self.settling = SettlingMeter(band_min=cfg.reference.arrive_radius_m)
         self.last_cmd = None
         self.last_thrust = 0.0
+        self.autopilot_yaw = None       # rad, the autopilot's ATTITUDE(_QUATERNION) heading (console)
         self.exit_code = None
         self._stop = None
         self.summary = {}
@@ -346,7 +348,9 @@ class Daemon:
     def status_line(self) -> str:
         """One line for the operator: ``ref`` is the shaped reference p_ref the law tracks,
         ``e_ref`` = |p - ref| (the tracking error), ``e_goal`` = |p - goal| (the distance still to
-        go to the target; large during a transit, by design)."""
+        go to the target; large during a transit, by design); ``hdg`` the autopilot's heading
+        (ATTITUDE / ATTITUDE_QUATERNION; n/a before one arrives), ``ref`` the heading reference
+        the law steers to and ``goal`` where it turns to, compass degrees (0 north, 90 east)."""
         s = self.seq
         p = self.p or (math.nan,) * 3
         ref = tuple(s.planner.p) if s else (math.nan,) * 3
@@ -354,8 +358,12 @@ class Daemon:
         e_goal = math.dist(p, s.goal) if (s and self.p) else math.nan
         ir = self.imu_rate.rate
         pr = self.pos_rate.rate
+        ay = self.autopilot_yaw
+        hdg = f"{heading_deg(ay):5.1f}" if ay is not None and math.isfinite(ay) else "  n/a"
+        chi, chi_goal = (heading_deg(s.heading.chi), heading_deg(s.heading_goal)) if s else (math.nan, math.nan)
         return (f"{s.phase.value:<14} t={self.now():7.2f}s pos N{p[0]:6.2f} E{p[1]:6.2f} D{p[2]:6.2f} "
                 f"ref N{ref[0]:6.2f} E{ref[1]:6.2f} D{ref[2]:6.2f} e_ref={e_ref:4.2f} e_goal={e_goal:5.2f}m "
+                f"hdg={hdg} (ref {chi:5.1f} goal {chi_goal:5.1f}) deg "
                 f"thr={self.last_thrust:.2f} imu={ir or 0:.0f}Hz pos={pr or 0:.0f}Hz "
                 f"sat={self.step.saturations} rec_drop={getattr(self.rec, 'dropped', 0)}")
 
@@ -658,6 +666,11 @@ class Daemon:
             self.seq.on_statustext(text.rstrip("\x00"))
         elif typ == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_gcs_target(msg)
+        elif typ == "ATTITUDE":          # the autopilot's heading, for the console only
+            self.autopilot_yaw = msg.yaw
+        elif typ == "ATTITUDE_QUATERNION":
+            w, x, y, z = msg.q1, msg.q2, msg.q3, msg.q4
+            self.autopilot_yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
     def _pending_interval_ack(self, msg):
         # SET_MESSAGE_INTERVAL acks do not say which message: the requests go out together,
@@ -939,6 +952,7 @@ class Daemon:
         goal, phase, t_v = seq.goal, seq.phase.value, self._vnow()
         extra = {"p": self.p, "v": self.v, "v_est": self.v_est, "b1": self.step.b1, "b2": acc,
                  "p_ref": ref.p, "v_ref": ref.v, "a_ref": ref.a, "j_ref": ref.j, "target": goal, "thrust": r.thrust,
+                 "chi_ref": ref.chi, "chi_dot_ref": ref.chi_dot, "heading_goal": seq.heading_goal,
                  "sat_thrust": r.sat_thrust, "sat_rate": r.sat_rate, "imu_time_usec": tus,
                  "latency": (t_out - t_ns) * 1e-9, "phase": phase, "integrate": r.integrated,
                  "hover_thrust": est.hover_thrust, "thrust_map_rel_std": est.rel_std}

@@ -17,10 +17,13 @@ control stops and the autopilot is asked to hold or land; a pilot takeover stops
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from enum import Enum
 
+from ..control_step import Reference
+from ..heading import HeadingLimits, HeadingReference, travel_heading, wrap_pi
 from ..reference import Geofence, MissionTracker, Waypoint
 from ..safety import Action, Decision, Reason
 from ..trajectory import Planner, TrajectoryLimits
@@ -91,7 +94,7 @@ class Sequencer:
             c = self.fence.clamp(w.p)
             if tuple(c) != tuple(w.p):
                 self._note(4, f"target {w.p} outside the geofence: clamped to {c}")
-            self.waypoints.append(Waypoint(*c, w.hold_s, w.speed))
+            self.waypoints.append(dataclasses.replace(w, n=c[0], e=c[1], d=c[2]))
         self.phase = Phase.WAIT_HEARTBEAT
         self.phase_since = 0.0
         self.t = 0.0
@@ -130,6 +133,13 @@ class Sequencer:
         self.limits = TrajectoryLimits(speed=r.max_speed, vertical_speed=r.max_vertical_speed,
                                        accel=r.max_accel, jerk=r.max_jerk)
         self.planner = Planner((0.0, 0.0, 0.0), self.limits, accel_budget=accel_budget)
+        # the heading reference chi (heading.py): north at the start, a waypoint's yaw from its
+        # leg on; "travel" legs wait at their start (_leg_pending) until the nose points along them
+        self.heading = HeadingReference(0.0, HeadingLimits(math.radians(r.yaw_rate_max_deg_s),
+                                                           math.radians(r.yaw_accel_max_deg_s2)))
+        self.travel = False
+        self._leg_pending = None     # (goal, speed) of a "travel" leg waiting for the heading
+        self._legs = _HeadingGate(self)
         self.ground_contact_s = 0.0  # the control step's accelerometer ground contact (fed in)
         self.pos_accuracy = None     # m, the autopilot's own horizontal position accuracy, if it says
         self.hold_radius = cfg.reference.arrive_radius_m
@@ -208,6 +218,7 @@ class Sequencer:
         """A live target (GCS SET_POSITION_TARGET_LOCAL_NED): clamped, then held."""
         c = self.fence.clamp(p)
         if self.phase in (Phase.MISSION, Phase.HOLD):
+            self._leg_pending, self.travel = None, False   # a GCS target: the heading holds
             self.planner.set_goal(c)         # re-planned from the reference's own state
             self.tracker = None
             if self.phase is not Phase.HOLD:
@@ -273,8 +284,45 @@ class Sequencer:
         return self.phase in TERMINAL
 
     def step_reference(self, dt):
-        """The reference at this IMU sample: ``trajectory.RefState`` (p, v, a, j), NED."""
-        return self.planner.step(dt)
+        """The reference at this IMU sample: ``control_step.Reference`` (p, v, a, j, NED; chi,
+        chi_dot the heading)."""
+        if self._leg_pending is not None and self.heading.at_goal:
+            goal, speed = self._leg_pending      # the nose points along the leg: fly it
+            self._leg_pending = None
+            self.planner.set_goal(goal, speed=speed)
+        ref = self.planner.step(dt)
+        goal = None
+        if self.travel and self._leg_pending is None:
+            goal = travel_heading(ref.v, self.cfg.reference.yaw_travel_min_speed)
+        chi, chi_dot = self.heading.step(dt, goal)
+        return Reference(ref.p, ref.v, ref.a, ref.j, chi, chi_dot)
+
+    def _start_leg(self, goal, speed=None) -> None:
+        """The mission tracker starts the leg to its current waypoint: its yaw decides the
+        heading (degrees: turn to it on the way; "travel": turn to the leg's direction first,
+        then fly it facing the reference's velocity; none: hold)."""
+        wp = self.tracker.current if self.tracker is not None else None
+        self._leg_pending = None
+        if wp is not None and wp.yaw_travel:
+            self.travel = True
+            p = self.planner.p
+            dn, de = goal[0] - p[0], goal[1] - p[1]
+            if math.hypot(dn, de) > self.cfg.reference.arrive_radius_m:
+                self.heading.set_goal(math.atan2(de, dn))
+                if not self.heading.at_goal:
+                    self._leg_pending = (tuple(goal), speed)
+                    return
+        elif wp is not None and wp.yaw_deg is not None:
+            self.travel = False
+            self.heading.set_goal(math.radians(wp.yaw_deg))
+        else:
+            self.travel = False
+        self.planner.set_goal(goal, speed=speed)
+
+    @property
+    def heading_goal(self) -> float:
+        """The heading the reference turns to [rad] (a travel leg: the latest direction)."""
+        return self.heading.goal
 
     @property
     def goal(self) -> tuple:
@@ -553,7 +601,7 @@ class Sequencer:
         elif ph is Phase.MISSION:
             i = self.tracker.index
             n_timeouts = len(self.tracker.timeouts)
-            done = self.tracker.update(t, self.p, self.planner)
+            done = self.tracker.update(t, self.p, self._legs)
             if len(self.tracker.timeouts) > n_timeouts:
                 k, best, held = self.tracker.timeouts[-1]
                 w = (f"waypoint {k + 1}/{len(self.waypoints)}: hold not met within "
@@ -654,6 +702,7 @@ class Sequencer:
         self._note(5, text)
 
     def _start_land(self, t):
+        self._leg_pending, self.travel = None, False     # the heading holds for the landing
         g = self.planner.goal
         lim = self.limits
         self.planner.set_limits(TrajectoryLimits(speed=lim.speed, vertical_speed=min(
@@ -666,3 +715,21 @@ class Sequencer:
         self._land_extensions = 0
         self._touch_since = None
         self._enter(Phase.LAND, t)
+
+
+class _HeadingGate:
+    """The planner as the mission tracker sees it: ``set_goal`` goes through the sequencer's
+    ``_start_leg`` (which holds a "travel" leg back until the heading faces it), and the
+    waypoint is not reached while its leg waits."""
+
+    __slots__ = ("seq",)
+
+    def __init__(self, seq: Sequencer):
+        self.seq = seq
+
+    def set_goal(self, goal, speed=None) -> None:
+        self.seq._start_leg(goal, speed)
+
+    @property
+    def at_goal(self) -> bool:
+        return self.seq._leg_pending is None and self.seq.planner.at_goal

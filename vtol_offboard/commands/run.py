@@ -5,6 +5,7 @@ HELP = "fly to a target with the observer-free law (the companion daemon)"
 DESCRIPTION = """Fly the vehicle with the observer-free controller through MAVLink.
 
   vtol-offboard run --connect udpin:127.0.0.1:14540 --target 10,5,-8 --hold 5 --land
+  vtol-offboard run --connect udpin:127.0.0.1:14540 --target 10,5,-8 --yaw 90 --hold 5 --land
 
 URL as pymavlink takes it: udpin:127.0.0.1:14540 (PX4 SITL / onboard link), udpout:HOST:PORT,
 tcp:HOST:PORT, /dev/ttyACM0,921600.  With --land: exit 0 after landing and disarming, non-zero
@@ -29,6 +30,14 @@ def add_arguments(p):
                         "mission files give a speed per waypoint. The trajectory is jerk-limited "
                         "(reference.max_accel, max_jerk) and fed forward to the law; if the law cannot "
                         "fly it within its bounds the planner slows down and says so")
+    p.add_argument("--yaw", default=None, metavar="DEG|travel",
+                   help="heading at --target, NED degrees: 0 = north, 90 = east, 180 = south, -90 or "
+                        "270 = west (within [-360, 360]); the nose turns the short way on the leg, at "
+                        "most reference.yaw_rate_max_deg_s (45 deg/s) with its turn's acceleration "
+                        "limited (reference.yaw_accel_max_deg_s2), and holds it through the hold and "
+                        "the landing. 'travel': face the direction of travel (turn first, then fly "
+                        "the leg nose first; below reference.yaw_travel_min_speed, 1 m/s, the heading "
+                        "holds). Default: the nose stays north. Mission files: 'yaw' per waypoint")
     p.add_argument("--land", action="store_true", help="land and disarm after the mission, then exit")
     p.add_argument("--config", metavar="FILE", help="TOML configuration (see examples/vtol-offboard.toml)")
     p.add_argument("--position-source", choices=("local", "global", "gps"), default=None,
@@ -57,7 +66,7 @@ def argparse_suppress():
 def build(args):
     """(cfg, waypoints) from the arguments; ValueError with a clear message otherwise."""
     from .. import config as config_mod
-    from ..reference import Waypoint, load_mission, parse_target
+    from ..reference import Waypoint, load_mission, parse_target, yaw_fields
 
     cfg = config_mod.load(args.config)
     if args.lockstep:
@@ -72,10 +81,13 @@ def build(args):
     from ..reference import MAX_CRUISE_SPEED
     if args.speed is not None and not (0 < args.speed <= MAX_CRUISE_SPEED):
         raise ValueError(f"--speed must be a speed in (0, {MAX_CRUISE_SPEED:g}] m/s, got {args.speed}")
+    yaw = getattr(args, "yaw", None)
     if args.target:
-        waypoints.append(Waypoint(*parse_target(args.target), args.hold, args.speed))
+        waypoints.append(Waypoint(*parse_target(args.target), args.hold, args.speed, **yaw_fields(yaw, "--yaw")))
     elif args.speed is not None:
         raise ValueError("--speed goes with --target (a mission file gives a speed per waypoint)")
+    elif yaw is not None:
+        raise ValueError("--yaw goes with --target (a mission file gives a yaw per waypoint)")
     if not waypoints and not args.dry_run:
         raise ValueError("give --target N,E,D or --mission FILE (or --dry-run)")
     return cfg, waypoints

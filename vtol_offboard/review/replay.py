@@ -187,12 +187,14 @@ def replay(log, gains: Gains | None = None, r1=None) -> ReplayResult:
             ctrl = ObserverFreeController(gains=gains, r1=r1, v_hat0=sv if rec is not None else (0.0, 0.0, 0.0))
         ff = {}
         integrate = False
-        if rec is not None:   # the reference's derivatives and the integral flag the step used
+        chi = chi_dot = 0.0
+        if rec is not None:   # the reference's derivatives, its heading and the integral flag the step used
             ff = {k: _vec3(rec.get(k)) for k in ("v_ref", "a_ref", "j_ref")}
             integrate = bool(rec.get("integrate"))
+            chi, chi_dot = _f(rec.get("chi_ref") or 0.0), _f(rec.get("chi_dot_ref") or 0.0)
         try:
             cmd = ctrl.update(dt, sp, sv, b1, b2, p_ref, ff.get("v_ref"), ff.get("a_ref"), ff.get("j_ref"),
-                              integrate=integrate)
+                              integrate=integrate, chi=chi, chi_dot=chi_dot)
         except InvalidMeasurement:
             rejected += 1
             continue
