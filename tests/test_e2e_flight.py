@@ -71,3 +71,79 @@ def test_acceptance_flight_against_ground_truth(tmp_path):
     assert log.metadata_json("vtol-offboard", "gains")["k1"] == Gains().k1
     r1 = log.metadata_json("vtol-offboard", "r1")
     assert len(r1) == 3 and 0.4 < math.hypot(*r1) < 0.55, r1   # gauss, WMM at Zurich
+
+
+def _yaw_deg(q) -> float:
+    """Heading of a MAVLink [w, x, y, z] body-to-NED quaternion, degrees in (-180, 180]."""
+    w, x, y, z = q
+    return math.degrees(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def _off(a_deg, b_deg) -> float:
+    return abs((a_deg - b_deg + 180.0) % 360.0 - 180.0)
+
+
+def _autopilot_headings(f):
+    """[(t, heading deg)] from the autopilot's ATTITUDE_QUATERNION on the GCS link (what the
+    stub sends, as PX4 does: 10 Hz on its normal instance)."""
+    return [(t, _yaw_deg((m.q1, m.q2, m.q3, m.q4))) for t, m in f.gcs_messages
+            if m.get_type() == "ATTITUDE_QUATERNION"]
+
+
+def test_yaw_90_flight_holds_the_heading_and_the_position(tmp_path):
+    """issue 20 item 1: --target 10,5,-8 --yaw 90 --hold 5 --land, sitl_stub default
+    configuration: through the hold the autopilot's heading within 5 deg of 90 (east), the truth
+    within 0.2 m of the goal, exit 0."""
+    with E2EFlight(target="10,5,-8", hold=5.0, land=True, log_dir=tmp_path, daemon_args=["--yaw", "90"]) as f:
+        code = f.wait(timeout=90)
+        rep = f.report()
+        assert code == 0, rep
+        goal = (10.0, 5.0, -8.0)
+        truth = [s for s in f.truth if math.isfinite(s.t)]
+        best, run, window = 0.0, None, None
+        for s in truth:      # the longest run of truth within 0.2 m of the goal: the hold
+            if math.dist(s.p, goal) < 0.2:
+                run = s.t if run is None else run
+                if s.t - run > best:
+                    best, window = s.t - run, (run, s.t)
+            else:
+                run = None
+        assert best >= 5.0 - 0.05, f"held within 0.2 m for {best:.2f} s only\n{rep}"
+        heads = [(t, y) for t, y in _autopilot_headings(f) if window[0] <= t <= window[1]]
+        assert len(heads) >= 40, (len(heads), rep)            # ATTITUDE_QUATERNION at 10 Hz
+        worst = max(_off(y, 90.0) for _, y in heads)
+        assert worst < 5.0, f"heading off 90 deg by up to {worst:.2f} deg in the hold\n{rep}"
+        worst_truth = max(_off(_yaw_deg(s.q), 90.0) for s in truth if window[0] <= s.t <= window[1])
+        assert worst_truth < 5.0, worst_truth
+        assert f.summary["final_error_m"] < 0.2, rep
+        # it started facing north: the turn is the law's doing
+        assert _off(_autopilot_headings(f)[0][1], 0.0) < 2.0
+        print(f"yaw 90: hold {best:.2f} s, heading off by <= {worst:.2f} deg (autopilot), "
+              f"{worst_truth:.2f} deg (truth), final error {f.summary['final_error_m']:.3f} m")
+    log = f.open_log()
+    chi = log.field("/controller/state", "chi_ref", 0)
+    assert abs(math.degrees(chi[-1]) - 90.0) < 1e-6       # the recorder has the heading reference
+
+
+def test_yaw_travel_faces_the_direction_of_a_40_m_leg(tmp_path):
+    """yaw = "travel" on a 40 m leg (bearing 53.13 deg): while faster than
+    reference.yaw_travel_min_speed the autopilot's heading within 10 deg of the leg's direction."""
+    from vtol_offboard.config import ReferenceConfig
+
+    mission = tmp_path / "mission.toml"
+    mission.write_text("[[waypoint]]\nn = 0.0\ne = 0.0\nd = -5.0\nhold = 1.0\n\n"
+                       "[[waypoint]]\nn = 24.0\ne = 32.0\nd = -5.0\nhold = 1.0\nyaw = \"travel\"\n")
+    bearing = math.degrees(math.atan2(32.0, 24.0))
+    v_min = ReferenceConfig().yaw_travel_min_speed
+    with E2EFlight(target=None, mission=str(mission), land=True, log_dir=None, workdir=tmp_path) as f:
+        code = f.wait(timeout=90)
+        rep = f.report()
+        assert code == 0, rep
+        fast = []
+        for t, y in _autopilot_headings(f):
+            s = f.truth_at(t)
+            if s is not None and math.hypot(s.v[0], s.v[1]) > v_min:
+                fast.append(_off(y, bearing))
+        assert len(fast) >= 100, (len(fast), rep)       # ~13 s of the leg above 1 m/s at 10 Hz
+        assert max(fast) < 10.0, f"heading off the leg by up to {max(fast):.2f} deg\n{rep}"
+        print(f"travel: {len(fast)} samples above {v_min} m/s, heading off the leg by <= {max(fast):.2f} deg")
