@@ -94,6 +94,51 @@ def test_default_config_takes_off_holds_lands_and_exits_0(kind, real_stack, tmp_
                           + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:]))
 
 
+# ------------------------------------------------------------------ issue 20 item 1: a heading setpoint
+YAW_DEG = 90.0
+YAW_TRUTH_TOL_DEG = 5.0
+# the autopilot's own heading (ATTITUDE yaw, its estimator's): ArduCopter's agrees with the truth
+# to < 1 deg; PX4 SIH's EKF2 drifts off the truth in flight by ~10 deg, with or without a yaw
+# setpoint (README "Real flight stacks", the yaw flights), so it is held to what it measured there
+# (measured 2026-12-21, instance 1: ATTITUDE 5.5-11.0 deg off 90 in the hold while the truth was
+# within 0.8-1.2 deg; without --yaw ATTITUDE was 3.8-9.3 deg off north): 15 deg
+YAW_ATTITUDE_TOL_DEG = {"px4": 15.0, "arducopter": 5.0}
+
+
+@pytest.mark.real_sitl
+@pytest.mark.parametrize("kind", [_case("px4", "px4-sih"), _case("arducopter", "arducopter-sitl")])
+def test_yaw_90_points_east_through_the_hold(kind, real_stack, tmp_path, request):
+    """``--target 10,5,-8 --yaw 90 --hold 5 --land``: issue 11's acceptance rule (exit 0, tilt,
+    rate std, disarmed) and, over the hold (the last 5 s of the mission), the true heading
+    (PX4 HIL_STATE_QUATERNION, ArduPilot SIM_STATE) within 5 deg of 90 and the autopilot's
+    ATTITUDE heading within its tolerance."""
+    st = real_stack(kind, instance=INSTANCE)
+    log_dir = tmp_path / "logs"
+    argv = daemon_argv("run", "--connect", st.url, "--target", "10,5,-8", "--yaw", "90", "--hold", "5", "--land",
+                       "--log-dir", str(log_dir), "--summary-json", str(tmp_path / "summary.json"),
+                       *_link_args(st, tmp_path, always=True))
+    code, console = run_daemon(argv, DEADLINE_S[kind], tmp_path, request.node)
+    log = _flight_log(log_dir, code, console)
+    anchor = json.loads(ANCHOR.read_text()) if ANCHOR.exists() else {}
+    failures, got = RM.acceptance(kind, code, log, anchor, TARGET)
+    mission = got["phases"].get("mission")
+    if mission is not None:
+        t0, t1 = max(mission[0], mission[1] - 5.0), mission[1]
+        tt, yt, te, ye = RM.daemon_yaw(log, kind)
+        for name, t, y, tol in (("truth", tt, yt, YAW_TRUTH_TOL_DEG), ("ATTITUDE", te, ye, YAW_ATTITUDE_TOL_DEG[kind])):
+            w = (t >= t0) & (t <= t1) & np.isfinite(y)
+            if not w.any():
+                failures.append(f"no {name} heading in the hold")
+                continue
+            err = float(np.max(np.abs(RM.wrap_deg(np.degrees(y[w]) - YAW_DEG))))
+            got[f"{name}_heading_error_max_deg"] = err
+            if err > tol:
+                failures.append(f"{name} heading off {YAW_DEG:g} deg by up to {err:.1f} deg in the hold (> {tol:g})")
+    print(f"{kind} yaw 90: measured {json.dumps(got, default=str)}")
+    assert not failures, (f"{kind} yaw: " + "; ".join(failures) + "\nmeasured: " + json.dumps(got, default=str)
+                          + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:]))
+
+
 # ------------------------------------------------------------------ issue 18: the raw GPS as the source
 # a good flight: PX4 ~60 s (take-off, 11 m, the 20 s hold, landing), ArduCopter ~100 s (it may arm
 # after its EKF has aligned its attitude, ~40 s from a cold start)
