@@ -5,6 +5,7 @@ on the GCS link), not only the exit code.  Also: the recorded log tells the same
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -118,6 +119,9 @@ def test_yaw_90_flight_holds_the_heading_and_the_position(tmp_path):
         assert f.summary["final_error_m"] < 0.2, rep
         # it started facing north: the turn is the law's doing
         assert _off(_autopilot_headings(f)[0][1], 0.0) < 2.0
+        # the status line shows the heading against its goal
+        assert any(re.search(r"hdg=\s*\d+\.\d \(ref\s+\d+\.\d goal\s+90\.0\) deg", ln) for ln in f.console), \
+            [ln for ln in f.console if "hdg=" in ln][:3]
         print(f"yaw 90: hold {best:.2f} s, heading off by <= {worst:.2f} deg (autopilot), "
               f"{worst_truth:.2f} deg (truth), final error {f.summary['final_error_m']:.3f} m")
     log = f.open_log()
