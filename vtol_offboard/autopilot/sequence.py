@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from ..control_step import Reference
-from ..heading import HeadingLimits, HeadingReference, travel_heading, wrap_pi
+from ..heading import HeadingLimits, HeadingReference, travel_heading
 from ..reference import Geofence, MissionTracker, Waypoint
 from ..safety import Action, Decision, Reason
 from ..trajectory import Planner, TrajectoryLimits
