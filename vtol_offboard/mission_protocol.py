@@ -376,7 +376,10 @@ def plan_from_items(items, *, home_geo, home_local=(0.0, 0.0, 0.0), fence=None, 
                 continue
         if p is None or not fenced(it, p):
             continue
-        yaw = float(it.param4) if math.isfinite(it.param4) else None
+        yaw = float(it.param4) if math.isfinite(it.param4) else None     # NaN: keep the heading
+        if yaw is not None and not -360.0 <= yaw <= 360.0:
+            refusals.append(Refusal(it.seq, f"yaw (param4) {yaw:g} deg is outside [-360, 360]"))
+            continue
         add(p, it.seq, it.seq, hold=float(hold), radius=float(radius) if radius else None, yaw=yaw)
         last = p
     if not refusals and not plan.waypoints:
