@@ -353,27 +353,30 @@ def test_tlog_round_trips_through_pymavlink(tmp_path, link):
 def test_never_blocks_drops_and_counts(tmp_path, link):
     mav, parser = link
     msg = _sample_messages(mav, parser)[1]
-    gate = threading.Event()
-
-    class Stalled(FlightRecorder):
-        def _on_in(self, m, t):  # a writer stuck on a slow disk
-            gate.wait(10)
-            super()._on_in(m, t)
-
-    rec = Stalled(tmp_path, queue_size=50)
-    worst = 0.0
-    for i in range(1000):
-        t = time.perf_counter()
-        rec.mavlink_in(msg, T0 + i)
-        worst = max(worst, time.perf_counter() - t)
-    assert worst < 0.005
-    assert 1000 - 51 <= rec.dropped <= 1000 - 49
-    gate.set()
+    rec = FlightRecorder(tmp_path, queue_size=50, ring_bytes=8192)
+    assert rec.sync(30)
+    os.kill(rec.recorder_pid, signal.SIGSTOP)   # a recorder process stuck on a slow disk
+    try:
+        worst = 0.0
+        for i in range(1000):
+            t = time.perf_counter()
+            rec.mavlink_in(msg, T0 + i)
+            if i % 25 == 0:
+                rec.pump()                       # as the loop does after each callback
+            worst = max(worst, time.perf_counter() - t)
+        rec.pump()
+        assert worst < 0.005
+        # the ring (8 KiB) takes a few hundred messages, the rest is dropped and counted
+        assert 500 <= rec.dropped < 1000, rec.dropped
+    finally:
+        os.kill(rec.recorder_pid, signal.SIGCONT)
+    dropped = rec.dropped
     rec.close()
     rec.mavlink_in(msg, T0)  # after close: dropped, never an error
-    assert rec.dropped >= 1000 - 50
+    assert rec.dropped == dropped + 1
     summary, records, meta = _read_all(rec.path)
-    assert int(meta["recorder"]["dropped"]) >= 1000 - 51
+    assert int(meta["recorder"]["dropped"]) == dropped
+    assert len([1 for _, c, _ in records if c.topic == "/mavlink/in/HIGHRES_IMU"]) == 1000 - dropped
 
 
 def test_flushes_a_chunk_at_least_once_a_second(tmp_path, link):
@@ -415,8 +418,12 @@ _CHILD = textwrap.dedent("""
 
 
 def test_sigkill_mid_recording_then_recover_keeps_99_percent(tmp_path):
+    """The daemon and its recorder process killed together (systemd's SIGKILL of the unit's
+    cgroup, a power cut): the file has no summary, ``recover`` keeps the flushed chunks.  (The
+    daemon killed alone: tests/test_recording_process.py, the recorder finishes the file.)"""
     proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(tmp_path)], stdout=subprocess.PIPE,
-                            text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+                            text=True, cwd=os.path.dirname(os.path.dirname(__file__)),
+                            start_new_session=True)
     try:
         path = proc.stdout.readline().strip()
         flushed = 0
@@ -428,7 +435,7 @@ def test_sigkill_mid_recording_then_recover_keeps_99_percent(tmp_path):
             flushed = int(line)
             if flushed >= 20000:
                 break
-        os.kill(proc.pid, signal.SIGKILL)
+        os.killpg(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(10)
     assert flushed >= 20000, "the child did not record enough before the deadline"

@@ -367,3 +367,73 @@ def encode_state(fields: dict) -> bytes:
         else:
             append(pre + encode_json(v).decode())
     return ("{" + ",".join(parts) + "}").encode()
+
+
+# --- raw packets straight to JSON (the recorder process: no pymavlink decode) -------------------
+
+_V2_HEADER, _V1_HEADER = 10, 6
+
+
+class _RawEncoder:
+    """The plan of ``raw_encoder``: raw MAVLink packet -> the JSON ``encode_mavlink`` writes
+    for the decoded message.
+
+    For classes whose fields are all numbers (scalars or arrays; no char[]): the payload is
+    unpacked with the class's own ``struct`` (zero-padded as pymavlink pads a trimmed v2
+    payload), the values are put in the definition's (to_dict) order by one itemgetter and go
+    through the same %-template as ``_Encoder``; so the bytes equal those of decode + encode,
+    at a third of the cost (no CRC, no message object).  A non-finite value returns None: the
+    caller then decodes the packet and takes the general path (which writes null).
+    """
+
+    __slots__ = ("size", "template", "get", "single")
+
+    def __init__(self, cls):
+        import operator
+
+        specs = mavlink_field_specs(cls)
+        if any(c_type == "char" for _, c_type, _ in specs):
+            raise ValueError("char fields need the general path")
+        offsets, i = {}, 0
+        for name, n in zip(cls.ordered_fieldnames, cls.array_lengths):   # the wire order
+            offsets[name] = i
+            i += max(n, 1)
+        index = [j for name, _, n in specs for j in range(offsets[name], offsets[name] + max(n, 1))]
+        if i != len(cls.unpacker.unpack(bytes(cls.unpacker.size))):
+            raise ValueError("unexpected unpacker shape")
+        self.size = cls.unpacker.size
+        self.template = _Encoder(cls).template
+        self.single = len(index) == 1
+        self.get = operator.itemgetter(*index)
+
+
+def raw_encoder(cls):
+    """``buf -> JSON bytes or None`` for one pymavlink class, or None when the class has char
+    fields (or anything unexpected): those go through a decoded message."""
+    try:
+        enc = _RawEncoder(cls)
+    except Exception:  # noqa: BLE001 - an unusual class: the general path
+        return None
+    unpack = cls.unpacker.unpack
+    size, template, get, single = enc.size, enc.template, enc.get, enc.single
+
+    def encode(buf) -> bytes | None:
+        h = _V2_HEADER if buf[0] == 0xFD else _V1_HEADER
+        n = buf[1]
+        if n == size:
+            values = get(unpack(buf[h:h + n]))
+        elif n < size:
+            values = get(unpack(bytes(buf[h:h + n]) + bytes(size - n)))
+        else:
+            values = get(unpack(buf[h:h + size]))
+        if single:
+            values = (values,)
+        try:
+            total = sum(values)
+            if total - total == 0.0:   # no nan, no inf
+                return (template % values).encode()
+        except (TypeError, ValueError, OverflowError):
+            pass
+        return None
+
+    return encode
