@@ -1,0 +1,265 @@
+"""The recorder process and its ring: framing, drops, SIGTERM drain, either process killed."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import ardupilotmega, common
+
+from vtol_offboard.recording import FlightRecorder, recover
+from vtol_offboard.recording.recover import is_complete
+from vtol_offboard.recording.ring import Consumer, Producer, RingMemory, Slot
+from vtol_offboard.recording.schemas import encode_mavlink, mavlink_field_specs, raw_encoder
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+T0 = 1_700_000_000_000_000_000
+
+
+def _read(path):
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        msgs = [(c.topic, m) for _, c, m in r.iter_messages(log_time_order=False)]
+        meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
+    return msgs, meta
+
+
+def _ring(capacity=4096):
+    mem = RingMemory.create(capacity)
+    return mem, Producer(mem), Consumer(RingMemory.attach(os.dup(mem.fd)))
+
+
+# ---- the ring ----------------------------------------------------------------------------------
+
+def test_ring_round_trip_in_order_across_the_end():
+    mem, prod, cons = _ring(4096)
+    sent, got = [], []
+    for i in range(2000):                      # ~60 times round the ring, frames split at the end
+        frame = os.urandom(1 + (i * 37) % 300)
+        assert prod.write(frame)
+        sent.append(frame)
+        if i % 7 == 0:
+            cons.poll()
+            got += cons.read()
+            cons.release_read()
+    cons.poll()
+    got += cons.read()
+    cons.release_read()
+    assert got == sent
+    assert prod.head == cons.tail == prod.word(Slot.TAIL) == prod.word(Slot.HEAD)
+
+
+def test_ring_full_refuses_whole_frames_and_frees_after_a_read():
+    mem, prod, cons = _ring(4096)
+    n = 0
+    while prod.write(b"x" * 96):
+        n += 1
+    assert n == 4096 // 100 and prod.free() == 96   # 4-byte length + 96: whole frames only
+    cons.poll()
+    assert len(cons.read()) >= n               # read, but not yet released: still full
+    assert not prod.write(b"z" * 96)
+    cons.release_read()
+    assert prod.write(b"z" * 96)
+    assert not prod.write(b"w" * 2000)         # larger than a quarter of the ring: never
+
+
+def test_ring_consumer_reads_only_up_to_the_head_it_noted():
+    mem, prod, cons = _ring(4096)
+    prod.write(b"a")
+    cons.poll()
+    prod.write(b"b")                           # after the poll: left for the next read
+    assert cons.read() == [b"a"]
+    cons.poll()
+    assert cons.read() == [b"b"]
+
+
+# ---- raw packet -> JSON, without pymavlink's decode --------------------------------------------
+
+@pytest.mark.parametrize("module", [common, ardupilotmega], ids=["common", "ardupilotmega"])
+def test_raw_encoder_writes_the_bytes_of_decode_then_encode(module):
+    import random
+
+    rnd = random.Random(3)
+    mav, parser = module.MAVLink(None, 1, 1), module.MAVLink(None)
+    covered = 0
+    for cls in module.mavlink_map.values():
+        enc = raw_encoder(cls)
+        if enc is None:
+            assert any(c == "char" for _, c, _ in mavlink_field_specs(cls)), cls.msgname
+            continue
+        for trial in range(3):
+            args = []
+            for _, c_type, n in mavlink_field_specs(cls):
+                def one():
+                    if c_type in ("float", "double"):
+                        return rnd.choice([0.0, 1.5, -2.25e-3, 123456.789, float("nan")])
+                    return rnd.choice([0, 1, 7, 100])
+                args.append([one() for _ in range(n)] if n else one())
+            buf = bytes(cls(*args).pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+            msg = parser.decode(bytearray(buf))
+            got = enc(buf)
+            if got is None:                     # a NaN: the general path writes null
+                assert "null" in encode_mavlink(msg).decode()
+            else:
+                assert got == encode_mavlink(msg), cls.msgname
+        covered += 1
+    assert covered > 100
+
+
+# ---- the recorder process ----------------------------------------------------------------------
+
+def _imu(mav, parser, i):
+    m = mav.highres_imu_encode(i, 0.1, 0.2, -9.8, 0, 0, 0, 0.2, 0, 0.45, 1013, 0, 0, 20, 511)
+    buf = m.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return parser.decode(bytearray(buf))
+
+
+def test_the_recorder_is_a_separate_process_and_close_ends_it(tmp_path):
+    rec = FlightRecorder(tmp_path)
+    assert rec.recorder_pid != os.getpid() and rec.recorder_alive()
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+    for i in range(500):
+        rec.mavlink_in(_imu(mav, parser, i), T0 + i)
+    rec.close()
+    assert not rec.recorder_alive()
+    assert is_complete(rec.path) and rec.written == 1000 and rec.flushed == 1000
+    msgs, meta = _read(rec.path)
+    assert meta["recorder"]["written"] == "1000" and meta["recorder"]["last_error"] == ""
+
+
+_SIGTERM_CHILD = textwrap.dedent("""
+    import signal, sys, time
+    from pymavlink.dialects.v20 import common
+    from vtol_offboard.recording import FlightRecorder
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+    rec = FlightRecorder(sys.argv[1])
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(1))   # as the daemon: stop, then close
+    print(rec.path, rec.recorder_pid, flush=True)
+    i = 0
+    while not stop:
+        m = mav.highres_imu_encode(i, 0.1, 0.2, -9.8, 0, 0, 0, 0.2, 0, 0.45, 1013, 0, 0, 20, 511)
+        buf = m.pack(mav); mav.seq = (mav.seq + 1) % 256
+        rec.mavlink_in(parser.decode(bytearray(buf)), 1_700_000_000_000_000_000 + i * 4_000_000)
+        i += 1
+        if i % 50 == 0:
+            time.sleep(0.001)
+    rec.close()
+    print(i, rec.dropped, flush=True)
+""")
+
+
+def test_sigterm_to_the_whole_group_drains_everything_into_a_complete_file(tmp_path):
+    """systemd's stop sends SIGTERM to every process of the unit: the recorder process ignores
+    it, the daemon's stop drains the ring, and every message sent is in the file."""
+    proc = subprocess.Popen([sys.executable, "-c", _SIGTERM_CHILD, str(tmp_path)], stdout=subprocess.PIPE,
+                            text=True, cwd=ROOT, start_new_session=True)
+    path, _ = proc.stdout.readline().split()
+    time.sleep(2.0)
+    os.killpg(proc.pid, signal.SIGTERM)
+    out, _ = proc.communicate(30)
+    sent, dropped = map(int, out.split())
+    assert proc.returncode == 0 and sent > 1000 and dropped == 0
+    assert is_complete(path)
+    msgs, meta = _read(path)
+    imus = [m for t, m in msgs if t == "/mavlink/in/HIGHRES_IMU"]
+    assert len(imus) == sent and len([1 for t, _ in msgs if t == "/mavlink/raw/in"]) == sent
+    assert meta["recorder"]["dropped"] == "0"
+
+
+_KILL_CHILD = textwrap.dedent("""
+    import sys, time
+    from pymavlink.dialects.v20 import common
+    from vtol_offboard.recording import FlightRecorder
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+    rec = FlightRecorder(sys.argv[1], flush_interval=0.1)
+    print(rec.path, rec.recorder_pid, flush=True)
+    i = 0
+    while True:
+        m = mav.highres_imu_encode(i, 0.1, 0.2, -9.8, 0, 0, 0, 0.2, 0, 0.45, 1013, 0, 0, 20, 511)
+        buf = m.pack(mav); mav.seq = (mav.seq + 1) % 256
+        rec.mavlink_in(parser.decode(bytearray(buf)), 1_700_000_000_000_000_000 + i * 4_000_000)
+        i += 1
+        if i % 100 == 0:
+            time.sleep(0.002)
+            rec.pump()
+            print(i, flush=True)
+""")
+
+
+def test_the_daemon_killed_alone_leaves_the_recorder_to_finish_the_file(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", _KILL_CHILD, str(tmp_path)], stdout=subprocess.PIPE,
+                            text=True, cwd=ROOT)
+    path, pid = proc.stdout.readline().split()
+    sent = 0
+    while sent < 5000:
+        sent = int(proc.stdout.readline())
+    os.kill(proc.pid, signal.SIGKILL)            # the daemon only (an OOM kill, say)
+    proc.wait(10)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and not is_complete(path):
+        time.sleep(0.05)
+    assert is_complete(path), "the recorder process did not finish the file"
+    msgs, meta = _read(path)
+    n = len([1 for t, _ in msgs if t == "/mavlink/in/HIGHRES_IMU"])
+    assert n >= sent                               # everything pumped before the kill is there
+    assert "vanished" in meta["recorder"]["last_error"]
+
+
+def test_the_recorder_process_killed_leaves_a_recoverable_file_and_the_caller_flies_on(tmp_path):
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+    rec = FlightRecorder(tmp_path, flush_interval=0.1, ring_bytes=1 << 16)
+    i = 0
+    deadline = time.monotonic() + 30
+    while rec.flushed < 4000 and time.monotonic() < deadline:
+        rec.mavlink_in(_imu(mav, parser, i), T0 + i * 4_000_000)
+        i += 1
+        if i % 100 == 0:
+            rec.pump()
+            time.sleep(0.002)
+    flushed = rec.flushed
+    assert flushed >= 4000
+    os.kill(rec.recorder_pid, signal.SIGKILL)
+    time.sleep(0.2)
+    assert not rec.recorder_alive()
+    worst = 0.0
+    for k in range(3000):                          # the ring fills; every call still returns at once
+        t = time.perf_counter()
+        rec.mavlink_in(_imu(mav, parser, i + k), T0)
+        if k % 100 == 0:
+            rec.pump()
+        worst = max(worst, time.perf_counter() - t)
+    rec.pump()
+    assert worst < 0.005 and rec.dropped > 0
+    t = time.monotonic()
+    rec.close(timeout=5)
+    assert time.monotonic() - t < 6
+    assert "recorder process" in (rec.last_error or "")
+    assert not is_complete(rec.path)
+    rep = recover(rec.path)
+    assert not rep.had_summary and rep.messages >= flushed, rep.describe()
+    msgs, _ = _read(rep.output)
+    assert len([1 for t, _ in msgs if t == "/mavlink/in/HIGHRES_IMU"]) >= flushed // 2
+
+
+def test_sync_and_stats_come_from_the_recorder_process(tmp_path):
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+    rec = FlightRecorder(tmp_path)
+    for i in range(10):
+        rec.mavlink_in(_imu(mav, parser, i), T0 + i)
+    rec.metadata("params", {"A": 1, "B": "x"})
+    assert rec.sync(20)
+    s = rec.stats()
+    assert s["written"] == s["flushed"] == 20 and s["dropped"] == 0 and s["recorder_alive"]
+    rec.close()
+    _, meta = _read(rec.path)
+    assert meta["params"] == {"A": "1", "B": "x"}
+    assert json.loads(meta["vtol-offboard"]["versions"])["python"]
