@@ -1,12 +1,19 @@
-"""A faster ``Writer.add_message`` for the mcap Python library (1.x), with a safe fallback.
+"""A faster message path for the mcap Python library's ``Writer`` (1.x), with a safe fallback.
 
 ``mcap.writer.Writer.add_message`` builds a ``Message`` record through five small writes and a
-seek-back per message (about 4 us); at a few thousand messages a second per stream that is the
-recorder's largest cost.  ``fast_add_message(writer)`` returns a function with the same effect
-(statistics, chunk message index, chunk boundaries) that packs the record header with one
-``struct`` call into the writer's current chunk.  It relies on the writer's private state, so
-it first proves itself: it writes a few messages both ways into scratch writers and compares
-the bytes.  If anything differs, or the library changed shape, the public method is returned.
+seek-back per message, updates the statistics and the chunk's bookkeeping per message, and
+writes each chunk's message index with two small writes per entry; at 200,000 records a second
+that is most of the recorder process's time after the JSON.  ``fast_mcap(writer)`` returns an
+object with the same effect on the file: ``add(channel_id, log_time, publish_time, data)``
+(sequence = the channel's count, 1, 2, ...) packs the record header with one ``struct`` call
+into a list; the list goes into the writer's current chunk in one write when the chunk is
+full, before a schema or channel is registered, and at ``flush`` / ``finish``, with the
+statistics and the message index updated in bulk (the index packed by one ``struct`` call).
+
+It relies on the writer's private state, so it first proves itself: it writes the same
+sequence (registrations mid-chunk, metadata, flushes, chunk boundaries) both ways into scratch
+writers and compares the bytes.  If anything differs, or the library changed shape, the
+public API is used.
 """
 from __future__ import annotations
 
@@ -15,134 +22,190 @@ import struct
 
 _HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel_id, sequence, log, publish
 _OPCODE_MESSAGE = 0x05
+_OPCODE_MESSAGE_INDEX = 0x07
+_RECORD = 31                        # bytes of a Message record before its data
 
 
-def _make_fast(writer):
-    cb = writer._Writer__chunk_builder
-    stats = writer._Writer__statistics
-    chunk_size = writer._Writer__chunk_size
-    finalize = writer._Writer__maybe_finalize_chunk
+def _packed_index_class():
     from mcap.records import MessageIndex
 
-    indices = cb.message_indices
-    counts = stats.channel_message_counts
-    pack = _HEADER.pack
+    class PackedIndex(MessageIndex):
+        """A MessageIndex whose ``records`` is flat (t0, offset0, t1, offset1, ...), written in
+        one ``struct`` call."""
 
-    def add_message(channel_id: int, log_time: int, data: bytes, publish_time: int,
-                    sequence: int = 0) -> None:
-        if stats.message_count == 0:
-            stats.message_start_time = log_time
-        elif log_time < stats.message_start_time:
-            stats.message_start_time = log_time
-        if log_time > stats.message_end_time:
-            stats.message_end_time = log_time
-        counts[channel_id] += 1
-        stats.message_count += 1
-        if cb.num_messages == 0:
-            cb.message_start_time = log_time
-        elif log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        index = indices.get(channel_id)
-        if index is None:
-            index = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        def write(self, stream):
+            flat = self.records
+            n = len(flat)
+            stream.write(struct.pack(f"<BQHI{n}Q", _OPCODE_MESSAGE_INDEX, 6 + 8 * n, self.channel_id,
+                                     8 * n, *flat))
+
+    return PackedIndex
+
+
+class _Buffered:
+    """The fast path (see the module docstring)."""
+
+    def __init__(self, writer):
+        self.w = writer
+        self._cb = writer._Writer__chunk_builder
+        self._stats = writer._Writer__statistics
+        self._chunk_size = writer._Writer__chunk_size
+        self._finalize = writer._Writer__finalize_chunk
+        self._counts = self._stats.channel_message_counts
+        self._index_cls = _packed_index_class()
+        self._msgs: list = []      # (channel, log_time, publish_time, data) since the last push
+        self.add = self._make_add()
+
+    def _make_add(self):
+        msgs = self._msgs
+        append = msgs.append
+        cb = self._cb
+        chunk_size = self._chunk_size
+        room = chunk_size - cb.record_writer.count
+
+        def add(channel_id: int, t: int, pub: int, data) -> None:
+            nonlocal room
+            append((channel_id, t, pub, data))
+            room -= _RECORD + len(data)
+            if room < 0:                       # the public path's "count > chunk_size"
+                self._push()
+                self._finalize()
+                room = chunk_size - cb.record_writer.count
+
+        def reset_room() -> None:
+            nonlocal room
+            room = chunk_size - cb.record_writer.count - self._pending_bytes()
+
+        self._reset_room = reset_room
+        return add
+
+    def _pending_bytes(self) -> int:
+        return sum(_RECORD + len(m[3]) for m in self._msgs)
+
+    def _push(self) -> None:
+        """The buffered messages into the writer's chunk builder, statistics and index."""
+        msgs = self._msgs
+        if not msgs:
+            return
+        cb, stats, counts = self._cb, self._stats, self._counts
         buf = cb.record_writer._buffer
-        index.records.append((log_time, buf.tell()))
-        cb.num_messages += 1
-        buf.write(pack(_OPCODE_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time))
-        buf.write(data)
-        if buf.tell() > chunk_size:
-            finalize()
+        off = buf.tell()
+        index: dict = {}
+        parts = []
+        put = parts.append
+        pack = _HEADER.pack
+        for cid, t, pub, data in msgs:
+            n = counts[cid] + 1
+            counts[cid] = n
+            flat = index.get(cid)
+            if flat is None:
+                flat = index[cid] = []
+            flat += (t, off)
+            put(pack(_OPCODE_MESSAGE, 22 + len(data), cid, n & 0xFFFFFFFF, t, pub))
+            put(data)
+            off += _RECORD + len(data)
+        times = [m[1] for m in msgs]
+        lo, hi = min(times), max(times)
+        indices = cb.message_indices
+        for cid, flat in index.items():
+            old = indices.get(cid)
+            if old is None:
+                indices[cid] = self._index_cls(channel_id=cid, records=flat)
+            else:
+                old.records += flat
+        buf.write(b"".join(parts))
+        if stats.message_count == 0 or lo < stats.message_start_time:
+            stats.message_start_time = lo
+        if hi > stats.message_end_time:
+            stats.message_end_time = hi
+        stats.message_count += len(msgs)
+        if cb.num_messages == 0 or lo < cb.message_start_time:
+            cb.message_start_time = lo
+        if hi > cb.message_end_time:
+            cb.message_end_time = hi
+        cb.num_messages += len(msgs)
+        msgs.clear()
 
-    def add_record(channel_id: int, t: int, pub: int, data) -> None:
-        """``add_message(channel_id, t, data, pub, n)``, n = the channel's count after it (1, 2, ...)."""
-        n = counts[channel_id] + 1
-        counts[channel_id] = n
-        if stats.message_count:
-            if t < stats.message_start_time:
-                stats.message_start_time = t
-        else:
-            stats.message_start_time = t
-        if t > stats.message_end_time:
-            stats.message_end_time = t
-        stats.message_count += 1
-        if cb.num_messages:
-            if t < cb.message_start_time:
-                cb.message_start_time = t
-        else:
-            cb.message_start_time = t
-        if t > cb.message_end_time:
-            cb.message_end_time = t
-        cb.num_messages += 1
-        buf = cb.record_writer._buffer
-        index = indices.get(channel_id)
-        if index is None:
-            index = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-        index.records.append((t, buf.tell()))
-        buf.write(pack(_OPCODE_MESSAGE, 22 + len(data), channel_id, n & 0xFFFFFFFF, t, pub))
-        buf.write(data)
-        if buf.tell() > chunk_size:
-            finalize()
+    def register_schema(self, **kw) -> int:
+        self._push()               # the messages before it stay before it
+        sid = self.w.register_schema(**kw)
+        self._reset_room()
+        return sid
 
-    add_message.add_record = add_record
-    return add_message
+    def register_channel(self, **kw) -> int:
+        self._push()
+        cid = self.w.register_channel(**kw)
+        self._reset_room()
+        return cid
+
+    def add_metadata(self, name: str, data: dict) -> None:
+        self.w.add_metadata(name, data)   # to the stream, outside the chunk: as the public path
+
+    def flush(self) -> None:
+        self._push()
+        self.w.flush()
+        self._reset_room()
+
+    def finish(self) -> None:
+        self._push()
+        self.w.finish()
 
 
-def _public_add_record(writer):
-    seq: dict = {}
-    add = writer.add_message
+class _Public:
+    """The same interface on the public API."""
 
-    def add_record(channel_id: int, t: int, pub: int, data) -> None:
-        n = seq[channel_id] = seq.get(channel_id, 0) + 1
-        add(channel_id, t, data, pub, n & 0xFFFFFFFF)
+    def __init__(self, writer):
+        self.w = writer
+        self._seq: dict = {}
+        self.register_schema = writer.register_schema
+        self.register_channel = writer.register_channel
+        self.add_metadata = writer.add_metadata
+        self.flush = writer.flush
+        self.finish = writer.finish
 
-    return add_record
+    def add(self, channel_id: int, t: int, pub: int, data) -> None:
+        n = self._seq[channel_id] = self._seq.get(channel_id, 0) + 1
+        self.w.add_message(channel_id, t, data, pub, n & 0xFFFFFFFF)
 
 
 def _self_test() -> bool:
     from mcap.writer import CompressionType, Writer
 
-    def write(fast: bool, records: bool) -> bytes:
+    def write(fast: bool) -> bytes:
         f = io.BytesIO()
-        w = Writer(f, chunk_size=200, compression=CompressionType.NONE)
+        w = Writer(f, chunk_size=300, compression=CompressionType.NONE)
         w.start()
-        sid = w.register_schema("s", "jsonschema", b"{}")
-        a = w.register_channel("/a", "json", sid)
-        b = w.register_channel("/b", "json", sid)
-        if records:
-            rec = _make_fast(w).add_record if fast else _public_add_record(w)
-            for i, (cid, t) in enumerate([(b, 60), (a, 10), (a, 70), (b, 5), (b, 90)] * 5):
-                rec(cid, t + i, t + 2 * i + 3, b'{"j":%d}' % i)
-        else:
-            add = _make_fast(w) if fast else w.add_message
-            for i, (cid, t) in enumerate([(a, 50), (b, 10), (a, 70), (b, 5), (a, 90)] * 5):
-                add(cid, t + i, b'{"i":%d}' % i, t + i + 1, i)
-        w.finish()
+        m = _Buffered(w) if fast else _Public(w)
+        sid = m.register_schema(name="s", encoding="jsonschema", data=b"{}")
+        a = m.register_channel(topic="/a", message_encoding="json", schema_id=sid)
+        b = None
+        for i, (ch, t) in enumerate([(0, 60), (0, 10), (1, 70), (1, 5), (0, 90)] * 12):
+            if i == 7:
+                b = m.register_channel(topic="/b", message_encoding="json", schema_id=sid)
+            if i == 23:
+                m.add_metadata("m", {"k": str(i)})
+            if i == 31:
+                m.flush()
+            cid = b if (ch and b is not None) else a
+            m.add(cid, t + i, t + 2 * i + 3, b'{"j":%d}' % i)
+        m.finish()
         return f.getvalue()
 
-    return all(write(False, r) == write(True, r) for r in (False, True))
+    return write(False) == write(True)
 
 
 _OK: bool | None = None
 
 
-def fast_add_record(writer):
-    """``add_record(channel_id, log_time, publish_time, data)``: a message with the channel's own
-    sequence number 1, 2, ...; the fast path when it proved itself, else the public
-    ``add_message``."""
-    add = fast_add_message(writer)
-    return getattr(add, "add_record", None) or _public_add_record(writer)
-
-
-def fast_add_message(writer):
-    """``writer.add_message`` or an equivalent faster function (see the module docstring)."""
+def fast_mcap(writer):
+    """The fast path over ``writer`` when it proved itself, else the public API (same interface:
+    add, register_schema, register_channel, add_metadata, flush, finish)."""
     global _OK
     try:
         if _OK is None:
             _OK = _self_test()
         if _OK:
-            return _make_fast(writer)
+            return _Buffered(writer)
     except Exception:  # noqa: BLE001 - any change in the library: use the public API
         _OK = False
-    return writer.add_message
+    return _Public(writer)

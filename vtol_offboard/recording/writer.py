@@ -4,10 +4,10 @@ This module owns everything the recording writes and how: schemas and channels (
 first use), the JSON of every message, the raw packets, the derived Foxglove messages (pose,
 tf, fix, /log), the controller state, the log_time (``clock.LogClock``, applied in record
 order), the chunk flushes and the summary metadata.  It runs in the recorder process
-(``process.py``), fed by ``apply(record)`` with the records ``recorder.FlightRecorder`` packs
+(``process.py``), fed by ``apply_all(records)`` with the records ``recorder.FlightRecorder`` packs
 (the tuples below); it does no reading of its own and knows nothing of the ring.
 
-Records (the contract between ``recorder.pack_batch`` and ``apply``; ``ref`` is a message: a
+Records (the contract between ``recorder.pack_batch`` and ``apply_all``; ``ref`` is a message: a
 ``(class_id, packet bytes)`` pair, or the pymavlink message itself when it had no bytes)::
 
     (IN | OUT, t_ns, vehicle_s, ref)
@@ -28,7 +28,7 @@ import math
 import platform
 
 from . import foxglove as fx
-from ._fastmcap import fast_add_record
+from ._fastmcap import fast_mcap
 from .clock import LogClock
 from .schemas import (controller_state_schema, encode_json, encode_state, mavlink_encoder, mavlink_schema,
                       raw_encoder)
@@ -80,7 +80,7 @@ class _Class:
     """What the writer keeps per pymavlink class: the class, a decoder for the rare full decode,
     the raw-packet JSON encoder (None: decode first), and per direction its channels."""
 
-    __slots__ = ("cls", "name", "parser", "raw_json", "entry")
+    __slots__ = ("cls", "name", "parser", "raw_json", "entry", "fast")
 
     def __init__(self, cls):
         self.cls = cls
@@ -91,10 +91,11 @@ class _Class:
         special = self.name == "STATUSTEXT" or self.name in _DERIVED_IN
         self.raw_json = None if (raw_only or special) else raw_encoder(cls)
         self.entry = [None, None]
+        self.fast = [None, None]   # per direction (raw channel, JSON channel, raw_json), once known
 
 
 class McapWriter:
-    """Writes one flight: ``apply(record)`` per record in order, ``flush()`` now and then,
+    """Writes one flight: ``apply_all(records)`` in record order, ``flush()`` now and then,
     ``finish(dropped)`` once.  Counters: ``written`` (messages added), ``flushed`` (in complete
     chunks), ``errors`` / ``last_error`` (a bad record is counted, never fatal)."""
 
@@ -113,11 +114,12 @@ class McapWriter:
         self.closed_by_producer = False
         self.dropped = 0
         self._file = open(path, "wb")
-        self._w = Writer(self._file, chunk_size=chunk_size, compression=comp)
-        self._w.start(profile="", library="vtol-offboard recording (mcap python)")
+        writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
+        writer.start(profile="", library="vtol-offboard recording (mcap python)")
         self._file.flush()
+        self._w = fast_mcap(writer)    # the writer's interface used here, faster (_fastmcap.py)
         self._tlog = TlogWriter(tlog_path) if tlog_path else None
-        self._add_record = fast_add_record(self._w)
+        self._add_record = self._w.add
         self._tlog_write = self._tlog.stamped_writer() if self._tlog is not None else None
         self._schemas: dict[str, int] = {}
         self._channels: dict = {}
@@ -136,25 +138,36 @@ class McapWriter:
 
     # ---- records ------------------------------------------------------------------------------
 
-    def apply(self, record) -> None:
-        """One record (see the module docstring); an error is counted, never raised."""
-        kind, t_ns, vs = record[0], record[1], record[2]
-        try:
-            self._handlers[kind](record, self.clock.log_ns(t_ns, vs) if _TIMED[kind] else 0, t_ns)
-        except Exception as exc:  # noqa: BLE001 - one bad record must not stop the log
-            self.errors += 1
-            self.last_error = f"{type(exc).__name__}: {exc}"
-
     def apply_all(self, records) -> None:
-        """``apply`` for each record (the loop inlined: this is the recorder process's hot path)."""
+        """``apply`` for each record.  The recorder process's hot path: a message of a class
+        whose packet encodes straight to JSON (``_Class.fast``) is written here, inline."""
         handlers, log_ns, timed = self._handlers, self.clock.log_ns, _TIMED
+        classes, add, tlog, counts = self._classes, self._add_record, self._tlog_write, self._json_counts
+        fast_written = 0
         for record in records:
             kind = record[0]
             try:
-                handlers[kind](record, log_ns(record[1], record[2]) if timed[kind] else 0, record[1])
-            except Exception as exc:  # noqa: BLE001
+                t = log_ns(record[1], record[2]) if timed[kind] else 0
+                if kind < 2:                        # IN, OUT
+                    class_id, payload = record[3]
+                    c = classes.get(class_id)
+                    fast = c.fast[kind] if c is not None else None
+                    if fast is not None:
+                        data = fast[2](payload)
+                        if data is not None:
+                            pub = record[1]
+                            add(fast[0], t, pub, payload)
+                            if tlog is not None:
+                                tlog(t // 1000, payload)
+                            add(fast[1], t, pub, data)
+                            counts[fast[1]] += 1
+                            fast_written += 2
+                            continue
+                handlers[kind](record, t, record[1])
+            except Exception as exc:  # noqa: BLE001 - one bad record must not stop the log
                 self.errors += 1
                 self.last_error = f"{type(exc).__name__}: {exc}"
+        self.written += fast_written
 
     def flush(self) -> None:
         try:
@@ -263,6 +276,8 @@ class McapWriter:
         entry = c.entry[d]
         if entry is None:
             entry = c.entry[d] = self._mav_entry(c.cls, c.name, d)
+            if c.raw_json is not None and entry[1] and entry[3] is None:
+                c.fast[d] = (entry[0], entry[1], c.raw_json)
         raw_cid, cid, enc, special = entry
         self._add_record(raw_cid, t_ns, pub, payload)
         if self._tlog_write is not None:
