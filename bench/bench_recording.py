@@ -33,6 +33,7 @@ import time
 GOAL_THROUGHPUT = 100_000
 GOAL_OVERHEAD = 0.05
 T0 = 1_700_000_000_000_000_000
+PUMP_S = 0.01            # recorder.PUMP_S: the daemon's loop pumps that often
 
 
 def _messages(n: int):
@@ -126,9 +127,19 @@ def _fields(p, v, r, i):
 
 def control_overhead(steps: int, msgs) -> dict:
     """Paced control steps: bare ``update()``, + ``control_step`` (one call), + the three calls;
-    each followed by ``pump()`` (timed apart).  The variants are interleaved in rounds (this
+    ``pump()`` every PUMP_S (timed apart).  The variants are interleaved in rounds (this
     machine is shared: a neighbour's burst hits all of them alike) and each round gets a fresh
-    controller and recorder."""
+    controller and recorder.  The recorders are made inside a running asyncio loop, as the
+    daemon's: the loop's timer pumps (here the bench, which never yields), not a thread."""
+    import asyncio
+
+    async def in_a_loop():
+        return _control_overhead(steps, msgs)
+
+    return asyncio.run(in_a_loop())
+
+
+def _control_overhead(steps: int, msgs) -> dict:
     from vtol_offboard.controller import ObserverFreeController
     from vtol_offboard.recording import FlightRecorder
 
@@ -145,28 +156,31 @@ def control_overhead(steps: int, msgs) -> dict:
                 lat, enq, pumps = [], [], []
                 p, v, b1, b2, r = (0.1, 0.2, -5.0), (0.0, 0.1, 0.0), (0.2, 0.0, 0.45), (0.0, 0.0, -9.8), (0.0, 0.0, -5.0)
                 next_t = time.perf_counter()
+                next_pump = next_t + PUMP_S
                 for i in range(steps):
                     t_ns = T0 + i * 4_000_000
                     vt = i * 0.004   # the vehicle time, as the daemon passes it (log_time)
+                    # the fields dict and the messages are the service's, at hand whether it
+                    # records or not: not the call
+                    f = _fields(p, v, r, i)
+                    imu, sent = msgs[i % len(msgs)], cmd_msgs[i % 200]
                     t0 = clock()
                     cmd = ctrl.update(0.004, p, v, b1, b2, r)
                     t1 = clock()
                     if label == "step":
-                        rec.control_step(msgs[i % len(msgs)], cmd_msgs[i % 200], cmd, _fields(p, v, r, i),
-                                         t_ns, None, vt)
+                        rec.control_step(imu, sent, cmd, f, t_ns, None, vt)
                     elif label == "three":
-                        rec.mavlink_in(msgs[i % len(msgs)], t_ns, vt)
-                        rec.mavlink_out(cmd_msgs[i % 200], t_ns, vt)
-                        f = _fields(p, v, r, i)
+                        rec.mavlink_in(imu, t_ns, vt)
+                        rec.mavlink_out(sent, t_ns, vt)
                         f["cmd"] = cmd
                         rec.controller_state(f, t_ns, vt)
                     t2 = clock()
-                    if rec is not None:
-                        rec.pump()       # what the daemon's loop runs after the callback
-                    t3 = clock()
+                    if rec is not None and time.perf_counter() >= next_pump:
+                        rec.pump()       # what the daemon's loop timer runs every PUMP_S
+                        next_pump += PUMP_S
+                        pumps.append((clock() - t2) / 1e3)
                     lat.append((t2 - t0) / 1e3)
                     enq.append((t2 - t1) / 1e3)
-                    pumps.append((t3 - t2) / 1e3)
                     next_t += 0.001
                     while time.perf_counter() < next_t:
                         pass  # paced like the IMU; busy-wait, so this core is the control loop's
@@ -174,12 +188,76 @@ def control_overhead(steps: int, msgs) -> dict:
                     rec.close()
                     res["dropped"] += rec.dropped
                 upd = [a - b for a, b in zip(lat, enq)]
+                pumps = pumps or [0.0]
                 res.setdefault(label, []).append((statistics.median(lat), _p99(lat),
                                                   statistics.median(enq), _p99(enq),
                                                   statistics.median(pumps), _p99(pumps),
                                                   statistics.fmean(upd), statistics.fmean(enq),
-                                                  statistics.fmean(pumps)))
+                                                  sum(pumps) / steps))
     return res
+
+
+def _child_cpu_s(pid) -> float:
+    """User + system CPU seconds of a live process (from /proc; 0 when not readable)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def control_cpu(steps: int, msgs, rounds: int = 3) -> dict:
+    """CPU the recording costs the control process, per step: process CPU time (all its
+    threads) of paced steps with ``control_step`` (and the pumps) minus the same without a
+    recorder.  Paced by sleeping (a busy-wait would be CPU too), 250 Hz as the IMU; also the
+    recorder process's own CPU per step.  Works with a recorder that has no ``pump`` (the
+    in-process writer thread before the recorder process) for a before/after on one machine."""
+    import asyncio
+
+    from vtol_offboard.controller import ObserverFreeController
+    from vtol_offboard.recording import FlightRecorder
+
+    cmd_msgs = _commands()
+    out: dict = {"without": [], "step": [], "child": []}
+
+    async def in_a_loop():
+        with tempfile.TemporaryDirectory() as d:
+            for _round in range(rounds):
+                for label in ("without", "step"):
+                    ctrl = ObserverFreeController()
+                    rec = FlightRecorder(d) if label == "step" else None
+                    pump = getattr(rec, "pump", None)
+                    if rec is not None:
+                        rec.sync(60)
+                    pid = getattr(rec, "recorder_pid", None)
+                    child0 = _child_cpu_s(pid) if pid else 0.0
+                    p, v, b1, b2, r = (0.1, 0.2, -5.0), (0.0, 0.1, 0.0), (0.2, 0.0, 0.45), (0.0, 0.0, -9.8), (0.0, 0.0, -5.0)
+                    cpu0 = time.process_time()
+                    next_t = time.perf_counter()
+                    next_pump = next_t + PUMP_S
+                    for i in range(steps):
+                        f = _fields(p, v, r, i)
+                        cmd = ctrl.update(0.004, p, v, b1, b2, r)
+                        if rec is not None:
+                            rec.control_step(msgs[i % len(msgs)], cmd_msgs[i % 200], cmd, f,
+                                             T0 + i * 4_000_000, None, i * 0.004)
+                            if pump is not None and time.perf_counter() >= next_pump:
+                                pump()
+                                next_pump += PUMP_S
+                        next_t += 0.004
+                        delay = next_t - time.perf_counter()
+                        if delay > 0:
+                            time.sleep(delay)
+                    cpu = time.process_time() - cpu0
+                    if rec is not None:
+                        if pid:
+                            out["child"].append((_child_cpu_s(pid) - child0) / steps * 1e6)
+                        rec.close()
+                    out[label].append(cpu / steps * 1e6)
+
+    asyncio.run(in_a_loop())
+    return out
 
 
 def _p99(x) -> float:
@@ -284,5 +362,7 @@ recorder process's, on its own GIL.
 if __name__ == "__main__":
     if "--profile" in sys.argv:
         print(profile())
+    elif "--cpu" in sys.argv:    # also runs against another tree's recorder (PYTHONPATH=<tree>)
+        print(control_cpu(2500, _messages(2000)))
     else:
         print(run(quick="--quick" in sys.argv))

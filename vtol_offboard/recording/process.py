@@ -5,7 +5,7 @@ inherited (``recorder.FlightRecorder`` starts it; a fresh interpreter, i.e. the 
 start method without multiprocessing: nothing of the caller's ``__main__`` or state is
 re-imported, and no resource tracker is involved).  This module owns the process's life:
 
-- it polls the ring every ``POLL_S`` (2 ms) and applies every record, in order;
+- it polls the ring every ``POLL_S`` (5 ms) and applies every record, in order;
 - it closes a chunk at least every ``flush_interval`` s, so a SIGKILL of this process (or of
   both) loses at most that much: ``recover`` rebuilds the rest, as for the in-process recorder;
 - it publishes its counters (written, flushed, errors, synced) in the ring's header;
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 from .ring import Consumer, RingMemory, Slot
 
-POLL_S = 0.002
+POLL_S = 0.005            # the producer pumps every 10 ms: polling faster only costs CPU
 
 
 @dataclass(frozen=True)

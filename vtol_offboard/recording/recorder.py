@@ -15,14 +15,15 @@ The contract (``docs/interfaces.md``, section Recorder)::
 Where the work happens (``docs/interfaces.md``, Recorder; README, Recording):
 
 - the caller (the control loop) appends ``(kind, t_ns, vehicle_s, objects...)`` to a bounded
-  deque and returns: a couple of hundred ns, no lock, no syscall.  A full deque drops the item
-  and counts it in ``dropped``; nothing ever waits;
-- ``pump()`` packs what is pending into one frame (raw packet bytes, the ControlCommand's
+  deque and returns: no lock, no syscall, no serialisation.  A full deque drops the item and
+  counts it in ``dropped``; nothing ever waits;
+- ``pump()`` packs what is pending into a frame (raw packet bytes, the ControlCommand's
   values, the fields dict: one ``pickle`` of plain tuples) and writes it into a shared-memory
-  ring (``ring.py``); a full ring drops the frame's items and counts them.  Inside a running
-  asyncio loop (the daemon) the first item of a loop iteration schedules it with ``call_soon``,
-  so it runs after the callback that sent the setpoint; outside one it runs every ``BATCH``
-  items, every ``PUMP_S`` (a small thread) and at ``sync`` / ``metadata`` / ``close``;
+  ring (``ring.py``); a full ring drops the frame's items and counts them.  It runs every
+  ``PUMP_S`` (10 ms): inside a running asyncio loop (the daemon) from a loop timer, so between
+  callbacks, never between an IMU sample and its setpoint; outside one from a small thread;
+  and at ``sync`` / ``close``.  One pickle for a few steps costs less per step than one per
+  step (the dict keys are written once per frame; ``bench/bench_recording.py``);
 - the recorder process (``process.py``, a fresh interpreter) decodes, serialises (JSON,
   schemas, derived Foxglove messages), compresses and writes the MCAP and the tlog
   (``writer.McapWriter``) and closes a chunk at least every ``flush_interval`` seconds (default
@@ -90,8 +91,8 @@ from .ring import Producer, RingMemory, Slot
 from .writer import CLASS, CLOSE, CMD_FIELDS, EVENT, IN, META, OUT, STATE, STEP, SYNC, meta_str
 from .writer import versions as _versions
 
-BATCH = 64                      # items per frame when no asyncio loop drives ``pump``
-PUMP_S = 0.01                   # without a loop: the pump thread's period
+PUMP_S = 0.01                   # the pump's period (the loop's timer, or a thread without a loop)
+FRAME_ITEMS = 256               # items per frame at most (a frame stays far below the ring's size)
 _cmd_values = operator.attrgetter(*(attr for _, attr in CMD_FIELDS))
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -135,18 +136,24 @@ class _Classes:
         return (cid, buf)
 
 
+def _step_args(imu_msg, out_msg, cmd, extra_fields, t_ns=None, t_out_ns=None, vehicle_s=None) -> tuple:
+    """``control_step``'s arguments in its positional shape (a call with keywords or defaults)."""
+    return (imu_msg, out_msg, cmd, extra_fields, t_ns, t_out_ns, vehicle_s)
+
+
 def pack_batch(items, classes: _Classes) -> tuple[bytes, int]:
     """The frame of some pending items: (pickled records, how many items they are)."""
     out: list = []
     append = out.append
     ref = classes.ref
     for item in items:
+        if len(item) == 7:      # control_step's arguments (see there)
+            imu, sent, cmd, extra, t, t_out, vs = item
+            append((STEP, t or time.time_ns(), vs, None if imu is None else ref(imu, out),
+                    None if sent is None else ref(sent, out), cmd_values(cmd), extra, t_out))
+            continue
         kind = item[0]
-        if kind == STEP:
-            _, t, vs, imu, sent, cmd, extra, t_out = item
-            append((STEP, t, vs, None if imu is None else ref(imu, out), None if sent is None else ref(sent, out),
-                    cmd_values(cmd), extra, t_out))
-        elif kind == IN or kind == OUT:
+        if kind == IN or kind == OUT:
             append((kind, item[1], item[2], ref(item[3], out)))
         elif kind == STATE:
             fields = item[3]
@@ -214,7 +221,7 @@ class FlightRecorder:
             self._loop = asyncio.get_running_loop()
         except RuntimeError:
             self._loop = None
-        self._armed = False
+        self._timer = None
         self._final: dict | None = None
         self._pumper: threading.Thread | None = None
 
@@ -232,39 +239,28 @@ class FlightRecorder:
         self.pump()
         ref = weakref.ref(self)
         atexit.register(lambda: ref() is not None and ref().close())
-        if self._loop is None:
-            # no loop to pump after each callback: a thread pumps what waits (every PUMP_S), so
-            # an item is in the recorder process's hands within that, as with the loop
+        if self._loop is not None:
+            self._timer = self._loop.call_later(PUMP_S, self._tick)
+        else:
+            # no loop: a thread pumps what waits (every PUMP_S), as the loop's timer does
             self._pumper = threading.Thread(target=_pump_while_open, args=(ref,), name="recorder-pump",
                                             daemon=True)
             self._pumper.start()
 
     # ---- caller side: append and return ------------------------------------------------------
 
-    def _arm(self) -> None:
-        """The first item since the last pump: have the loop pump after this callback."""
-        loop = self._loop
-        if loop is not None:
-            self._armed = True
-            try:
-                loop.call_soon(self._pump_soon)
-            except RuntimeError:   # the loop closed under us: pump in the caller from now on
-                self._loop = None
-                self._armed = False
-        elif len(self._q) >= BATCH:
-            self.pump()
-
-    def _pump_soon(self) -> None:
-        self._armed = False
+    def _tick(self) -> None:
+        """The loop's periodic pump (every PUMP_S, between callbacks: after a setpoint went out)."""
+        if self._closing:
+            return
         self.pump()
+        self._timer = self._loop.call_later(PUMP_S, self._tick)
 
     def mavlink_in(self, msg, t_ns: int | None = None, vehicle_s: float | None = None) -> None:
         """A message received from the link (a pymavlink message; its raw bytes are kept)."""
         q = self._q
         if len(q) < self._cap:
             q.append((IN, time.time_ns() if t_ns is None else t_ns, vehicle_s, msg))
-            if not self._armed:
-                self._arm()
         else:
             self.dropped += 1
 
@@ -273,8 +269,6 @@ class FlightRecorder:
         q = self._q
         if len(q) < self._cap:
             q.append((OUT, time.time_ns() if t_ns is None else t_ns, vehicle_s, msg))
-            if not self._armed:
-                self._arm()
         else:
             self.dropped += 1
 
@@ -285,29 +279,29 @@ class FlightRecorder:
         q = self._q
         if len(q) < self._cap:
             q.append((STATE, time.time_ns() if t_ns is None else t_ns, vehicle_s, fields))
-            if not self._armed:
-                self._arm()
         else:
             self.dropped += 1
 
-    def control_step(self, imu_msg, out_msg, cmd, extra_fields: dict | None, t_ns: int | None = None,
-                     t_out_ns: int | None = None, vehicle_s: float | None = None) -> None:
-        """One control step in one call: the HIGHRES_IMU that drove it, the SET_ATTITUDE_TARGET
-        that answered it and the controller's state, enqueued as one item.  The recorder
-        expands it into the same records those three calls write: ``/mavlink/in/HIGHRES_IMU``,
-        ``/mavlink/out/SET_ATTITUDE_TARGET``, both raw channels, the tlog and
-        ``/controller/state`` (``cmd`` a ControlCommand or None, expanded as in
+    def control_step(self, *step, **kw) -> None:
+        """``control_step(imu_msg, out_msg, cmd, extra_fields, t_ns=None, t_out_ns=None,
+        vehicle_s=None)``: one control step in one call: the HIGHRES_IMU that drove it, the
+        SET_ATTITUDE_TARGET that answered it and the controller's state, enqueued as one item.
+        The recorder expands it into the same records those three calls write:
+        ``/mavlink/in/HIGHRES_IMU``, ``/mavlink/out/SET_ATTITUDE_TARGET``, both raw channels,
+        the tlog and ``/controller/state`` (``cmd`` a ControlCommand or None, expanded as in
         ``controller_state``; ``extra_fields`` the other keys).  ``imu_msg`` / ``out_msg`` may be
         None (already recorded, or nothing sent); don't pass a message here and also to
         ``mavlink_in`` / ``mavlink_out``, or it is recorded twice.  ``t_ns``: the step (and the
-        IMU's reception) wall time; ``t_out_ns``: when the command was sent (default ``t_ns``),
-        the setpoint's publish_time; ``vehicle_s``: the vehicle time of the step (the IMU
-        sample's), the log_time of all three records."""
+        IMU's reception) wall time (omitted: the time of the next pump); ``t_out_ns``: when the
+        command was sent (default ``t_ns``), the setpoint's publish_time; ``vehicle_s``: the
+        vehicle time of the step (the IMU sample's), the log_time of all three records.
+
+        The hottest call of the recorder: the seven positional arguments are queued as the
+        tuple Python built for them (the only 7-tuple in the queue; ``pack_batch`` knows it);
+        anything else is put in that shape first."""
         q = self._q
         if len(q) < self._cap:
-            q.append((STEP, t_ns or time.time_ns(), vehicle_s, imu_msg, out_msg, cmd, extra_fields, t_out_ns))
-            if not self._armed:
-                self._arm()
+            q.append(step if len(step) == 7 and not kw else _step_args(*step, **kw))
         else:
             self.dropped += 1
 
@@ -316,8 +310,6 @@ class FlightRecorder:
         q = self._q
         if len(q) < self._cap:
             q.append((EVENT, time.time_ns() if t_ns is None else t_ns, vehicle_s, level, text))
-            if not self._armed:
-                self._arm()
         else:
             self.dropped += 1
 
@@ -331,37 +323,39 @@ class FlightRecorder:
             self.dropped += 1
             return
         self._q.append((META, 0, None, name, {k: meta_str(v) for k, v in dict(data).items()}))
-        self.pump()
 
     # ---- the hand-over to the recorder process -----------------------------------------------
 
     def pump(self, wait_s: float = 0.0) -> None:
-        """Pack everything pending into one frame and write it into the ring.  A full ring drops
-        the frame (its items counted in ``dropped``), unless ``wait_s`` > 0 (``sync``, ``close``:
-        never the control path), which waits that long for room."""
+        """Pack everything pending into frames (``FRAME_ITEMS`` items each) and write them into
+        the ring.  A full ring drops a frame (its items counted in ``dropped``), unless
+        ``wait_s`` > 0 (``sync``, ``close``: never the control path), which waits that long for
+        room."""
         with self._pump_lock:
             q = self._q
-            n = len(q)
-            if not n:
-                return
-            items = [q.popleft() for _ in range(n)]
-            try:
-                frame, count = pack_batch(items, self._classes)
-            except Exception as exc:  # noqa: BLE001 - the recording must never stop the caller
-                self._errors += 1
-                self._last_error = f"pack: {type(exc).__name__}: {exc}"
-                self.dropped += n
-                return
-            if self._ring.write(frame):
-                return
             deadline = time.monotonic() + wait_s
-            while time.monotonic() < deadline and self._proc.poll() is None:
-                time.sleep(0.002)
-                if self._ring.write(frame):
-                    return
-            self.dropped += count
-            if self._proc.poll() is not None and not self._last_error:
-                self._last_error = f"recorder process exited ({self._proc.returncode})"
+            while q:
+                items = [q.popleft() for _ in range(min(len(q), FRAME_ITEMS))]
+                try:
+                    frame, count = pack_batch(items, self._classes)
+                except Exception as exc:  # noqa: BLE001 - the recording must never stop the caller
+                    self._errors += 1
+                    self._last_error = f"pack: {type(exc).__name__}: {exc}"
+                    self.dropped += len(items)
+                    continue
+                if not self._write(frame, deadline):
+                    self.dropped += count
+
+    def _write(self, frame: bytes, deadline: float) -> bool:
+        if self._ring.write(frame):
+            return True
+        while time.monotonic() < deadline and self._proc.poll() is None:
+            time.sleep(0.002)
+            if self._ring.write(frame):
+                return True
+        if self._proc.poll() is not None and not self._last_error:
+            self._last_error = f"recorder process exited ({self._proc.returncode})"
+        return False
 
     # ---- state -------------------------------------------------------------------------------
 
@@ -432,6 +426,8 @@ class FlightRecorder:
             if self._closed:
                 return
             self._closing = True
+            if self._timer is not None:
+                self._timer.cancel()
             deadline = time.monotonic() + timeout
             self.pump(wait_s=timeout)
             self._cap = 0          # every later call drops (and counts)

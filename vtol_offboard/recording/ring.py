@@ -17,7 +17,7 @@ Why this and not a pipe: ``bench/recording_transport.py`` measured the control-s
 one frame (the reader in another process) at 0.8 us (ring) against 3.4 us (``os.write`` on a
 non-blocking pipe, which also wakes the reader) for 100 B frames, and 1.3 against 27 us at
 4 KB.  The pipe would give the wake-up and the ordering for free; here the consumer polls
-(``Consumer.poll`` every ~2 ms) and the ordering is handled as below.
+(``Consumer.poll`` every few ms) and the ordering is handled as below.
 
 Memory ordering.  Each word is written with one aligned native store (``memoryview.cast("Q")``)
 so it never tears.  The producer writes a frame's bytes, then the head; on a weakly ordered CPU
@@ -78,12 +78,12 @@ class RingMemory:
             fd = os.dup(f.fileno())
             f.close()
         os.ftruncate(fd, size)
-        return cls(fd, capacity, mmap.mmap(fd, size))
+        return cls(fd, capacity, _map(fd, size))
 
     @classmethod
     def attach(cls, fd: int) -> "RingMemory":
         size = os.fstat(fd).st_size
-        return cls(fd, size - DATA, mmap.mmap(fd, size))
+        return cls(fd, size - DATA, _map(fd, size))
 
     def close(self) -> None:
         try:
@@ -94,6 +94,14 @@ class RingMemory:
             os.close(self.fd)
         except OSError:
             pass
+
+
+def _map(fd: int, size: int) -> mmap.mmap:
+    # MAP_POPULATE: every page is faulted in now, not on the control path the first time a
+    # frame reaches it (a shmem page fault measured a few us; the first lap of the ring is
+    # ~20 s of flight)
+    flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+    return mmap.mmap(fd, size, flags=flags)
 
 
 class _Ends:

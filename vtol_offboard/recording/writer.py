@@ -163,6 +163,9 @@ class McapWriter:
                             counts[fast[1]] += 1
                             fast_written += 2
                             continue
+                if fast_written:             # the handler may flush: ``flushed`` needs the count
+                    self.written += fast_written
+                    fast_written = 0
                 handlers[kind](record, t, record[1])
             except Exception as exc:  # noqa: BLE001 - one bad record must not stop the log
                 self.errors += 1
