@@ -314,13 +314,16 @@ def run(quick: bool = False) -> str:
     rec_rate = statistics.median(r[1] for r in e2e)
     enq_ns = statistics.median(r[2] for r in e2e)
     ov = control_overhead(steps, msgs)
+    cpu = control_cpu(500 if quick else 2500, msgs, rounds=1 if quick else 3)
+    cpu_cost = statistics.median(a - b for a, b in zip(cpu["step"], cpu["without"]))
+    cpu_child = statistics.median(cpu["child"]) if cpu["child"] else float("nan")
     med = {k: [statistics.median(x[i] for x in ov[k]) for i in range(9)] for k in ("without", "step", "three")}
     wo, st, th = med["without"], med["step"], med["three"]
     # overhead = the recorder call's own median cost / the median update() in the same rounds
     # (the difference of two noisy step medians is less stable than the call timed alone)
     overhead = st[2] / wo[0]
     overhead3 = th[2] / wo[0]
-    pump_share = st[4] / wo[0]
+    pump_share = st[8] / wo[6]
     total = (st[7] + st[8]) / wo[6]
     total3 = (th[7] + th[8]) / wo[6]
     v1 = "met" if w_rate >= GOAL_THROUGHPUT else "MISSED"
@@ -329,8 +332,8 @@ def run(quick: bool = False) -> str:
     v3 = "met" if total <= GOAL_OVERHEAD else "not met"
     return f"""## Recording
 
-`FlightRecorder`: the control process appends to a deque and pumps one frame per loop
-iteration into a shared-memory ring; a recorder process writes MCAP (zstd chunks) + tlog.
+`FlightRecorder`: the control process appends to a deque and, every 10 ms, pumps what waits
+into a shared-memory ring; a recorder process writes MCAP (zstd chunks) + tlog.
 Decoded HIGHRES_IMU messages; each becomes a JSON record, a raw-packet record and a tlog record.
 {n} messages x {runs} runs; control path: {steps} steps paced at 1 kHz per variant, 3 interleaved rounds.
 Command: `python -m bench recording` (profile: `python -m bench.bench_recording --profile`).
@@ -345,8 +348,11 @@ Command: `python -m bench recording` (profile: `python -m bench.bench_recording 
 | `ObserverFreeController.update()` alone, median / p99 | {wo[0]:.2f} / {wo[1]:.2f} µs | – |
 | `control_step(imu, out, cmd, fields, t)` call, median / p99 | {st[2]:.2f} / {st[3]:.2f} µs | – |
 | **overhead: `control_step` call / `update()`** (medians, same run) | **{100 * overhead:.1f} %** | ≤ 5 % (**{v2}**) |
-| `pump()` after the step (pack + ring write), median / p99 | {st[4]:.2f} / {st[5]:.2f} µs ({100 * pump_share:.0f} % of update) | – |
+| `pump()` every 10 ms (pack + ring write of ~10 steps), median / p99 per pump | {st[4]:.2f} / {st[5]:.2f} µs | – |
+| the pumps per step (mean), share of update() (mean) | {st[8]:.2f} µs ({100 * pump_share:.0f} %) | – |
 | all the recording costs the control process: (call + pump) / update(), means | {100 * total:.0f} % | ≤ 5 % ({v3}) |
+| CPU of the control process for recording, per 250 Hz step (process time with minus without; `control_cpu`) | {cpu_cost:.0f} µs | – |
+| CPU of the recorder process per step (polling included) | {cpu_child:.0f} µs | – |
 | update() + control_step, median / p99 | {st[0]:.2f} / {st[1]:.2f} µs | – |
 | the 3 calls (`mavlink_in`, `mavlink_out`, `controller_state`), median / p99 | {th[2]:.2f} / {th[3]:.2f} µs ({100 * overhead3:.1f} % of update; with their pump {100 * total3:.0f} %) | – |
 | update() + the 3 calls, median / p99 | {th[0]:.2f} / {th[1]:.2f} µs | – |

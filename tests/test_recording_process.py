@@ -135,12 +135,12 @@ def test_the_recorder_is_a_separate_process_and_close_ends_it(tmp_path):
     assert meta["recorder"]["written"] == "1000" and meta["recorder"]["last_error"] == ""
 
 
-_SIGTERM_CHILD = textwrap.dedent("""
+_CHILD = textwrap.dedent("""
     import signal, sys, time
     from pymavlink.dialects.v20 import common
     from vtol_offboard.recording import FlightRecorder
     mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
-    rec = FlightRecorder(sys.argv[1])
+    rec = FlightRecorder(sys.argv[1], flush_interval=0.1)
     stop = []
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))   # as the daemon: stop, then close
     print(rec.path, rec.recorder_pid, flush=True)
@@ -150,23 +150,31 @@ _SIGTERM_CHILD = textwrap.dedent("""
         buf = m.pack(mav); mav.seq = (mav.seq + 1) % 256
         rec.mavlink_in(parser.decode(bytearray(buf)), 1_700_000_000_000_000_000 + i * 4_000_000)
         i += 1
-        if i % 50 == 0:
-            time.sleep(0.001)
+        if i % 100 == 0:
+            time.sleep(0.002)
+            rec.pump()
+            print(i, flush=True)      # all up to here is in the ring
     rec.close()
-    print(i, rec.dropped, flush=True)
+    print("end", i, rec.dropped, flush=True)
 """)
+
+
+def _start_child(tmp_path, **kw):
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(tmp_path)], stdout=subprocess.PIPE,
+                            text=True, cwd=ROOT, **kw)
+    path, _ = proc.stdout.readline().split()
+    return proc, path
 
 
 def test_sigterm_to_the_whole_group_drains_everything_into_a_complete_file(tmp_path):
     """systemd's stop sends SIGTERM to every process of the unit: the recorder process ignores
     it, the daemon's stop drains the ring, and every message sent is in the file."""
-    proc = subprocess.Popen([sys.executable, "-c", _SIGTERM_CHILD, str(tmp_path)], stdout=subprocess.PIPE,
-                            text=True, cwd=ROOT, start_new_session=True)
-    path, _ = proc.stdout.readline().split()
+    proc, path = _start_child(tmp_path, start_new_session=True)
     time.sleep(2.0)
     os.killpg(proc.pid, signal.SIGTERM)
     out, _ = proc.communicate(30)
-    sent, dropped = map(int, out.split())
+    _, sent, dropped = out.splitlines()[-1].split()
+    sent, dropped = int(sent), int(dropped)
     assert proc.returncode == 0 and sent > 1000 and dropped == 0
     assert is_complete(path)
     msgs, meta = _read(path)
@@ -175,30 +183,8 @@ def test_sigterm_to_the_whole_group_drains_everything_into_a_complete_file(tmp_p
     assert meta["recorder"]["dropped"] == "0"
 
 
-_KILL_CHILD = textwrap.dedent("""
-    import sys, time
-    from pymavlink.dialects.v20 import common
-    from vtol_offboard.recording import FlightRecorder
-    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
-    rec = FlightRecorder(sys.argv[1], flush_interval=0.1)
-    print(rec.path, rec.recorder_pid, flush=True)
-    i = 0
-    while True:
-        m = mav.highres_imu_encode(i, 0.1, 0.2, -9.8, 0, 0, 0, 0.2, 0, 0.45, 1013, 0, 0, 20, 511)
-        buf = m.pack(mav); mav.seq = (mav.seq + 1) % 256
-        rec.mavlink_in(parser.decode(bytearray(buf)), 1_700_000_000_000_000_000 + i * 4_000_000)
-        i += 1
-        if i % 100 == 0:
-            time.sleep(0.002)
-            rec.pump()
-            print(i, flush=True)
-""")
-
-
 def test_the_daemon_killed_alone_leaves_the_recorder_to_finish_the_file(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-c", _KILL_CHILD, str(tmp_path)], stdout=subprocess.PIPE,
-                            text=True, cwd=ROOT)
-    path, pid = proc.stdout.readline().split()
+    proc, path = _start_child(tmp_path)
     sent = 0
     while sent < 5000:
         sent = int(proc.stdout.readline())
@@ -263,3 +249,17 @@ def test_sync_and_stats_come_from_the_recorder_process(tmp_path):
     _, meta = _read(rec.path)
     assert meta["params"] == {"A": "1", "B": "x"}
     assert json.loads(meta["vtol-offboard"]["versions"])["python"]
+
+
+def test_control_step_keeps_its_keywords_and_defaults(tmp_path):
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+    rec = FlightRecorder(tmp_path)
+    rec.control_step(_imu(mav, parser, 1), None, None, {"p": (0.0, 0.0, -1.0)}, vehicle_s=5.0, t_ns=T0)
+    before = time.time_ns()
+    rec.control_step(_imu(mav, parser, 2), None, None, None)        # t_ns omitted: the pump's time
+    rec.close()
+    msgs, _ = _read(rec.path)
+    states = [m for t, m in msgs if t == "/controller/state"]
+    assert len(states) == 2 and states[0].publish_time == T0 and states[1].publish_time >= before
+    assert json.loads(states[0].data) == {"p": [0.0, 0.0, -1.0]}
+    assert len([1 for t, _ in msgs if t == "/mavlink/in/HIGHRES_IMU"]) == 2

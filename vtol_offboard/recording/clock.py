@@ -1,7 +1,7 @@
 """The recorder's log_time: the vehicle's clock, as an epoch anchored at its first sample.
 
-Pure (no clock of its own): ``LogClock.log_ns(wall_ns, vehicle_s)`` is called by the recorder's
-writer thread once per recorded item, in the order the items were recorded, and returns the
+Pure (no clock of its own): ``LogClock.log_ns(wall_ns, vehicle_s)`` is called by the
+recorder process once per recorded item, in the order the items were recorded, and returns the
 item's MCAP log_time (ns since the Unix epoch).
 
 - ``vehicle_s`` is the caller's vehicle clock in seconds (any origin, monotone; the daemon passes

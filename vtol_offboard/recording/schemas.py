@@ -18,7 +18,8 @@ JSON parsers.  ``encode_json`` writes every NaN, +Inf and -Inf as ``null``; that
 properties allow null.  (MAVLink uses NaN for "not available" in many fields, so this is the
 common case, not an error.)
 
-Also here: the schema of ``/controller/state`` and the fast JSON encoder the writer thread uses.
+Also here: the schema of ``/controller/state`` and the fast JSON encoders the recorder process uses
+(from a decoded message, and straight from a raw packet: ``raw_encoder``).
 """
 from __future__ import annotations
 
@@ -415,7 +416,8 @@ def raw_encoder(cls):
     except Exception:  # noqa: BLE001 - an unusual class: the general path
         return None
     unpack = cls.unpacker.unpack
-    size, template, get, single = enc.size, enc.template, enc.get, enc.single
+    # a bytes template (the names are ASCII): bytes %-formatting skips the str -> bytes encode
+    size, template, get, single = enc.size, enc.template.encode(), enc.get, enc.single
 
     def encode(buf) -> bytes | None:
         h = _V2_HEADER if buf[0] == 0xFD else _V1_HEADER
@@ -431,7 +433,7 @@ def raw_encoder(cls):
         try:
             total = sum(values)
             if total - total == 0.0:   # no nan, no inf
-                return (template % values).encode()
+                return template % values
         except (TypeError, ValueError, OverflowError):
             pass
         return None
