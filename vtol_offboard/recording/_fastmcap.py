@@ -5,10 +5,11 @@ seek-back per message, updates the statistics and the chunk's bookkeeping per me
 writes each chunk's message index with two small writes per entry; at 200,000 records a second
 that is most of the recorder process's time after the JSON.  ``fast_mcap(writer)`` returns an
 object with the same effect on the file: ``add(channel_id, log_time, publish_time, data)``
-(sequence = the channel's count, 1, 2, ...) packs the record header with one ``struct`` call
-into a list; the list goes into the writer's current chunk in one write when the chunk is
-full, before a schema or channel is registered, and at ``flush`` / ``finish``, with the
-statistics and the message index updated in bulk (the index packed by one ``struct`` call).
+(sequence = the channel's count, 1, 2, ...; ``add_pair`` for two at once) queues the message
+in a flat list; the list goes into the writer's current chunk in one write (one ``struct``
+call per record header) when the chunk is full, before a schema or channel is registered,
+and at ``flush`` / ``finish``, with the statistics and the message index updated in bulk (the
+index packed by one ``struct`` call).
 
 It relies on the writer's private state, so it first proves itself: it writes the same
 sequence (registrations mid-chunk, metadata, flushes, chunk boundaries) both ways into scratch
@@ -53,34 +54,52 @@ class _Buffered:
         self._finalize = writer._Writer__finalize_chunk
         self._counts = self._stats.channel_message_counts
         self._index_cls = _packed_index_class()
-        self._msgs: list = []      # (channel, log_time, publish_time, data) since the last push
-        self.add = self._make_add()
+        self._msgs: list = []      # channel, log_time, publish_time, data, ... (flat) since the last push
+        self.add, self.add_pair = self._make_add()
 
     def _make_add(self):
         msgs = self._msgs
-        append = msgs.append
+        extend = msgs.extend
         cb = self._cb
         chunk_size = self._chunk_size
         room = chunk_size - cb.record_writer.count
 
+        def cut() -> None:
+            nonlocal room
+            self._push()
+            self._finalize()
+            room = chunk_size - cb.record_writer.count
+
         def add(channel_id: int, t: int, pub: int, data) -> None:
             nonlocal room
-            append((channel_id, t, pub, data))
+            extend((channel_id, t, pub, data))
             room -= _RECORD + len(data)
             if room < 0:                       # the public path's "count > chunk_size"
-                self._push()
-                self._finalize()
-                room = chunk_size - cb.record_writer.count
+                cut()
+
+        def add_pair(first: int, second: int, t: int, pub: int, data1, data2) -> None:
+            """Two messages with the same times (a packet and its JSON): ``add`` twice, in one call."""
+            nonlocal room
+            room -= _RECORD + len(data1)
+            if room < 0:
+                extend((first, t, pub, data1))
+                cut()
+                add(second, t, pub, data2)
+                return
+            extend((first, t, pub, data1, second, t, pub, data2))
+            room -= _RECORD + len(data2)
+            if room < 0:
+                cut()
 
         def reset_room() -> None:
             nonlocal room
             room = chunk_size - cb.record_writer.count - self._pending_bytes()
 
         self._reset_room = reset_room
-        return add
+        return add, add_pair
 
     def _pending_bytes(self) -> int:
-        return sum(_RECORD + len(m[3]) for m in self._msgs)
+        return sum(_RECORD + len(data) for data in self._msgs[3::4])
 
     def _push(self) -> None:
         """The buffered messages into the writer's chunk builder, statistics and index."""
@@ -94,7 +113,8 @@ class _Buffered:
         parts = []
         put = parts.append
         pack = _HEADER.pack
-        for cid, t, pub, data in msgs:
+        it = iter(msgs)
+        for cid, t, pub, data in zip(it, it, it, it):
             n = counts[cid] + 1
             counts[cid] = n
             flat = index.get(cid)
@@ -104,8 +124,9 @@ class _Buffered:
             put(pack(_OPCODE_MESSAGE, 22 + len(data), cid, n & 0xFFFFFFFF, t, pub))
             put(data)
             off += _RECORD + len(data)
-        times = [m[1] for m in msgs]
+        times = msgs[1::4]
         lo, hi = min(times), max(times)
+        count = len(times)
         indices = cb.message_indices
         for cid, flat in index.items():
             old = indices.get(cid)
@@ -118,12 +139,12 @@ class _Buffered:
             stats.message_start_time = lo
         if hi > stats.message_end_time:
             stats.message_end_time = hi
-        stats.message_count += len(msgs)
+        stats.message_count += count
         if cb.num_messages == 0 or lo < cb.message_start_time:
             cb.message_start_time = lo
         if hi > cb.message_end_time:
             cb.message_end_time = hi
-        cb.num_messages += len(msgs)
+        cb.num_messages += count
         msgs.clear()
 
     def register_schema(self, **kw) -> int:
@@ -167,6 +188,10 @@ class _Public:
         n = self._seq[channel_id] = self._seq.get(channel_id, 0) + 1
         self.w.add_message(channel_id, t, data, pub, n & 0xFFFFFFFF)
 
+    def add_pair(self, first: int, second: int, t: int, pub: int, data1, data2) -> None:
+        self.add(first, t, pub, data1)
+        self.add(second, t, pub, data2)
+
 
 def _self_test() -> bool:
     from mcap.writer import CompressionType, Writer
@@ -187,7 +212,10 @@ def _self_test() -> bool:
             if i == 31:
                 m.flush()
             cid = b if (ch and b is not None) else a
-            m.add(cid, t + i, t + 2 * i + 3, b'{"j":%d}' % i)
+            if i % 3 == 0 and b is not None:
+                m.add_pair(a, b, t + i, t + 2 * i + 3, b"raw%d" % i, b'{"p":%d}' % i)
+            else:
+                m.add(cid, t + i, t + 2 * i + 3, b'{"j":%d}' % i)
         m.finish()
         return f.getvalue()
 

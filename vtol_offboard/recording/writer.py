@@ -120,6 +120,7 @@ class McapWriter:
         self._w = fast_mcap(writer)    # the writer's interface used here, faster (_fastmcap.py)
         self._tlog = TlogWriter(tlog_path) if tlog_path else None
         self._add_record = self._w.add
+        self._add_pair = self._w.add_pair
         self._tlog_write = self._tlog.stamped_writer() if self._tlog is not None else None
         self._schemas: dict[str, int] = {}
         self._channels: dict = {}
@@ -142,7 +143,7 @@ class McapWriter:
         """``apply`` for each record.  The recorder process's hot path: a message of a class
         whose packet encodes straight to JSON (``_Class.fast``) is written here, inline."""
         handlers, log_ns, timed = self._handlers, self.clock.log_ns, _TIMED
-        classes, add, tlog, counts = self._classes, self._add_record, self._tlog_write, self._json_counts
+        classes, add_pair, tlog, counts = self._classes, self._add_pair, self._tlog_write, self._json_counts
         fast_written = 0
         for record in records:
             kind = record[0]
@@ -155,11 +156,9 @@ class McapWriter:
                     if fast is not None:
                         data = fast[2](payload)
                         if data is not None:
-                            pub = record[1]
-                            add(fast[0], t, pub, payload)
+                            add_pair(fast[0], fast[1], t, record[1], payload, data)
                             if tlog is not None:
                                 tlog(t // 1000, payload)
-                            add(fast[1], t, pub, data)
                             counts[fast[1]] += 1
                             fast_written += 2
                             continue
