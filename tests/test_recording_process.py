@@ -263,3 +263,28 @@ def test_control_step_keeps_its_keywords_and_defaults(tmp_path):
     assert len(states) == 2 and states[0].publish_time == T0 and states[1].publish_time >= before
     assert json.loads(states[0].data) == {"p": [0.0, 0.0, -1.0]}
     assert len([1 for t, _ in msgs if t == "/mavlink/in/HIGHRES_IMU"]) == 2
+
+
+def test_in_an_asyncio_loop_a_timer_pumps_between_callbacks(tmp_path):
+    """The daemon's case: no pump thread; the loop's timer hands the items over every 10 ms."""
+    import asyncio
+    import threading
+
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+
+    async def fly():
+        rec = FlightRecorder(tmp_path)
+        assert rec._pumper is None
+        for i in range(100):
+            rec.mavlink_in(_imu(mav, parser, i), T0 + i)
+        assert rec.queued >= 100                     # nothing handed over inside the callback
+        deadline = time.monotonic() + 20
+        while rec.written < 200 and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        written = rec.written
+        rec.close()
+        return written
+
+    threads = threading.active_count()
+    assert asyncio.run(fly()) == 200
+    assert threading.active_count() == threads

@@ -253,8 +253,13 @@ class FlightRecorder:
         """The loop's periodic pump (every PUMP_S, between callbacks: after a setpoint went out)."""
         if self._closing:
             return
-        self.pump()
-        self._timer = self._loop.call_later(PUMP_S, self._tick)
+        try:
+            self.pump()
+        finally:   # an error in one pump must not end the pumping (nothing else would restart it)
+            try:
+                self._timer = self._loop.call_later(PUMP_S, self._tick)
+            except RuntimeError:   # the loop is closing: close() pumps the rest
+                self._timer = None
 
     def mavlink_in(self, msg, t_ns: int | None = None, vehicle_s: float | None = None) -> None:
         """A message received from the link (a pymavlink message; its raw bytes are kept)."""
@@ -463,7 +468,11 @@ def _pump_while_open(ref) -> None:
         if rec is None or rec._closing:
             return
         if rec._q:
-            rec.pump()
+            try:
+                rec.pump()
+            except Exception as exc:  # noqa: BLE001 - keep pumping; the error is in stats()
+                rec._errors += 1
+                rec._last_error = f"pump: {type(exc).__name__}: {exc}"
         del rec
 
 
