@@ -13,13 +13,19 @@ one frame in a shared-memory ring (the *pump*); the recorder process does the re
 - Control path: a control step (``ObserverFreeController.update``, ~8 us) with its one
   recorder call ``control_step`` (IMU in, command out, controller state in one item), or with
   the three older calls, paced at 1 kHz (faster than the 250 Hz IMU); after each step the
-  bench calls ``pump()`` as the daemon's loop does after the callback, timed apart.  Goal: the
-  call costs at most 5 % of ``update()`` (ratio of medians, same run).  The pump is reported
-  beside it, and so is the total (call + pump, means): both run in the control process, the
-  pump after the setpoint was sent.
+  bench calls ``pump()`` every 10 ms as the daemon's loop timer does, its CPU time measured
+  apart (``thread_time``).  Goal: the call costs at most 5 % of ``update()`` (ratio of
+  medians, same run).  The pump is reported beside it, and so is the total (call + pump,
+  means): both run in the control process, the pump between callbacks.  The fields dict and
+  the messages are built before the timed call (the service has them at hand whether it
+  records or not); before the recorder process the bench built a dict inside the window.
+- CPU of the control process per step at 250 Hz, paced by sleeping (``control_cpu``): all
+  that recording costs the control process, GC and cold caches included.
 
 ``python -m bench.bench_recording --profile`` prints cProfile tables of the writer loop and
-of the pump (the commands used to find what to optimise).
+of the pump (the commands used to find what to optimise).  ``PYTHONPATH=<tree> python
+bench/bench_recording.py --same-method`` measures another tree's recorder (the writer thread
+of before, say) with this module's methods, for a before/after on one machine.
 """
 from __future__ import annotations
 
@@ -87,7 +93,7 @@ def end_to_end(n: int, msgs) -> tuple[float, float, float]:
     from vtol_offboard.recording import FlightRecorder
 
     with tempfile.TemporaryDirectory() as d:
-        rec = FlightRecorder(d, queue_size=n + 10, ring_bytes=96 << 20)
+        rec = _recorder(FlightRecorder, d, queue_size=n + 10, ring_bytes=96 << 20)
         rec.sync(60)                     # the recorder process is up (its start is not the figure)
         k = len(msgs)
         t0 = time.perf_counter()
@@ -151,6 +157,7 @@ def _control_overhead(steps: int, msgs) -> dict:
             for label in ("without", "step", "three"):
                 ctrl = ObserverFreeController()
                 rec = FlightRecorder(d) if label != "without" else None
+                pump = getattr(rec, "pump", None)   # None: the writer-thread recorder (--same-method)
                 if rec is not None:
                     rec.sync(60)
                 lat, enq, pumps = [], [], []
@@ -175,10 +182,11 @@ def _control_overhead(steps: int, msgs) -> dict:
                         f["cmd"] = cmd
                         rec.controller_state(f, t_ns, vt)
                     t2 = clock()
-                    if rec is not None and time.perf_counter() >= next_pump:
-                        rec.pump()       # what the daemon's loop timer runs every PUMP_S
+                    if pump is not None and time.perf_counter() >= next_pump:
+                        c0 = time.thread_time_ns()   # CPU: a pump preempted by a neighbour is not slower
+                        pump()           # what the daemon's loop timer runs every PUMP_S
+                        pumps.append((time.thread_time_ns() - c0) / 1e3)
                         next_pump += PUMP_S
-                        pumps.append((clock() - t2) / 1e3)
                     lat.append((t2 - t0) / 1e3)
                     enq.append((t2 - t1) / 1e3)
                     next_t += 0.001
@@ -195,6 +203,32 @@ def _control_overhead(steps: int, msgs) -> dict:
                                                   statistics.fmean(upd), statistics.fmean(enq),
                                                   sum(pumps) / steps))
     return res
+
+
+def _recorder(cls, d, **kw):
+    """``cls(d, **kw)`` without the options ``cls`` does not take (another tree's recorder)."""
+    import inspect
+
+    params = inspect.signature(cls).parameters
+    return cls(d, **{k: v for k, v in kw.items() if k in params})
+
+
+def same_method(steps: int = 5000, n: int = 200_000) -> dict:
+    """The figures this module can measure on any tree's recorder (PYTHONPATH=<tree>
+    python bench/bench_recording.py --same-method): end-to-end throughput, the control_step
+    call against update(), and the control process's CPU per step; medians of 3."""
+    msgs = _messages(2000)
+    e2e = [end_to_end(n, msgs) for _ in range(3)]
+    ov = control_overhead(steps, msgs)
+    cpu = control_cpu(2500, msgs)
+    med = {k: [statistics.median(x[i] for x in ov[k]) for i in range(9)] for k in ("without", "step")}
+    return {"messages_per_s": statistics.median(r[0] for r in e2e),
+            "update_median_us": med["without"][0], "call_median_us": med["step"][2],
+            "call_share": med["step"][2] / med["without"][0],
+            "step_p99_us": med["step"][1], "without_p99_us": med["without"][1],
+            "pump_per_step_us": med["step"][8],
+            "cpu_per_step_us": statistics.median(a - b for a, b in zip(cpu["step"], cpu["without"])),
+            "recorder_process_cpu_per_step_us": statistics.median(cpu["child"]) if cpu["child"] else None}
 
 
 def _child_cpu_s(pid) -> float:
@@ -348,8 +382,8 @@ Command: `python -m bench recording` (profile: `python -m bench.bench_recording 
 | `ObserverFreeController.update()` alone, median / p99 | {wo[0]:.2f} / {wo[1]:.2f} µs | – |
 | `control_step(imu, out, cmd, fields, t)` call, median / p99 | {st[2]:.2f} / {st[3]:.2f} µs | – |
 | **overhead: `control_step` call / `update()`** (medians, same run) | **{100 * overhead:.1f} %** | ≤ 5 % (**{v2}**) |
-| `pump()` every 10 ms (pack + ring write of ~10 steps), median / p99 per pump | {st[4]:.2f} / {st[5]:.2f} µs | – |
-| the pumps per step (mean), share of update() (mean) | {st[8]:.2f} µs ({100 * pump_share:.0f} %) | – |
+| `pump()` every 10 ms (pack + ring write of ~10 steps), CPU per pump, median / p99 | {st[4]:.2f} / {st[5]:.2f} µs | – |
+| the pumps' CPU per step (mean), share of update() (mean) | {st[8]:.2f} µs ({100 * pump_share:.0f} %) | – |
 | all the recording costs the control process: (call + pump) / update(), means | {100 * total:.0f} % | ≤ 5 % ({v3}) |
 | CPU of the control process for recording, per 250 Hz step (process time with minus without; `control_cpu`) | {cpu_cost:.0f} µs | – |
 | CPU of the recorder process per step (polling included) | {cpu_child:.0f} µs | – |
@@ -368,7 +402,9 @@ recorder process's, on its own GIL.
 if __name__ == "__main__":
     if "--profile" in sys.argv:
         print(profile())
-    elif "--cpu" in sys.argv:    # also runs against another tree's recorder (PYTHONPATH=<tree>)
-        print(control_cpu(2500, _messages(2000)))
+    elif "--same-method" in sys.argv:   # also on another tree's recorder (PYTHONPATH=<tree>)
+        import json
+
+        print(json.dumps(same_method(), indent=1))
     else:
         print(run(quick="--quick" in sys.argv))
