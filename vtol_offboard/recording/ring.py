@@ -13,11 +13,12 @@ Layout (native 8-byte words at the start, then the data area of ``capacity`` byt
     HEADER_BYTES ..   last_error text of the consumer (``ERROR_BYTES``, NUL-padded UTF-8)
     DATA ..           the ring: frames = u32 length + payload, split across the end if needed
 
-Why this and not a pipe: ``bench/recording_transport.py`` measured the control-side cost of
-one frame (the reader in another process) at 0.8 us (ring) against 3.4 us (``os.write`` on a
-non-blocking pipe, which also wakes the reader) for 100 B frames, and 1.3 against 27 us at
-4 KB.  The pipe would give the wake-up and the ordering for free; here the consumer polls
-(``Consumer.poll`` every few ms) and the ordering is handled as below.
+Why this and not a pipe: the control side's cost of one frame, the reader in another process
+(``python -m bench.recording_transport``; BENCHMARKS.md, Recording): 3.1 us (ring) against
+45 us (``os.write`` on a non-blocking pipe, which also wakes the reader) for 100 B frames and
+2.0 against 25 us at 4 KB on a loaded machine; 0.8 against 3.4 us, 1.3 against 27 us in a
+quieter prototype run.  The pipe would give the wake-up and the ordering for free; here the
+consumer polls (``Consumer.poll`` every few ms) and the ordering is handled as below.
 
 Memory ordering.  Each word is written with one aligned native store (``memoryview.cast("Q")``)
 so it never tears.  The producer writes a frame's bytes, then the head; on a weakly ordered CPU
