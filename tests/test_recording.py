@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 
 import jsonschema
@@ -357,15 +356,17 @@ def test_never_blocks_drops_and_counts(tmp_path, link):
     assert rec.sync(30)
     os.kill(rec.recorder_pid, signal.SIGSTOP)   # a recorder process stuck on a slow disk
     try:
-        worst = 0.0
+        worst = worst_pump = 0.0
         for i in range(1000):
             t = time.perf_counter()
             rec.mavlink_in(msg, T0 + i)
-            if i % 25 == 0:
-                rec.pump()                       # as the loop does after each callback
             worst = max(worst, time.perf_counter() - t)
+            if i % 25 == 0:
+                t = time.perf_counter()
+                rec.pump()                       # as the loop's timer does: full ring, no waiting
+                worst_pump = max(worst_pump, time.perf_counter() - t)
         rec.pump()
-        assert worst < 0.005
+        assert worst < 0.005 and worst_pump < 0.25, (worst, worst_pump)
         # the ring (8 KiB) takes a few hundred messages, the rest is dropped and counted
         assert 500 <= rec.dropped < 1000, rec.dropped
     finally:

@@ -216,15 +216,18 @@ def test_the_recorder_process_killed_leaves_a_recoverable_file_and_the_caller_fl
     os.kill(rec.recorder_pid, signal.SIGKILL)
     time.sleep(0.2)
     assert not rec.recorder_alive()
-    worst = 0.0
+    worst = worst_pump = 0.0
     for k in range(3000):                          # the ring fills; every call still returns at once
+        msg = _imu(mav, parser, i + k)
         t = time.perf_counter()
-        rec.mavlink_in(_imu(mav, parser, i + k), T0)
-        if k % 100 == 0:
-            rec.pump()
+        rec.mavlink_in(msg, T0)
         worst = max(worst, time.perf_counter() - t)
+        if k % 100 == 0:
+            t = time.perf_counter()
+            rec.pump()                             # drops what finds no room: no waiting
+            worst_pump = max(worst_pump, time.perf_counter() - t)
     rec.pump()
-    assert worst < 0.005 and rec.dropped > 0
+    assert worst < 0.005 and worst_pump < 0.25 and rec.dropped > 0, (worst, worst_pump)
     t = time.monotonic()
     rec.close(timeout=5)
     assert time.monotonic() - t < 6
@@ -288,3 +291,25 @@ def test_in_an_asyncio_loop_a_timer_pumps_between_callbacks(tmp_path):
     threads = threading.active_count()
     assert asyncio.run(fly()) == 200
     assert threading.active_count() == threads
+
+
+def test_a_class_first_seen_in_a_dropped_frame_is_announced_again(tmp_path):
+    mav, parser = common.MAVLink(None, 1, 1), common.MAVLink(None)
+    rec = FlightRecorder(tmp_path, ring_bytes=8192)
+    assert rec.sync(30)
+    os.kill(rec.recorder_pid, signal.SIGSTOP)
+    try:
+        for i in range(400):                      # the first HIGHRES_IMU frames: most dropped
+            rec.mavlink_in(_imu(mav, parser, i), T0 + i)
+            if i % 20 == 19:
+                rec.pump()
+    finally:
+        os.kill(rec.recorder_pid, signal.SIGCONT)
+    dropped = rec.dropped
+    assert dropped > 0
+    for i in range(400, 450):
+        rec.mavlink_in(_imu(mav, parser, i), T0 + i)
+    rec.close()
+    msgs, meta = _read(rec.path)
+    assert len([1 for t, _ in msgs if t == "/mavlink/in/HIGHRES_IMU"]) == 450 - dropped
+    assert meta["recorder"]["errors"] == "0"

@@ -339,8 +339,9 @@ class FlightRecorder:
         with self._pump_lock:
             q = self._q
             deadline = time.monotonic() + wait_s
+            take = FRAME_ITEMS
             while q:
-                items = [q.popleft() for _ in range(min(len(q), FRAME_ITEMS))]
+                items = [q.popleft() for _ in range(min(len(q), take))]
                 try:
                     frame, count = pack_batch(items, self._classes)
                 except Exception as exc:  # noqa: BLE001 - the recording must never stop the caller
@@ -348,8 +349,17 @@ class FlightRecorder:
                     self._last_error = f"pack: {type(exc).__name__}: {exc}"
                     self.dropped += len(items)
                     continue
+                if len(frame) + 4 > self._ring.max_frame and len(items) > 1:
+                    # too large for the ring (a small ring, large items): halve the frame; the
+                    # classes it announced are announced again with the half that is sent
+                    take = max(1, len(items) // 2)
+                    q.extendleft(reversed(items))
+                    self._classes = _Classes()
+                    continue
                 if not self._write(frame, deadline):
                     self.dropped += count
+                    # the frame may have announced classes: announce them all again
+                    self._classes = _Classes()
 
     def _write(self, frame: bytes, deadline: float) -> bool:
         if self._ring.write(frame):
