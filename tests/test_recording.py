@@ -366,7 +366,9 @@ def test_never_blocks_drops_and_counts(tmp_path, link):
                 rec.pump()                       # as the loop's timer does: full ring, no waiting
                 worst_pump = max(worst_pump, time.perf_counter() - t)
         rec.pump()
-        assert worst < 0.005 and worst_pump < 0.25, (worst, worst_pump)
+        # the bounds catch waiting for the stopped process (that would be seconds), not the
+        # scheduling of a loaded machine (a 6 ms call was seen with a neighbour on both cores)
+        assert worst < 0.05 and worst_pump < 0.25, (worst, worst_pump)
         # the ring (8 KiB) takes a few hundred messages, the rest is dropped and counted
         assert 500 <= rec.dropped < 1000, rec.dropped
     finally:

@@ -227,7 +227,8 @@ def test_the_recorder_process_killed_leaves_a_recoverable_file_and_the_caller_fl
             rec.pump()                             # drops what finds no room: no waiting
             worst_pump = max(worst_pump, time.perf_counter() - t)
     rec.pump()
-    assert worst < 0.005 and worst_pump < 0.25 and rec.dropped > 0, (worst, worst_pump)
+    # waiting for the dead process would take seconds; the bounds leave room for a loaded machine
+    assert worst < 0.05 and worst_pump < 0.25 and rec.dropped > 0, (worst, worst_pump)
     t = time.monotonic()
     rec.close(timeout=5)
     assert time.monotonic() - t < 6
