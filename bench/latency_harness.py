@@ -26,6 +26,10 @@ BASE_MODE_ARMED_OFFBOARD = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.
 
 
 PAIRING_MODULUS_MS = 100_000  # sample times are paired modulo 100 s (longer than any run)
+GRAVITY = 9.80665
+HOVER_THRUST = 0.5            # the fake's thrust curve: specific force g x thrust / HOVER_THRUST
+CLIMB_M_S = 0.5               # ... and it climbs at this speed while the thrust is above the hover
+CLIMB_MAX_M = 1.0             # ... up to this height above where it stood
 
 
 def decode_time_boot_ms(m) -> int:
@@ -86,6 +90,14 @@ class FakeVehicle:
         self.armed = False
         self.custom_mode = 3 << 16  # POSCTL until asked for another mode
         self.t_us = 1_000_000_000   # the vehicle's sensor clock, continuous across phases
+        # the daemon's take-off looks for lift-off on two signals (vtol_offboard/takeoff.py): the
+        # specific force above g and a climb.  A fake that never moved failed every take-off after
+        # its 8.8 s ramp, and the daemon stopped commanding: 12,499 of 15,000 samples unanswered.
+        self.thrust = 0.0
+        self.z0 = -5.0
+        self.z = self.z0
+        self.vz = 0.0
+        self._pos_ms = None
 
     @property
     def offboard(self) -> bool:
@@ -121,13 +133,22 @@ class FakeVehicle:
     def _ms(self) -> int:
         return int((time.perf_counter() - self._boot) * 1000)
 
+    def specific_force(self) -> float:
+        """-zacc, m/s^2: g on the ground or below the hover thrust, g x thrust / hover above it."""
+        return GRAVITY * max(1.0, self.thrust / HOVER_THRUST) if self.armed else GRAVITY
+
     def imu(self, time_usec: int):
         m = self.mag
-        self.send(self.mav.highres_imu_encode(time_usec, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, m[0], m[1], m[2],
-                                              1013.0, 0.0, 0.0, 25.0, 0x1FF))
+        self.send(self.mav.highres_imu_encode(time_usec, 0.0, 0.0, -self.specific_force(), 0.0, 0.0, 0.0,
+                                              m[0], m[1], m[2], 1013.0, 0.0, 0.0, 25.0, 0x1FF))
 
     def local_position(self, time_boot_ms: int):
-        self.send(self.mav.local_position_ned_encode(time_boot_ms, 0.0, 0.0, -5.0, 0.0, 0.0, 0.0))
+        dt = 0.0 if self._pos_ms is None else max(0.0, (time_boot_ms - self._pos_ms) * 1e-3)
+        self._pos_ms = time_boot_ms
+        climbing = self.armed and self.thrust > HOVER_THRUST and self.z > self.z0 - CLIMB_MAX_M
+        self.vz = -CLIMB_M_S if climbing else 0.0
+        self.z = max(self.z0 - CLIMB_MAX_M, self.z + self.vz * dt)
+        self.send(self.mav.local_position_ned_encode(time_boot_ms, 0.0, 0.0, self.z, 0.0, 0.0, self.vz))
 
     def receive(self):
         """Parse whatever is waiting; yield messages."""
@@ -145,6 +166,8 @@ class FakeVehicle:
             for msg in msgs:
                 if msg.get_type() == "COMMAND_LONG":
                     self._command(msg)
+                elif msg.get_type() == "SET_ATTITUDE_TARGET" and math.isfinite(msg.thrust):
+                    self.thrust = msg.thrust
                 yield msg
 
     def warm_up(self, seconds: float, until=None) -> bool:

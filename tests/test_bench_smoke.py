@@ -31,3 +31,30 @@ def test_latency_harness_pairs_every_answer_of_the_floor_responder():
     assert r.sent == 250
     assert r.unanswered == 0
     assert 0.0 < r.p50 <= r.p99 <= r.max
+
+
+def test_latency_fake_vehicle_lifts_off_as_the_daemons_take_off_needs():
+    """The daemon's take-off (vtol_offboard/takeoff.py) needs the specific force above g and a
+    climb: the latency bench's fake vehicle gives both once the commanded thrust passes its
+    hover, and neither on the ground or disarmed (a fake that never moved failed every take-off
+    after 8.8 s, and the daemon stopped answering: 12,499 of 15,000 samples in one bench run)."""
+    from bench.latency_harness import CLIMB_MAX_M, GRAVITY, HOVER_THRUST, FakeVehicle
+
+    v = FakeVehicle(("127.0.0.1", free_udp_port()))
+    try:
+        v.thrust = 0.8
+        assert v.specific_force() == GRAVITY                      # disarmed: the ground carries it
+        v.armed = True
+        v.thrust = 0.4
+        v.local_position(1000)
+        v.local_position(2000)
+        assert v.specific_force() == GRAVITY and v.z == v.z0 and v.vz == 0.0   # below hover: on the ground
+        v.thrust = 0.6
+        assert v.specific_force() == pytest.approx(GRAVITY * 0.6 / HOVER_THRUST)
+        v.local_position(3000)
+        assert v.vz < 0.0 and v.z0 - v.z == pytest.approx(0.5)    # 1 s at 0.5 m/s
+        for ms in range(4000, 10000, 1000):
+            v.local_position(ms)
+        assert v.z0 - v.z == pytest.approx(CLIMB_MAX_M) and v.vz == 0.0   # and stops climbing
+    finally:
+        v.close()
