@@ -47,6 +47,8 @@ from .safety import PositionConsistency, Reason, SafetyInputs, SafetyMonitor
 from .settling import SettlingMeter
 from .settling import summary as settling_summary
 from .takeoff import LiftoffState
+from .streams import StreamNegotiation
+from .vehicle_clock import VehicleClock
 from .velocity import ComplementaryVelocity, VelocityBlendConfig
 
 SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
@@ -144,18 +146,10 @@ class Daemon:
         self.counters = collections.Counter()
         self.imu_rate = RateMeter()
         self.pos_rate = RateMeter()
-        self._rates_checked = False
-        self._stream_acks = {}
-        self._stream_sent_wall = None
-        self._stream_tries = 0
-        self._stream_started_t = None
+        self.streams = StreamNegotiation()   # SET_MESSAGE_INTERVAL acks, retries, the rate check
         # clocks
         self.monotonic = time.monotonic   # the wall clock now() advances with (a test's own clock)
-        self._vt = None          # vehicle time, s
-        self._vt_wall = None     # wall time at the last vehicle-time update
-        self._vt_first = None    # vehicle time of the first sample (the flight's duration from it)
-        self._vt_rec = -math.inf  # the last vehicle time given to the recorder (_vnow)
-        self._offsets = {}       # source -> offset to the common vehicle clock
+        self.clock = VehicleClock(lockstep=cfg.link.lockstep)   # every stamp on one vehicle clock
         self._failsafe_t = None
         self.failsafe_reaction = None   # (reason, vehicle-time delay from the last good sample)
         self.failsafe_t = None          # vehicle time when the first failsafe fired
@@ -186,40 +180,13 @@ class Daemon:
     last_imu_us = property(lambda self: self.step.last_us, doc="time_usec of the last IMU sample")
     steps = property(lambda self: self.step.steps, doc="control steps run")
 
-    # ---------------------------------------------------------------- clocks
-    def _vehicle_time(self, source, t):
-        """Align a sensor timestamp (s) to the common vehicle clock and advance it."""
-        off = self._offsets.get(source)
-        if off is None:
-            base = self.now() if self._vt is not None else t
-            off = t - base
-            self._offsets[source] = off
-        vt = t - off
-        if self._vt is None or vt > self._vt:
-            if self._vt is None:
-                self._vt_first = vt
-            self._vt = vt
-            self._vt_wall = self.monotonic()
-        return vt
-
+    # ---------------------------------------------------------------- clocks (vehicle_clock.py)
     def now(self) -> float:
-        if self._vt is None:
-            return 0.0
-        if self.cfg.link.lockstep:
-            return self._vt
-        return self._vt + (self.monotonic() - self._vt_wall)
+        return self.clock.now(self.monotonic())
 
     def _vnow(self):
-        """The vehicle clock for the recorder and the settling meter: ``now()``, never below the
-        last value it gave (in real time ``now()`` steps back by the sample jitter when a sample
-        comes late), None before the first sample."""
-        if self._vt is None:
-            return None
-        t = self.now()
-        if t < self._vt_rec:
-            return self._vt_rec
-        self._vt_rec = t
-        return t
+        """The vehicle clock for the recorder and the settling meter, never stepping back."""
+        return self.clock.monotone_now(self.monotonic())
 
     # ---------------------------------------------------------------- main
     async def run(self) -> int:
@@ -455,38 +422,19 @@ class Daemon:
     def _request_streams(self):
         if self.dialect is None or not self.link.bound:
             return
-        reqs = self._stream_list()
-        missing = [(mid, hz) for mid, hz in reqs if self._stream_acks.get(mid) != 0]
-        if not missing:
-            return
-        w = time.monotonic()
-        if self._stream_sent_wall is not None and w - self._stream_sent_wall < 1.0:
-            return
-        if self._stream_tries >= 5:
-            if self._stream_tries == 5:
-                self._say(4, f"stream requests not acknowledged for message ids {[m for m, _ in missing]}", gcs=True)
-                self._stream_tries += 1
-            return
-        self._stream_tries += 1
-        self._stream_sent_wall = w
-        for mid, hz in missing:
+        send, warning = self.streams.due(self._stream_list(), time.monotonic())
+        if warning:
+            self._say(4, warning, gcs=True)
+        for mid, hz in send:
             c = self.dialect.cmd_interval(mid, hz)
             self.link.command_long(c.command, c.params)
 
     def _check_rates(self):
-        if self._rates_checked or self._stream_started_t is None:
-            return
-        if self.now() - self._stream_started_t < 3.0:
-            return
-        self._rates_checked = True
         pos = ("GPS_RAW_INT", self.cfg.gps.stream_hz) if self.gps is not None else ("position", self.cfg.streams.position_hz)
-        for name, meter, want in (("HIGHRES_IMU", self.imu_rate, self.cfg.streams.imu_hz),
-                                  (pos[0], self.pos_rate, pos[1])):
-            got = meter.rate
-            if got is None or got < self.cfg.streams.rate_tolerance * want:
-                self._say(4, f"WARNING: {name} arrives at {got or 0:.0f} Hz, {want:.0f} Hz requested", gcs=True)
-            else:
-                self._say(6, f"{name} at {got:.0f} Hz ({want:.0f} Hz requested)")
+        for sev, text, gcs in self.streams.rate_check(self.now(), (
+                ("HIGHRES_IMU", self.imu_rate.rate, self.cfg.streams.imu_hz), (pos[0], self.pos_rate.rate, pos[1])),
+                self.cfg.streams.rate_tolerance):
+            self._say(sev, text, gcs=gcs)
 
     def _check_safety(self):
         s = self.seq
@@ -682,16 +630,9 @@ class Daemon:
             self.autopilot_yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
     def _pending_interval_ack(self, msg):
-        # SET_MESSAGE_INTERVAL acks do not say which message: the requests go out together,
-        # so an accepted ack marks the oldest unacknowledged request.
-        reqs = self._stream_list()
-        for mid, _ in reqs:
-            if self._stream_acks.get(mid) != 0:
-                self._stream_acks[mid] = msg.result
-                if msg.result != 0:
-                    self._say(4, f"message interval for id {mid} refused (result {msg.result})")
-                    self._stream_acks[mid] = 0  # do not insist: the rate check warns
-                break
+        text = self.streams.on_ack(self._stream_list(), msg.result)
+        if text:
+            self._say(4, text)
         return True
 
     def _is_autopilot(self, msg):
@@ -720,9 +661,7 @@ class Daemon:
         self._say(6, f"autopilot heartbeat from system {msg.get_srcSystem()} component "
                      f"{msg.get_srcComponent()} at {addr or self.url}: dialect {self.dialect.name}; link bound")
         self.link.heartbeat()
-        self._stream_tries = 0
-        self._stream_acks = {}
-        self._stream_sent_wall = None
+        self.streams.restart()
         self._request_streams()
 
     # ---------------------------------------------------------------- --mission autopilot (mission_protocol.py)
@@ -904,7 +843,7 @@ class Daemon:
                 self.non_finite = "position"
             self.counters["nonfinite_position"] += 1
             return
-        t = self._vehicle_time("pos", t_s)
+        t = self.clock.align("pos", t_s, self.monotonic())
         self.pos_rate.add(t_s)
         self.pos_check.update(t_s, p, v)
         self.v_est = v
@@ -945,18 +884,16 @@ class Daemon:
             if self.counters["imu_backwards"] <= 5:
                 self._say(4, f"IMU time_usec went backwards or repeated ({prev} -> {tus}): sample skipped")
             if kind == "reboot":   # the autopilot restarted: restart the vehicle clock too
-                self._offsets.pop("imu", None)
-                self._offsets.pop("pos", None)
+                self.clock.forget("imu", "pos")
                 self.pos_check.reset()
                 self.vel_blend.reset()
                 if seq.commanding:
                     self.rebooted = True
                     self._check_safety()
             return
-        self._vehicle_time("imu", tus * 1e-6)
+        self.clock.align("imu", tus * 1e-6, self.monotonic())
         self.imu_rate.add(tus * 1e-6)
-        if self._stream_started_t is None:
-            self._stream_started_t = self.now()
+        self.streams.on_imu(self.now())
         self.last_imu_t = self.now()
         seq.on_imu(self.last_imu_t)
         seq.ground_contact_s = self.step.contact_s
@@ -1036,7 +973,7 @@ class Daemon:
             "exit_code": self.exit_code,
             "phase": s.phase.value if s else "no autopilot",
             "reason": s.reason if s else "",
-            "duration_s": None if self._vt_first is None else self.now() - self._vt_first,
+            "duration_s": self.clock.duration(self.monotonic()),
             "settle_times_s": settled["settle_times_s"],
             "final_position": self.p,
             "final_error_m": settled["final_error_m"],
