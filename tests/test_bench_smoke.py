@@ -58,3 +58,24 @@ def test_latency_fake_vehicle_lifts_off_as_the_daemons_take_off_needs():
         assert v.z0 - v.z == pytest.approx(CLIMB_MAX_M) and v.vz == 0.0   # and stops climbing
     finally:
         v.close()
+
+
+def test_profile_table_gives_each_function_its_time_per_controller_step():
+    import cProfile
+    import pstats
+
+    from bench.profile_daemon import per_step_table
+
+    def leaf(n):
+        return sum(range(n))
+
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(100):
+        leaf(10_000)
+    prof.disable()
+    table = per_step_table(pstats.Stats(prof), steps=100, top=5, sort="cumulative")
+    rows = [r for r in table.splitlines() if " leaf" in r]
+    assert len(rows) == 1, table
+    _, where, calls, own, cum, _ = [c.strip() for c in rows[0].split("|")]
+    assert calls == "100" and float(cum) >= float(own) > 0.0, rows[0]
