@@ -60,23 +60,38 @@ def _daemon_command(port: int, tmp: Path):
     return argv
 
 
+# more unanswered than this share is a responder that stopped (the daemon's take-off failing
+# against a fake that never lifted off left 83 % unanswered, and the table still printed): the
+# row says "failed" with the responder's last output instead of latencies
+MAX_UNANSWERED_SHARE = 0.05
+
+
 def measure_one(argv, decode, ready, rate_hz: float, duration_s: float, port: int):
+    import tempfile
+
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    vehicle = FakeVehicle(("127.0.0.1", port))
-    try:
-        ok = vehicle.warm_up(60.0, until=ready)
-        if not ok:
-            raise RuntimeError(f"responder {argv[2:4]} never spoke: {proc.stderr.read1(2000) if proc.poll() is not None else ''}")
-        vehicle.warm_up(2.0)  # let it settle (MAVSDK plugin start-up, stream requests)
-        return vehicle.measure(rate_hz, duration_s, decode)
-    finally:
-        vehicle.close()
-        proc.terminate()
+    with tempfile.TemporaryFile("w+") as console:
+        proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=console, stderr=subprocess.STDOUT)
+        vehicle = FakeVehicle(("127.0.0.1", port))
         try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+            ok = vehicle.warm_up(60.0, until=ready)
+            if ok:
+                vehicle.warm_up(2.0)  # let it settle (MAVSDK plugin start-up, stream requests)
+                r = vehicle.measure(rate_hz, duration_s, decode)
+        finally:
+            vehicle.close()
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        console.seek(0)
+        tail = " / ".join(console.read().strip().splitlines()[-3:])[-600:]
+    if not ok:
+        raise RuntimeError(f"responder {argv[2:4]} never spoke: {tail}")
+    if r.unanswered > MAX_UNANSWERED_SHARE * r.sent:
+        raise RuntimeError(f"{r.unanswered} of {r.sent} samples unanswered: the responder stopped; its last output: {tail}")
+    return r
 
 
 def run(quick: bool = False) -> str:
