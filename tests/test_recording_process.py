@@ -306,11 +306,13 @@ def test_a_class_first_seen_in_a_dropped_frame_is_announced_again(tmp_path):
                 rec.pump()
     finally:
         os.kill(rec.recorder_pid, signal.SIGCONT)
-    dropped = rec.dropped
-    assert dropped > 0
+    assert rec.dropped > 0
     for i in range(400, 450):
         rec.mavlink_in(_imu(mav, parser, i), T0 + i)
     rec.close()
+    # the count after close: the pump thread may still drop frames between SIGCONT and the
+    # recorder process reading again (on a loaded machine it did: 32 more in one suite run)
+    dropped = rec.dropped
     msgs, meta = _read(rec.path)
     assert len([1 for t, _ in msgs if t == "/mavlink/in/HIGHRES_IMU"]) == 450 - dropped
     assert meta["recorder"]["errors"] == "0"
