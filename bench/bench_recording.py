@@ -123,7 +123,7 @@ def _commands():
 
 
 def _fields(p, v, r, i):
-    # the daemon's keys (service.py, _on_imu), values of the same types
+    # the daemon's keys (vehicle_inputs.step_record), values of the same types
     return {"p": p, "v": v, "v_est": v, "b1": (0.2, 0.0, 0.45), "b2": (0.0, 0.0, -9.8), "p_ref": r,
             "v_ref": (0.0, 0.0, 0.0), "a_ref": (0.0, 0.0, 0.0), "j_ref": (0.0, 0.0, 0.0), "target": r,
             "thrust": 0.5, "sat_thrust": False, "sat_rate": False, "imu_time_usec": i * 4000,

@@ -696,3 +696,20 @@ class AutopilotMission:
                 "reached": [] if self.progress_ is None else list(self.progress_.reached),
                 "changes": [] if self.watch is None else list(self.watch.changes),
                 "rechecks_failed": self.rechecks_failed}
+
+
+def encode_send(mav, target_system: int, target_component: int, x):
+    """The MAVLink message of a ``Send`` (``mav``: a pymavlink ``MAVLink`` encoder); the
+    "current" and "reached" ones are broadcasts: the autopilot forwards them to the GCS."""
+    ts, tc = target_system or 0, target_component or 0
+    if x.kind == "request_list":
+        return mav.mission_request_list_encode(ts, tc, 0)
+    if x.kind == "request_int":
+        return mav.mission_request_int_encode(ts, tc, x.seq, 0)
+    if x.kind == "ack":
+        return mav.mission_ack_encode(ts, tc, x.result, 0)
+    if x.kind == "current":
+        return mav.mission_current_encode(x.seq, x.total, 3, 0)
+    if x.kind == "reached":
+        return mav.mission_item_reached_encode(x.seq)
+    raise KeyError(x.kind)

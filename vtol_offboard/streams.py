@@ -9,7 +9,9 @@ Owns:
 - the retry pacing: what is still unaccepted is sent again each ``retry_s`` (wall clock: the
   vehicle clock may not run yet), at most ``max_tries`` times, then one warning;
 - the rate check, once, ``check_after_s`` of vehicle time after the IMU stream started: each
-  stream's measured rate against the requested one.
+  stream's measured rate against the requested one;
+- the list of streams to ask for (``stream_list``): the dialect's, and what the configuration
+  adds (the raw GPS's rate, the heartbeat rate, the simulator's truth, MISSION_CURRENT).
 
 Pure: times are arguments; each method returns what to send or what to say, and the daemon
 does the sending and the saying.
@@ -78,3 +80,23 @@ class StreamNegotiation:
             else:
                 out.append((6, f"{name} at {got:.0f} Hz ({want:.0f} Hz requested)", False))
         return out
+
+
+def stream_list(dialect_requests, *, heartbeat_hz: float, truth=None, gps_hz: float | None = None,
+                mission: bool = False) -> list:
+    """(message id, Hz) to request: the dialect's streams (GPS_RAW_INT at ``gps_hz`` with the
+    raw GPS: the fixes are the position, as fast as the receiver gives them), the autopilot
+    HEARTBEAT rate and, for evaluation against a simulator, its ground truth ``truth`` =
+    (message id, Hz) (``Dialect.truth_message``: PX4 SIH's HIL_STATE_QUATERNION, ArduPilot
+    SITL's SIM_STATE; Hz 0: none); MISSION_CURRENT with an autopilot mission (a mission
+    changed on the autopilot: ``MissionWatch``)."""
+    reqs = list(dialect_requests)
+    if gps_hz is not None:
+        reqs = [(mid, gps_hz if mid == 24 else hz) for mid, hz in reqs]
+    if heartbeat_hz > 0 and heartbeat_hz != 1.0:
+        reqs.append((0, heartbeat_hz))
+    if truth is not None and truth[1] > 0:
+        reqs.append(truth)
+    if mission:
+        reqs.append((42, 1.0))
+    return reqs
