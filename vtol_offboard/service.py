@@ -404,28 +404,28 @@ class Daemon:
     # ---------------------------------------------------------------- the control path
     def _on_imu(self, msg, t_ns):
         """The shell around ``intake.imu`` (decode, step: pure): send, record."""
-        seq = self.seq
-        out, r, imu = intake.imu(self.rooms, msg, self.monotonic())
+        rooms = self.rooms
+        out, r, imu = intake.imu(rooms, msg, self.monotonic())
         self._perform(out)
         if r is None:
             return
         tus = imu.time_usec
         sent = []
         if self._superseded:
-            self.counters["superseded_setpoints"] += 1
+            rooms.inputs.counters["superseded_setpoints"] += 1
         else:
             self._capture = sent if (self._step_api and r.cmd is not None) else None
             try:
                 self.link.attitude_target(tus // 1000, r.rates, r.thrust)
             finally:
                 self._capture = None
-        self.inputs.on_sent(r)
+        rooms.inputs.on_sent(r)
         if r.cmd is None:
             return
         t_out = time.time_ns()
         t_v = self._vnow()
-        extra = step_record(self.inputs, self.step, seq, r, imu.acc, tus, (t_out - t_ns) * 1e-9)
-        self.settling.update(t_v, self.p, seq.goal, extra["phase"])   # what /controller/state records
+        extra = step_record(rooms.inputs, rooms.step, rooms.seq, r, imu.acc, tus, (t_out - t_ns) * 1e-9)
+        rooms.settling.update(t_v, extra["p"], extra["target"], extra["phase"])   # what /controller/state records
         if self._step_api:
             # one enqueue for the IMU sample, the setpoint and the controller state
             self.rec.control_step(msg, sent[0] if sent else None, r.cmd, extra, t_ns, t_out, t_v)
