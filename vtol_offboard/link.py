@@ -34,6 +34,8 @@ import types
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+from .mavlink_fast import AttitudeTargetPacker, FastParser  # noqa: E402
+
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # imported earlier as v1
     mavutil.set_dialect(mavutil.current_dialect)
 
@@ -120,6 +122,10 @@ class Link:
         if self.udp_server:
             self.conn.clients = set()
             self.conn.clients_last_alive = {}
+        # the per-sample path (issue 21): pymavlink's own results, cheaper (mavlink_fast)
+        self._parser = FastParser(self.mav)
+        packer = AttitudeTargetPacker(self.mav)
+        self._att_packer = packer if packer.ok else None
         key, allow_unsigned = self._signing
         if key:
             def _allow(mav, msgid):
@@ -181,6 +187,7 @@ class Link:
         out = []
         if self.udp_server:
             sock = self.conn.port
+            parse = self._parser.parse
             for _ in range(1000):
                 try:
                     data, addr = sock.recvfrom(65535)
@@ -192,11 +199,9 @@ class Link:
                     self.stats["stranger_datagrams"] += 1
                     continue
                 # one datagram holds whole packets: never let a truncated one poison the next
-                self.mav.buf = bytearray()
-                self.mav.buf_index = 0
-                self.mav.expected_length = 8
+                # (FastParser starts pymavlink's parser afresh for each datagram)
                 try:
-                    msgs = self.mav.parse_buffer(data) or []
+                    msgs = parse(data)
                 except Exception:  # noqa: BLE001 - a malformed datagram is dropped, counted
                     self.stats["bad_data"] += 1
                     continue
@@ -244,10 +249,30 @@ class Link:
         except Exception:  # noqa: BLE001 - e.g. a struct error on an out-of-range integer
             self.stats["send_errors"] += 1
             return False
+        return self._sent(msg)
+
+    def _sent(self, msg) -> bool:
         self.stats["out"] += 1
         if self.on_sent is not None:
             self.on_sent(msg)
         return True
+
+    def _send_packed(self, msg, buf: bytes) -> bool:
+        """``mav.send(msg)`` for a message packed already (``mavlink_fast``): write, then the
+        sequence number and pymavlink's counters as ``MAVLink.send`` advances them."""
+        mav = self.mav
+        try:
+            mav.file.write(buf)
+        except Exception:  # noqa: BLE001 - as send(): counted, nothing advanced
+            self.stats["send_errors"] += 1
+            return False
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        if mav.send_callback is not None and mav.send_callback_args is not None \
+                and mav.send_callback_kwargs is not None:
+            mav.send_callback(msg, *mav.send_callback_args, **mav.send_callback_kwargs)
+        return self._sent(msg)
 
     # ------------------------------------------------------------------ messages
     def heartbeat(self):
@@ -255,11 +280,27 @@ class Link:
                                                    0, 0, MAV_STATE_ACTIVE))
 
     def attitude_target(self, time_boot_ms: int, rates, thrust: float):
-        """SET_ATTITUDE_TARGET: type_mask 128 (attitude ignored), body rates + thrust used."""
-        return self.send(self.mav.set_attitude_target_encode(
-            int(time_boot_ms) & 0xFFFFFFFF, self.target_system or 0, self.target_component or 0,
-            128, [1.0, 0.0, 0.0, 0.0], float(rates[0]), float(rates[1]), float(rates[2]),
-            float(thrust)))
+        """SET_ATTITUDE_TARGET: type_mask 128 (attitude ignored), body rates + thrust used.
+
+        Once per IMU sample: packed by ``mavlink_fast`` (pymavlink's bytes and message object)
+        unless the link signs, with ``send``'s checks (non-finite refused, unbound not sent)."""
+        args = (int(time_boot_ms) & 0xFFFFFFFF, self.target_system or 0, self.target_component or 0,
+                128, [1.0, 0.0, 0.0, 0.0], float(rates[0]), float(rates[1]), float(rates[2]), float(thrust))
+        packer = self._att_packer
+        if packer is None or self.mav.signing.sign_outgoing:
+            return self.send(self.mav.set_attitude_target_encode(*args))
+        isfinite = math.isfinite
+        if not (isfinite(args[5]) and isfinite(args[6]) and isfinite(args[7]) and isfinite(args[8])):
+            self.stats["blocked_nonfinite"] += 1
+            return False
+        if self.udp_server and self.peer is None:
+            return False
+        try:
+            msg, buf = packer.pack(*args)
+        except Exception:  # noqa: BLE001 - as send(): e.g. a struct error on an out-of-range id
+            self.stats["send_errors"] += 1
+            return False
+        return self._send_packed(msg, buf)
 
     def command_long(self, command: int, params) -> bool:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
