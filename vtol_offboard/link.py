@@ -184,44 +184,18 @@ class Link:
     # ------------------------------------------------------------------ I/O
     def read(self) -> list:
         """Everything readable now, as (msg, addr) pairs; never blocks."""
-        out = []
         if self.udp_server:
-            sock = self.conn.port
-            parse = self._parser.parse
-            for _ in range(1000):
-                try:
-                    data, addr = sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    break
-                if self.peer is not None and addr != self.peer:
-                    self.stats["stranger_datagrams"] += 1
-                    continue
-                # one datagram holds whole packets: never let a truncated one poison the next
-                # (FastParser starts pymavlink's parser afresh for each datagram)
-                try:
-                    msgs = parse(data)
-                except Exception:  # noqa: BLE001 - a malformed datagram is dropped, counted
-                    self.stats["bad_data"] += 1
-                    continue
-                for m in msgs:
-                    if m.get_type() == "BAD_DATA" and _signature_reason(m):
-                        # unsigned (no signature flag) or wrongly signed: dropped, counted apart
-                        signed = len(data) > 2 and data[0] == 0xFD and data[2] & 0x01
-                        self.stats["bad_signature" if signed else "unsigned"] += 1
-                        continue
-                    out.append((m, addr))
-        else:
-            for _ in range(1000):
-                try:
-                    m = self.conn.recv_msg()
-                except Exception:  # noqa: BLE001
-                    self.stats["bad_data"] += 1
-                    break
-                if m is None:
-                    break
-                out.append((m, None))
+            return self._read_udp()
+        out = []
+        for _ in range(1000):
+            try:
+                m = self.conn.recv_msg()
+            except Exception:  # noqa: BLE001
+                self.stats["bad_data"] += 1
+                break
+            if m is None:
+                break
+            out.append((m, None))
         good = []
         for m, addr in out:
             t = m.get_type()
@@ -231,6 +205,42 @@ class Link:
             self.stats["in"] += 1
             good.append((m, addr))
         return good
+
+    def _read_udp(self) -> list:
+        """The UDP server's read: datagrams from the bound address only, each parsed alone."""
+        out = []
+        sock = self.conn.port
+        parse = self._parser.parse
+        stats = self.stats
+        for _ in range(1000):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            if self.peer is not None and addr != self.peer:
+                stats["stranger_datagrams"] += 1
+                continue
+            # one datagram holds whole packets: never let a truncated one poison the next
+            # (FastParser starts pymavlink's parser afresh for each datagram)
+            try:
+                msgs = parse(data)
+            except Exception:  # noqa: BLE001 - a malformed datagram is dropped, counted
+                stats["bad_data"] += 1
+                continue
+            for m in msgs:
+                if m._type == "BAD_DATA":
+                    if _signature_reason(m):
+                        # unsigned (no signature flag) or wrongly signed: dropped, counted apart
+                        signed = len(data) > 2 and data[0] == 0xFD and data[2] & 0x01
+                        stats["bad_signature" if signed else "unsigned"] += 1
+                    else:
+                        stats["bad_data"] += 1
+                    continue
+                out.append((m, addr))
+        stats["in"] += len(out)
+        return out
 
     def send(self, msg) -> bool:
         """Pack and send msg to the bound autopilot; False (and nothing sent) when a float field
@@ -262,7 +272,15 @@ class Link:
         sequence number and pymavlink's counters as ``MAVLink.send`` advances them."""
         mav = self.mav
         try:
-            mav.file.write(buf)
+            if self.udp_server:
+                # mavudp.write for a bound link (clients == {peer}) without its per-send
+                # bookkeeping; like it, a UDP error is swallowed (the datagram is lost)
+                try:
+                    self.conn.port.sendto(buf, self.peer)
+                except OSError:
+                    pass
+            else:
+                mav.file.write(buf)
         except Exception:  # noqa: BLE001 - as send(): counted, nothing advanced
             self.stats["send_errors"] += 1
             return False

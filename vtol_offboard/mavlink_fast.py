@@ -2,11 +2,11 @@
 
 Pure and I/O-free: bytes in, pymavlink message objects out (and the reverse for one message).
 
-- ``FastParser(mav, ids).parse(datagram)`` returns the messages of one UDP datagram, exactly
-  the list ``mav.parse_buffer(datagram)`` returns from a fresh parser state (what ``Link.read``
-  gives it), in less time.  The datagram is cut into MAVLink 2 frames by the rule pymavlink's
+- ``FastParser(mav, names).parse(datagram)`` returns the messages of one UDP datagram: the
+  list ``mav.parse_buffer(datagram)`` returns from a fresh parser state (what ``Link.read``
+  gives it), equal attribute for attribute, in a third of the time.  The datagram is cut into MAVLink 2 frames by the rule pymavlink's
   stream parser uses (length byte, signed flag); a complete, unsigned frame of one of the
-  ``ids`` has its CRC (CRC-16/MCRF4XX with the message's CRC_EXTRA) checked and its payload
+  ``names`` (default ``HOT_MESSAGES``) has its CRC (CRC-16/MCRF4XX with the message's CRC_EXTRA) checked and its payload
   unpacked by the class's own ``struct`` (a MAVLink 2 zero-truncated payload padded back, a
   longer one cut, as ``MAVLink.decode`` does), and becomes an instance of pymavlink's own class
   with the very attributes ``decode`` sets (fields, ``_header``, ``_msgbuf``, ``_payload``,
@@ -84,10 +84,43 @@ def _field_exprs(cls) -> list:
     return exprs
 
 
+def _builder(cls, params: str, field_exprs, payload_expr: str):
+    """A function ``build(<params>)`` returning a ``cls`` object with the attributes pymavlink
+    leaves on it after ``decode`` or ``pack`` (the header's values, ``_msgbuf``, ``_crc``,
+    ``_payload`` = ``payload_expr``, the fields = ``field_exprs``) stored one by one in the
+    order ``__init__`` stores them: several times cheaper than ``__init__`` and the decode's or
+    pack's stores after it, and the same object.  ``params`` must include msgbuf, crc, mlen,
+    incompat, compat, seq, sysid, compid, msgid."""
+    names = list(cls.fieldnames)
+    if not all(n.isidentifier() and not keyword.iskeyword(n) and not n.startswith("_") for n in names):
+        raise ValueError(f"{cls.msgname}: a field name that is not an attribute name")
+    inst = cls(*sample_values(cls, 0))      # the attributes __init__ sets, in its order
+    consts = {}
+    body = [f"def build({params}):",
+            "    h = new(Header)", "    h.mlen = mlen", "    h.seq = seq", "    h.srcSystem = sysid",
+            "    h.srcComponent = compid", "    h.msgId = msgid", "    h.incompat_flags = incompat",
+            "    h.compat_flags = compat", "    m = new(Cls)"]
+    special = {"_header": "h", "_msgbuf": "msgbuf", "_payload": payload_expr, "_crc": "crc"}
+    for k, v in inst.__dict__.items():
+        if k in names:
+            continue
+        if k in special:
+            body.append(f"    m.{k} = {special[k]}")
+        elif k.isidentifier() and not keyword.iskeyword(k):
+            name = f"c{len(consts)}"
+            consts[name] = v
+            body.append(f"    m.{k} = {name}")
+        else:
+            raise ValueError(f"{cls.msgname}: attribute {k!r}")
+    body += [f"    m.{name} = {expr}" for name, expr in zip(names, field_exprs)]
+    body.append("    return m")
+    ns = {"new": _new, "Header": sys.modules[cls.__module__].MAVLink_header, "Cls": cls, "NUL": b"\x00", **consts}
+    exec("\n".join(body), ns)  # noqa: S102 - generated from the class's own field tables
+    return ns["build"]
+
+
 class _Decoder:
-    """One message class's decode: struct, then the object ``decode`` leaves, built by a
-    function generated for the class (plain attribute stores in ``__init__``'s order, which is
-    several times cheaper than calling ``__init__`` and setting the decode's attributes after)."""
+    """One message class's decode: its struct, then the object ``decode`` leaves (``_builder``)."""
 
     __slots__ = ("cls", "unpack", "size", "extra", "pad", "build")
 
@@ -97,38 +130,9 @@ class _Decoder:
         self.size = cls.unpacker.size
         self.pad = bytes(self.size)
         self.extra = bytes((cls.crc_extra,))
-        names = list(cls.fieldnames)
-        if not all(n.isidentifier() and not keyword.iskeyword(n) and not n.startswith("_") for n in names):
-            raise ValueError(f"{cls.msgname}: a field name that is not an attribute name")
-        # the attributes __init__ sets besides the fields, in its order (then the fields)
-        inst = cls(*sample_values(cls, 0))
-        consts = {}
-        body = ["def build(t, msgbuf, crc, mlen, incompat, compat, seq, sysid, compid, msgid):",
-                "    h = new(Header)", "    h.mlen = mlen", "    h.seq = seq", "    h.srcSystem = sysid",
-                "    h.srcComponent = compid", "    h.msgId = msgid", "    h.incompat_flags = incompat",
-                "    h.compat_flags = compat", "    m = new(Cls)"]
-        for k, v in inst.__dict__.items():
-            if k in names:
-                continue
-            if k == "_header":
-                body.append("    m._header = h")
-            elif k == "_msgbuf":
-                body.append("    m._msgbuf = msgbuf")
-            elif k == "_payload":
-                body.append("    m._payload = msgbuf[6:-2]")   # sic: decode's slice (6, the v1 header length)
-            elif k == "_crc":
-                body.append("    m._crc = crc")
-            elif k.isidentifier() and not keyword.iskeyword(k):
-                consts[f"c{len(consts)}"] = v
-                body.append(f"    m.{k} = c{len(consts) - 1}")
-            else:
-                raise ValueError(f"{cls.msgname}: attribute {k!r}")
-        for name, expr in zip(names, _field_exprs(cls)):
-            body.append(f"    m.{name} = {expr}")
-        body.append("    return m")
-        ns = {"new": _new, "Header": sys.modules[cls.__module__].MAVLink_header, "Cls": cls, "NUL": b"\x00", **consts}
-        exec("\n".join(body), ns)  # noqa: S102 - generated from the class's own field tables
-        self.build = ns["build"]
+        # sic: decode's _payload slice starts at 6 (the v1 header length) for v2 too
+        self.build = _builder(cls, "t, msgbuf, crc, mlen, incompat, compat, seq, sysid, compid, msgid",
+                              _field_exprs(cls), "msgbuf[6:-2]")
 
     def message(self, frame: bytes, header: tuple, crc: int):
         """The pymavlink message of one complete, unsigned, CRC-checked frame."""
@@ -178,6 +182,19 @@ def sample_values(cls, k: int = 1) -> list:
     return vals
 
 
+_PROVEN: dict = {}     # class -> its _Decoder, or None: decoders are stateless, proved once
+
+
+def _proven_decoder(mod, cls):
+    if cls not in _PROVEN:
+        try:
+            dec = _Decoder(cls)
+        except Exception:  # noqa: BLE001 - e.g. an __init__ that converts its fields
+            dec = None
+        _PROVEN[cls] = dec if dec is not None and FastParser._proves(mod, cls, dec) else None
+    return _PROVEN[cls]
+
+
 class FastParser:
     """``parse(datagram) -> [messages]`` equal to ``mav.parse_buffer`` on a fresh state; see the
     module doc.  ``mav`` is the link's pymavlink ``MAVLink`` (its counters are kept)."""
@@ -193,11 +210,8 @@ class FastParser:
             cls = by_name.get(name)
             if cls is None:
                 continue
-            try:
-                dec = _Decoder(cls)
-            except Exception:  # noqa: BLE001 - e.g. an __init__ that converts its fields
-                dec = None
-            if dec is not None and self._proves(mod, cls, dec):
+            dec = _proven_decoder(mod, cls)
+            if dec is not None:
                 self.decoders[cls.id] = dec
             else:
                 self.disproved.append(name)
@@ -235,6 +249,7 @@ class FastParser:
         if mav.signing.secret_key is not None or mav.callback is not None or self.ignore_crc:
             return self._slow(data)
         decoders = self.decoders
+        unpack_header = HEADER_V2.unpack_from
         out = []
         n = len(data)
         i = 0
@@ -250,12 +265,19 @@ class FastParser:
                 break
             frame = data[i:end]
             start, i = i, end
-            h = HEADER_V2.unpack_from(frame)
-            dec = decoders.get(h[7] | (h[8] << 16)) if flags == 0 else None
+            h = unpack_header(frame)
+            msgid = h[7] | (h[8] << 16)
+            dec = decoders.get(msgid) if flags == 0 else None
             if dec is not None:
                 crc = frame[-2] | (frame[-1] << 8)
                 if x25(dec.extra, x25(frame[1:-2], 0xFFFF)) == crc:
-                    out.append(dec.message(frame, h, crc))
+                    # Decoder.message, inlined: this is the per-sample line
+                    plen, size = h[1], dec.size
+                    payload = frame[10:-2]
+                    if plen != size:
+                        payload = payload + dec.pad[plen:] if plen < size else payload[:size]
+                    out.append(dec.build(dec.unpack(payload), bytearray(frame), crc, plen, 0, h[3], h[4], h[5],
+                                         h[6], msgid))
                     nfast += 1
                     fast_bytes += end - start
                     continue
@@ -274,21 +296,23 @@ class AttitudeTargetPacker:
     Like ``pack`` it uses ``mav.seq`` and leaves advancing it to the sender.  ``ok`` is False
     when the packer failed its proof against pymavlink (then ``pack`` is never to be used)."""
 
+    FIELDS = ["time_boot_ms", "target_system", "target_component", "type_mask", "q",
+              "body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust"]
+    WIRE = ["time_boot_ms", "q", "body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust",
+            "target_system", "target_component", "type_mask"]
+
     def __init__(self, mav):
         mod = sys.modules[type(mav).__module__]
         self.mav = mav
-        self._header_cls = mod.MAVLink_header
         cls = self.cls = mod.MAVLink_set_attitude_target_message
         self._spack = cls.unpacker.pack
         self._extra = bytes((cls.crc_extra,))
-        self._id = cls.id
-        inst = cls(*[0] * len(cls.fieldnames))
-        self._template = {k: v for k, v in inst.__dict__.items() if k not in cls.fieldnames}
-        self.ok = list(cls.fieldnames) == ["time_boot_ms", "target_system", "target_component", "type_mask", "q",
-                                           "body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust"] \
-            and list(cls.ordered_fieldnames) == ["time_boot_ms", "q", "body_roll_rate", "body_pitch_rate",
-                                                 "body_yaw_rate", "thrust", "target_system", "target_component",
-                                                 "type_mask"] and self._proves(mod)
+        self._lo, self._hi = cls.id & 0xFFFF, cls.id >> 16
+        self.ok = False
+        if list(cls.fieldnames) == self.FIELDS and list(cls.ordered_fieldnames) == self.WIRE:
+            self._build = _builder(cls, "msgbuf, crc, mlen, incompat, compat, seq, sysid, compid, msgid, payload, "
+                                   + ", ".join(self.FIELDS), self.FIELDS, "payload")
+            self.ok = self._proves(mod)
 
     def pack(self, time_boot_ms, target_system, target_component, type_mask, q, roll, pitch, yaw, thrust):
         mav = self.mav
@@ -297,26 +321,13 @@ class AttitudeTargetPacker:
         payload = self._spack(time_boot_ms, q[0], q[1], q[2], q[3], roll, pitch, yaw, thrust,
                               target_system, target_component, type_mask)
         payload = payload.rstrip(b"\0") or payload[:1]     # MAVLink 2 truncation, one byte kept
-        plen, seq, sysid, compid, msgid = len(payload), mav.seq, mav.srcSystem, mav.srcComponent, self._id
-        body = HEADER_V2.pack(0xFD, plen, 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)[1:] + payload
+        plen, seq, sysid, compid = len(payload), mav.seq, mav.srcSystem, mav.srcComponent
+        body = HEADER_V2.pack(0xFD, plen, 0, 0, seq, sysid, compid, self._lo, self._hi)[1:] + payload
         crc = x25(self._extra, x25(body, 0xFFFF))
-        msgbuf = bytearray(b"\xfd")
-        msgbuf += body
-        msgbuf += _CRC16.pack(crc)
-        h = _new(self._header_cls)
-        h.__dict__ = {"mlen": plen, "seq": seq, "srcSystem": sysid, "srcComponent": compid, "msgId": msgid,
-                      "incompat_flags": 0, "compat_flags": 0}
-        d = self._template.copy()
-        d.update(time_boot_ms=time_boot_ms, target_system=target_system, target_component=target_component,
-                 type_mask=type_mask, q=q, body_roll_rate=roll, body_pitch_rate=pitch, body_yaw_rate=yaw,
-                 thrust=thrust)
-        d["_header"] = h
-        d["_payload"] = payload
-        d["_msgbuf"] = msgbuf
-        d["_crc"] = crc
-        m = _new(self.cls)
-        m.__dict__ = d
-        return m, bytes(msgbuf)
+        buf = b"\xfd" + body + _CRC16.pack(crc)
+        m = self._build(bytearray(buf), crc, plen, 0, 0, seq, sysid, compid, self.cls.id, payload,
+                        time_boot_ms, target_system, target_component, type_mask, q, roll, pitch, yaw, thrust)
+        return m, buf
 
     def _proves(self, mod) -> bool:
         try:
