@@ -14,12 +14,12 @@ import os
 import random
 import socket
 import struct
+import sys
 
 import pytest
 from hypothesis import given, settings, strategies as st
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import all as mavlink  # noqa: E402
 
 from vtol_offboard import mavlink_fast as fast  # noqa: E402
@@ -71,9 +71,9 @@ def frame(cls, rng, **kw) -> bytes:
     return cls(*random_values(cls, rng)).pack(packer(rng, **kw))
 
 
-def reference(data: bytes):
+def reference(data: bytes, mod=mavlink):
     """pymavlink's parse of one datagram from a fresh parser, and its counters."""
-    mav = mavlink.MAVLink(None)
+    mav = mod.MAVLink(None)
     mav.robust_parsing = True
     msgs = mav.parse_buffer(data) or []
     return msgs, (mav.total_packets_received, mav.total_bytes_received, mav.total_receive_errors)
@@ -290,9 +290,15 @@ def bound_link():
     link.close()
 
 
+def dialect(link):
+    """The link's pymavlink module: mavutil's dialect when it was opened (another test of the
+    session may have switched mavutil to ``common``)."""
+    return sys.modules[type(link.mav).__module__]
+
+
 def test_link_sends_pymavlink_bytes_and_counts_as_pymavlink(bound_link):
     link, ap, _ = bound_link
-    ref = mavlink.MAVLink(None, srcSystem=link.system_id, srcComponent=link.component_id)
+    ref = dialect(link).MAVLink(None, srcSystem=link.system_id, srcComponent=link.component_id)
     sent = []
     link.on_sent = sent.append
     for k in range(300):
@@ -337,9 +343,14 @@ def test_link_reads_fast_and_counts_a_bad_crc_as_before(bound_link):
             break
     assert [m.get_type() for m, _ in got] == ["HIGHRES_IMU", "LOCAL_POSITION_NED", "STATUSTEXT"]
     assert link.stats["bad_data"] == 1 and link.stats["in"] == 3
-    assert_same([got[0][0]], reference(imu)[0])
+    assert_same([got[0][0]], reference(imu, dialect(link))[0])
     assert link._parser.stats["fast"] == 2
 
 
-def test_mavutil_dialect_is_the_one_the_tests_use():
-    assert mavutil.mavlink is mavlink
+@pytest.mark.parametrize("name", ["common", "ardupilotmega", "all"])
+def test_every_hot_message_of_a_dialect_is_proven(name):
+    """mavutil's dialect is ``all`` unless something chose another (``common`` in some tests)."""
+    mod = __import__(f"pymavlink.dialects.v20.{name}", fromlist=["MAVLink"])
+    p = fast.FastParser(mod.MAVLink(None))
+    assert p.disproved == [] and len(p.decoders) >= 20
+    assert fast.AttitudeTargetPacker(mod.MAVLink(None, 1, 191)).ok

@@ -123,8 +123,10 @@ def test_type_mask_128_means_body_rates_and_thrust():
     from vtol_offboard.link import Link
 
     sent = []
+    # _att_packer None: the pymavlink path, which hands the message to send (the fast packer's
+    # message and bytes are the same: tests/test_mavlink_fast.py)
     fake_link = types.SimpleNamespace(mav=M.MAVLink(None, srcSystem=1, srcComponent=191),
-                                      target_system=1, target_component=1, send=sent.append)
+                                      target_system=1, target_component=1, send=sent.append, _att_packer=None)
     Link.attitude_target(fake_link, 1234, (0.1, -0.2, 0.3), 0.55)
     buf = sent[0].pack(fake_link.mav)
     m = M.MAVLink(None).decode(bytearray(buf))
