@@ -25,7 +25,8 @@ def test_example_config_is_valid():
     with open(EXAMPLE, "rb") as f:
         written = tomllib.load(f)
     for section, cls in (("gains", type(Config().gains)), ("thrust", type(Config().thrust)),
-                         ("takeoff", type(Config().takeoff)), ("reference", type(Config().reference))):
+                         ("takeoff", type(Config().takeoff)), ("reference", type(Config().reference)),
+                         ("limits", type(Config().limits)), ("disturbance", type(Config().disturbance))):
         missing = set(cls.__dataclass_fields__) - set(written.get(section, {}))
         assert not missing, f"examples/vtol-offboard.toml [{section}] lacks {sorted(missing)}"
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, fields, replace
 from .gains import GRAVITY, Gains
 from .takeoff import TakeoffConfig   # the [takeoff] section is the ramp's own dataclass
 from .gps_position import GpsConfig   # the [gps] section: the raw-GPS source's gate and filters
+from .disturbance import DisturbanceConfig   # the [disturbance] section: drag and wind fed forward
 
 
 class ConfigError(ValueError):
@@ -158,9 +159,12 @@ class ThrustConfig:
 @dataclass(frozen=True)
 class LimitsConfig:
     max_body_rate: float = 6.0    # rad/s, each axis of the commanded body rate is clipped
-    max_feedforward_accel: float = 5.0   # m/s^2: the trajectory's acceleration the law feeds
-                                         # forward (|a_r|, docs/tracking.md); the planner keeps
-                                         # within it and says so when a leg must slow down
+    max_feedforward_accel: float = 10.0  # m/s^2: the most the law feeds forward, |a_r + a_delta|
+                                         # (the trajectory's acceleration and the disturbance's,
+                                         # docs/tracking.md); it bounds the thrust above (28')
+    max_feedforward_tilt_deg: float = 40.0   # deg: the feedforward's horizontal part is kept to
+                                         # (g - a_r3) tan(this), the tilt it alone may ask; the
+                                         # planner keeps its legs within g tan(this) and says so
 
 
 @dataclass(frozen=True)
@@ -179,6 +183,7 @@ class Config:
     signing: SigningConfig = field(default_factory=SigningConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
 
     def with_(self, **sections) -> "Config":
         """A copy with whole sections replaced or keys updated: ``with_(link={'lockstep': True})``."""
@@ -193,7 +198,7 @@ _SECTIONS = {
     "gains": Gains, "thrust": ThrustConfig, "takeoff": TakeoffConfig, "link": LinkConfig, "streams": StreamConfig,
     "position": PositionConfig, "geofence": GeofenceConfig, "magfield": MagConfig,
     "reference": ReferenceConfig, "failsafe": FailsafeConfig, "sequence": SequenceConfig,
-    "signing": SigningConfig, "limits": LimitsConfig, "gps": GpsConfig,
+    "signing": SigningConfig, "limits": LimitsConfig, "gps": GpsConfig, "disturbance": DisturbanceConfig,
 }
 
 
@@ -356,7 +361,18 @@ def _check_value(section, k, key, v):
             return _num(key, v, lo=0, hi=100, integer=True)
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "limits":
+        if k == "max_feedforward_tilt_deg":
+            v = _num(key, v, lo=0.0, lo_open=True)
+            if not v < 80.0:
+                raise ConfigError(key, "must be < 80 degrees", v)
+            return float(v)
         return float(_num(key, v, lo=0.0, lo_open=True, hi=20.0))
+    if s == "disturbance":
+        if k == "enabled":
+            return _bool(key, v)
+        if k in ("lag_s", "drag_max", "bias_max"):
+            return float(_num(key, v, lo=0.0, hi=60.0))
+        return float(_num(key, v, lo=0.0, lo_open=True, hi=60.0))
     if s == "gps":
         if k == "min_fix_type":
             return _num(key, v, lo=2, hi=8, integer=True)
@@ -386,6 +402,13 @@ def _check_value(section, k, key, v):
             raise ConfigError(key, "must be a file name (string)", v)
         return v
     raise ConfigError(key, "unknown key", v)  # pragma: no cover
+
+
+def planner_accel_budget(cfg: Config) -> float:
+    """The |a_ref| the planner keeps its legs within, m/s^2: the feedforward's bound and the
+    horizontal acceleration the tilt limit gives level flight, g tan(max_feedforward_tilt_deg)."""
+    lim = cfg.limits
+    return min(lim.max_feedforward_accel, GRAVITY * math.tan(math.radians(lim.max_feedforward_tilt_deg)))
 
 
 def from_dict(d: dict, source: str = "", base_dir: str | None = None) -> Config:

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 from .controller import ControlCommand, InvalidMeasurement, ObserverFreeController
+from .disturbance import DisturbanceConfig, DisturbanceEstimator
 from .safety import finite_command
 from .takeoff import LiftoffRamp, LiftoffState, TakeoffConfig
 from .thrust import ThrustModel, curve
@@ -28,6 +29,7 @@ from .velocity import ComplementaryVelocity, VelocityBlendConfig
 ZERO3 = (0.0, 0.0, 0.0)
 MAX_STEP_DT = 0.1          # s: a longer IMU gap is not integrated over (the law restarts its dt)
 REBOOT_BACKSTEP_US = 1_000_000
+THRUST_LEARN_MAX_SPEED = 1.5   # m/s horizontal: the thrust map learns only below it (sample())
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,7 @@ class StepResult:
     sat_thrust: bool = False
     sat_rate: bool = False
     integrated: bool = False       # the law's integral advanced on this step
+    a_delta: tuple = ZERO3         # the disturbance feedforward (D4) added to the reference's a
     error: str = ""
     notes: list = field(default_factory=list)   # (severity, text) for the console / GCS
 
@@ -85,8 +88,12 @@ class ControlStep:
     def __init__(self, gains, thrust_prior: ThrustModel, *, max_body_rate: float = 6.0,
                  learn_thrust: bool = True, estimator_cfg: ThrustEstimatorConfig | None = None,
                  takeoff_cfg: TakeoffConfig | None = None, prior_source: str = "config",
-                 a_ref_max: float = 5.0, acc_filter_s: float = 0.0):
+                 a_ref_max: float = 5.0, acc_filter_s: float = 0.0,
+                 disturbance_cfg: DisturbanceConfig | None = None, ff_tilt_max_deg: float | None = None):
         self.gains = gains
+        self.disturbance = DisturbanceEstimator(disturbance_cfg)
+        self.ff_tilt_max_deg = ff_tilt_max_deg
+        self._last_mu = None           # mu_d of the last control step: what acted since
         self.max_body_rate = float(max_body_rate)
         self.a_ref_max = float(a_ref_max)
         self.acc_filter_s = float(acc_filter_s)
@@ -119,7 +126,9 @@ class ControlStep:
 
     def start_controller(self, r1, v0=ZERO3) -> None:
         """(Re)create the law with r1 (NED, any unit) and v_hat = v0 (a fresh flight)."""
-        self.ctrl = ObserverFreeController(self.gains, r1, v_hat0=v0 or ZERO3, a_ref_max=self.a_ref_max)
+        self.ctrl = ObserverFreeController(self.gains, r1, v_hat0=v0 or ZERO3, a_ref_max=self.a_ref_max,
+                                           ff_tilt_max_deg=self.ff_tilt_max_deg)
+        self._last_mu = None
 
     def restart_clock(self) -> None:
         """Forget the sample clock (the autopilot rebooted: its time_usec starts again)."""
@@ -174,7 +183,10 @@ class ControlStep:
         self._ground_contact(dt, sf_up)
         # the thrust estimator learns from what the last command made the rotors do
         if self.learn_thrust:
-            self.estimator.update(dt, self.last_thrust, sf_up, airborne=airborne and mode == "control",
+            # not while flying fast: the drag's body-z part then enters -b2_z (eq. (12)), at
+            # PX4 SIH's 1 /s and 5 m/s about 2 m/s^2, and would be learned as thrust
+            slow = v is None or v[0] * v[0] + v[1] * v[1] < THRUST_LEARN_MAX_SPEED ** 2
+            self.estimator.update(dt, self.last_thrust, sf_up, airborne=airborne and mode == "control" and slow,
                                   saturated=self.last_sat)
         res = StepResult(mode, dt)
         if self.learn_thrust and self.estimator.converged and not self._converged_said:
@@ -191,18 +203,35 @@ class ControlStep:
             res.kind = "idle"
             res.send = True
             self.last_thrust, self.last_sat = 0.0, False
+            self._last_mu = None
+            self.disturbance.update(dt, ZERO3, ZERO3, adapt=False)
             return res
         ref = reference(dt) if reference is not None else Reference(tuple(p))
         res.ref = ref
         res.integrated = integrate and not self.last_sat
+        # the disturbance learns from what the last mu_d made the vehicle do, only when it was
+        # flown as asked (airborne, thrust not saturated, the ground not carrying it)
+        dist = self.disturbance
+        mu = self._last_mu
+        dist.update(dt, v, mu if mu is not None else ZERO3,
+                    adapt=mu is not None and airborne and not self.last_sat and self.contact_s == 0.0,
+                    v_r=ref.v, a_r=ref.a)
+        a_d, j_d = dist.feedforward(ref.v, ref.a)
+        a_r, j_r = ref.a, ref.j
+        if a_d[0] or a_d[1] or j_d[0] or j_d[1]:
+            a_r = (a_r[0] + a_d[0], a_r[1] + a_d[1], a_r[2])
+            j_r = (j_r[0] + j_d[0], j_r[1] + j_d[1], j_r[2])
+        res.a_delta = a_d
         try:
             chi = getattr(ref, "chi", 0.0)
-            cmd = self.ctrl.update(dt, p, v, self.b1, acc, ref.p, ref.v, ref.a, ref.j,
+            cmd = self.ctrl.update(dt, p, v, self.b1, acc, ref.p, ref.v, a_r, j_r,
                                    integrate=res.integrated, chi=chi, chi_dot=getattr(ref, "chi_dot", 0.0))
             self.chi = chi
         except InvalidMeasurement as exc:
             res.kind, res.error = "rejected", str(exc)
+            self._last_mu = None
             return res
+        self._last_mu = cmd.mu_d
         thrust, sat = self._normalised(cmd.thrust)
         lim = self.max_body_rate
         w = cmd.body_rate
@@ -261,6 +290,7 @@ class ControlStep:
                 rates = ZERO3
         res.kind, res.send, res.thrust, res.rates = "liftoff", True, thrust, rates
         self.last_thrust, self.last_sat = thrust, False
+        self._last_mu = None
         if r.state is LiftoffState.LIFTED and math.isfinite(r.k_seed):
             self.estimator.seed(r.k_seed, rel_std=0.05)
         return res

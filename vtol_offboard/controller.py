@@ -127,10 +127,12 @@ class ObserverFreeController:
     kp - kv - kI (a larger one is clipped, its jerk dropped).
     """
 
-    __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "_vh", "_z", "_k", "_w2", "_g2s")
+    __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "ff_tan_max", "_vh", "_z", "_k",
+                 "_w2", "_g2s")
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *, g: float = GRAVITY,
-                 v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0):
+                 v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0,
+                 ff_tilt_max_deg: float | None = None):
         self.gains = (gains or Gains()).validate(g)
         r = _vec3("r1", r1)
         n = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
@@ -151,6 +153,9 @@ class ObserverFreeController:
             raise ValueError(f"a_ref_max must be a finite number >= 0 m/s^2, got {a_ref_max!r}")
         self.a_ref_max = float(a_ref_max)
         self.a_ref_down_max = max(0.0, self.g * (1.0 - THRUST_FLOOR) - k.kp - k.kv - k.integral_bound)
+        if ff_tilt_max_deg is not None and not (0.0 < ff_tilt_max_deg < 90.0):
+            raise ValueError(f"ff_tilt_max_deg must be in (0, 90) degrees, got {ff_tilt_max_deg!r}")
+        self.ff_tan_max = None if ff_tilt_max_deg is None else math.tan(math.radians(ff_tilt_max_deg))
 
     @property
     def v_hat(self) -> tuple[float, float, float]:
@@ -201,6 +206,14 @@ class ObserverFreeController:
         if arz > self.a_ref_down_max:
             # keep mu_d3 < g (off L, u_t above the floor): a planner should never ask this much
             arz, jrz = self.a_ref_down_max, 0.0
+        if self.ff_tan_max is not None:
+            # the authority budget: the feedforward's own tilt stays within the limit,
+            # |a_r,h| <= (g - a_r3) tan(tilt_max); only tilts, never takes thrust away
+            nh2 = arx * arx + ary * ary
+            hm = (self.g - arz) * self.ff_tan_max
+            if nh2 > hm * hm:
+                sc = hm / math.sqrt(nh2)
+                arx, ary, jrx, jry = arx * sc, ary * sc, jrx * sc, jry * sc
         na = arx * arx + ary * ary + arz * arz
         if na > self.a_ref_max * self.a_ref_max:
             sc = self.a_ref_max / math.sqrt(na)

@@ -118,7 +118,8 @@ class Daemon:
                                 max_body_rate=cfg.limits.max_body_rate, learn_thrust=cfg.thrust.learn,
                                 estimator_cfg=config_mod.estimator_config(cfg.thrust),
                                 takeoff_cfg=cfg.takeoff, prior_source="the configuration",
-                                a_ref_max=cfg.limits.max_feedforward_accel)
+                                a_ref_max=cfg.limits.max_feedforward_accel, disturbance_cfg=cfg.disturbance,
+                                ff_tilt_max_deg=cfg.limits.max_feedforward_tilt_deg)
         self.fence = Geofence.from_config(cfg.geofence)
         self.safety = SafetyMonitor.from_config(cfg, self.fence)
         # position.source = "gps": the raw GPS and the barometer, no autopilot estimate anywhere
@@ -650,7 +651,7 @@ class Daemon:
         if self.seq is None:
             self.dialect = dialect_for(msg.autopilot).for_position_source(self.cfg.position.source)
             self.seq = Sequencer(self.dialect, self.cfg, self.waypoints, land=self.land, dry_run=self.dry_run,
-                                 accel_budget=self.cfg.limits.max_feedforward_accel)
+                                 accel_budget=config_mod.planner_accel_budget(self.cfg))
             if self.mission_source == "autopilot":
                 from .mission_protocol import AutopilotMission
                 self.mission = AutopilotMission(skip_home=self.dialect.name == "ardupilot", fence=self.fence,

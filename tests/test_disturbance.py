@@ -1,0 +1,143 @@
+"""The disturbance feedforward (vtol_offboard/disturbance.py, (D1)-(D4) of docs/tracking.md):
+learned from a plant that obeys (D1), bounded whatever it is fed, frozen when told, and
+what it feeds forward against its equation and its derivative."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vtol_offboard.controller import ObserverFreeController
+from vtol_offboard.disturbance import DisturbanceConfig, DisturbanceEstimator
+from vtol_offboard.gains import GRAVITY, Gains
+
+DT = 0.004
+
+
+def fly_model(est, b, c, t_end, *, v_r=(0.0, 0.0, 0.0), mu=lambda t: (0.0, 0.0), lag_s=None, t0=0.0, v0=(0.0, 0.0)):
+    """The plant of (D1) with the attitude loop of (D2): v_dot = L mu + b - c v, explicit Euler
+    at the IMU rate; mu(t) is what the 'law' asks.  Returns the final velocity."""
+    lag = est.cfg.lag_s if lag_s is None else lag_s
+    vn, ve = v0
+    ml = mu(t0)
+    t = t0
+    while t < t_end:
+        m = mu(t)
+        est.update(DT, (vn, ve, 0.0), (m[0], m[1], 0.0), True, v_r=v_r)
+        a = 1.0 - math.exp(-DT / lag) if lag > 0 else 1.0
+        ml = (ml[0] + (m[0] - ml[0]) * a, ml[1] + (m[1] - ml[1]) * a)
+        vn += DT * (ml[0] + b[0] - c * vn)
+        ve += DT * (ml[1] + b[1] - c * ve)
+        t += DT
+    return vn, ve
+
+
+def test_a_steady_wind_in_a_hold_is_learned_as_b():
+    est = DisturbanceEstimator()
+    # the law holds the vehicle still against b: mu = -b once it is known; here it asks a
+    # constant 0.5 north and the rest shows in the velocity
+    fly_model(est, b=(2.9, -1.0), c=0.0, t_end=20.0, mu=lambda t: (0.5 * math.sin(t), 0.3 * math.cos(0.7 * t)))
+    assert est.b == pytest.approx((2.9, -1.0), abs=0.05)
+    assert est.c == 0.0     # the reference was at rest: c does not move
+
+
+def test_drag_at_cruise_is_learned_as_c_and_b_stays_what_the_hold_taught():
+    est = DisturbanceEstimator()
+    fly_model(est, b=(0.4, 0.0), c=0.0, t_end=15.0, mu=lambda t: (0.1 * math.sin(t), 0.0))
+    b_hold = est.b
+    assert b_hold[0] == pytest.approx(0.4, abs=0.02)
+    # cruise at ~5 m/s north against drag c = 1 /s (PX4 SIH's): the law asks 5 + noise - b
+    v = fly_model(est, b=(0.4, 0.0), c=1.0, t_end=30.0, t0=15.0, v_r=(5.0, 0.0, 0.0), v0=(5.0, 0.0),
+                  mu=lambda t: (4.6 + 0.3 * math.sin(3 * t), 0.2 * math.sin(2 * t)))
+    assert v[0] == pytest.approx(5.0, abs=0.3)
+    assert est.c == pytest.approx(1.0, abs=0.03)
+    assert est.b == b_hold                       # cruising teaches c only
+
+
+def test_an_accelerating_reference_teaches_nothing():
+    est = DisturbanceEstimator()
+    ks = DisturbanceConfig()
+    est.update(DT, (0, 0, 0), (0, 0, 0), True)
+    for i in range(500):
+        est.update(DT, (0.01 * i, 0, 0), (3.0, 0, 0), True, v_r=(2.0, 0, 0), a_r=(2 * ks.cruise_accel, 0, 0))
+    assert est.b == (0.0, 0.0) and est.c == 0.0
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_estimates_stay_in_their_box_whatever_they_are_fed(seed):
+    rng = np.random.default_rng(seed)
+    cfg = DisturbanceConfig()
+    est = DisturbanceEstimator(cfg)
+    for _ in range(5000):
+        v = rng.normal(0, 20, 3)
+        mu = rng.normal(0, 30, 3)
+        v_r = rng.choice([0.0, 5.0]) * rng.normal(0, 1, 3)
+        est.update(DT, v, mu, bool(rng.random() < 0.95), v_r=v_r)
+        assert 0.0 <= est.c <= cfg.drag_max
+        assert math.hypot(*est.b) <= cfg.bias_max * (1 + 1e-12)
+        a, j = est.feedforward(v_r, rng.normal(0, 3, 3))
+        assert all(math.isfinite(x) for x in a + j)
+
+
+def test_a_non_finite_sample_is_not_learned_and_the_filters_restart():
+    est = DisturbanceEstimator()
+    fly_model(est, b=(1.0, 0.0), c=0.0, t_end=5.0)
+    b = est.b
+    est.update(DT, (math.nan, 0, 0), (0, 0, 0), True)
+    assert est.b == b and est.eps == (0.0, 0.0)
+    # frozen, then live again at a very different velocity: the first live step only restarts
+    est.update(DT, (0, 0, 0), (0, 0, 0), False)
+    est.update(DT, (7.0, -3.0, 0), (1.0, 2.0, 0), True)
+    assert est.b == b and est.eps == (0.0, 0.0)
+    est.update(DT, (7.0, -3.0, 0), (1.0, 2.0, 0), True)
+    assert abs(est.b[0] - b[0]) < 0.01          # no step from the stale filter state
+
+
+def test_feedforward_is_d4_and_its_jerk_is_its_derivative():
+    est = DisturbanceEstimator()
+    est.b, est.c = (0.7, -0.2), 0.9
+    a, j = est.feedforward((3.0, -1.0, 0.5), (0.4, 0.1, -0.2))
+    assert a == pytest.approx((0.9 * 3.0 - 0.7, 0.9 * -1.0 + 0.2, 0.0))
+    assert j == pytest.approx((0.9 * 0.4, 0.9 * 0.1, 0.0))
+    # along a reference v_r(t) = (sin t, t^2, 0) with the estimates constant: j = d a / dt
+    h = 1e-6
+    for t in (0.3, 1.1, 2.0):
+        vr = lambda s: (math.sin(s), s * s, 0.0)
+        ar = (math.cos(t), 2 * t, 0.0)
+        fd = [(p - m) / (2 * h) for p, m in zip(est.feedforward(vr(t + h), ar)[0], est.feedforward(vr(t - h), ar)[0])]
+        assert est.feedforward(vr(t), ar)[1] == pytest.approx(fd, abs=1e-6)
+
+
+def test_disabled_feeds_nothing_forward():
+    est = DisturbanceEstimator(DisturbanceConfig(enabled=False))
+    fly_model(est, b=(2.0, 2.0), c=0.0, t_end=3.0)
+    assert est.feedforward((5, 5, 0), (1, 1, 0)) == ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert est.b == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("bad", [dict(filter_s=0.0), dict(bias_time_s=-1.0), dict(drag_max=math.nan),
+                                 dict(lag_s=-0.1)])
+def test_a_bad_configuration_names_its_key(bad):
+    (key,) = bad
+    with pytest.raises(ValueError, match=f"disturbance.{key}"):
+        DisturbanceEstimator(DisturbanceConfig(**bad))
+
+
+# ---------------------------------------------------------------- the authority budget
+def test_the_feedforward_tilt_limit_clips_only_the_horizontal_part():
+    g = GRAVITY
+    ctrl = ObserverFreeController(Gains(), a_ref_max=20.0, ff_tilt_max_deg=40.0)
+    args = (0.004, (0, 0, -5), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, -5))
+    tan40 = math.tan(math.radians(40.0))
+    for a_r3 in (0.0, -3.0, 1.0):       # (a_ref_down_max is 1.35 with the default gains)
+        cmd = ctrl.update(*args, (0, 0, 0), (12.0, 5.0, a_r3), (1.0, 0.0, 0.0))
+        h = math.hypot(cmd.a_ref[0], cmd.a_ref[1])
+        assert h == pytest.approx((g - a_r3) * tan40)
+        assert cmd.a_ref[2] == a_r3                                    # the vertical is untouched
+        assert cmd.a_ref[0] / cmd.a_ref[1] == pytest.approx(12.0 / 5.0)   # the direction kept
+    # within the limit nothing changes, to the bit
+    cmd = ctrl.update(*args, (0, 0, 0), (3.0, 4.0, 0.0), None)
+    assert cmd.a_ref == (3.0, 4.0, 0.0)
+    # and the thrust never goes below the floor of (28') whatever the horizontal request
+    assert ctrl.update(*args, (0, 0, 0), (50.0, 0.0, 9.0), None).thrust >= 0.2 * g - 1e-9
