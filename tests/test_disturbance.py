@@ -42,17 +42,19 @@ def test_a_steady_wind_in_a_hold_is_learned_as_b():
     assert est.c == 0.0     # the reference was at rest: c does not move
 
 
-def test_drag_at_cruise_is_learned_as_c_and_b_stays_what_the_hold_taught():
+def test_drag_at_cruise_is_learned_as_c_a_push_across_the_leg_as_b_along_it_nothing_more():
     est = DisturbanceEstimator()
     fly_model(est, b=(0.4, 0.0), c=0.0, t_end=15.0, mu=lambda t: (0.1 * math.sin(t), 0.0))
     b_hold = est.b
     assert b_hold[0] == pytest.approx(0.4, abs=0.02)
-    # cruise at ~5 m/s north against drag c = 1 /s (PX4 SIH's): the law asks 5 + noise - b
-    v = fly_model(est, b=(0.4, 0.0), c=1.0, t_end=30.0, t0=15.0, v_r=(5.0, 0.0, 0.0), v0=(5.0, 0.0),
-                  mu=lambda t: (4.6 + 0.3 * math.sin(3 * t), 0.2 * math.sin(2 * t)))
+    # cruise at ~5 m/s north against drag c = 1 /s (PX4 SIH's) and a new push east of 0.5:
+    # the law asks 5 + noise - b north and a little east
+    v = fly_model(est, b=(0.4, 0.5), c=1.0, t_end=35.0, t0=15.0, v_r=(5.0, 0.0, 0.0), v0=(5.0, 0.0),
+                  mu=lambda t: (4.6 + 0.3 * math.sin(3 * t), -0.5 + 0.2 * math.sin(2 * t)))
     assert v[0] == pytest.approx(5.0, abs=0.3)
     assert est.c == pytest.approx(1.0, abs=0.03)
-    assert est.b == b_hold                       # cruising teaches c only
+    assert est.b[0] == b_hold[0]                 # along the leg: c's, not b's
+    assert est.b[1] == pytest.approx(0.5, abs=0.03)
 
 
 def test_an_accelerating_reference_teaches_nothing():
@@ -141,3 +143,98 @@ def test_the_feedforward_tilt_limit_clips_only_the_horizontal_part():
     assert cmd.a_ref == (3.0, 4.0, 0.0)
     # and the thrust never goes below the floor of (28') whatever the horizontal request
     assert ctrl.update(*args, (0, 0, 0), (50.0, 0.0, 9.0), None).thrust >= 0.2 * g - 1e-9
+
+
+# ---------------------------------------------------------------- in the per-sample path
+def _control_step(**kw):
+    from vtol_offboard.control_step import ControlStep
+    from vtol_offboard.thrust import ThrustModel
+    s = ControlStep(Gains(), ThrustModel(0.5), **kw)
+    s.start_controller((0.2, 0.0, 0.45))
+    return s
+
+
+def test_a_hold_the_tilt_limit_cannot_give_is_said_once_after_a_second():
+    from vtol_offboard.control_step import CANNOT_HOLD_S, ImuReading
+    s = _control_step(ff_tilt_max_deg=20.0, a_ref_max=10.0)
+    s.disturbance.b = (-5.0, 0.0)                  # a push south the law must answer with 5 north
+    acc, mag = (0.0, 0.0, -GRAVITY), (0.2, 0.0, 0.45)
+    s.sample(ImuReading(0, acc, mag), mode="control")
+    said = []
+    for k in range(1, int(2 * CANNOT_HOLD_S / DT) + 1):
+        r = s.sample(ImuReading(k * 4000, acc, mag), mode="control", p=(0, 0, -5), v=(0, 0, 0), airborne=False)
+        said += [(k * DT, text) for sev, text in r.notes if text.startswith("cannot hold")]
+        assert math.hypot(*r.cmd.a_ref[:2]) == pytest.approx(GRAVITY * math.tan(math.radians(20.0)))
+    assert len(said) == 1 and said[0][0] == pytest.approx(CANNOT_HOLD_S, abs=DT)
+    assert "5.0 m/s^2" in said[0][1] and "tilt limit 20 deg" in said[0][1] and "3.6" in said[0][1]
+
+
+def _leg_flight(preset, enabled):
+    """The 40 m leg at 5 m/s of issue 19 in the closed loop (no network), the product's
+    ControlStep with the defaults' limits, flown on a stub preset: seconds from leaving the
+    start by 0.5 m to the estimate within 0.5 m of the goal, and the overshoot past it."""
+    from sitl_stub.closed_loop import Scenario, simulate
+    from sitl_stub.presets import PRESETS
+    from vtol_offboard.config import Config, planner_accel_budget
+    from vtol_offboard.control_step import Reference, StepController
+    from vtol_offboard.thrust import ThrustModel
+    from vtol_offboard.trajectory import Planner, TrajectoryLimits
+    cfg = Config()
+    veh, z, goal = PRESETS[preset], -100.0, np.array([40.0, 0.0, -100.0])
+    r = cfg.reference
+    planner = Planner((0, 0, z), TrajectoryLimits(speed=5.0, vertical_speed=r.max_vertical_speed, accel=r.max_accel,
+                                                  jerk=r.max_jerk), accel_budget=planner_accel_budget(cfg))
+    clock = [0.0]
+
+    def ref(dt):          # 2 s of hover first, as after the daemon's take-off
+        clock[0] += dt
+        if clock[0] >= 2.0 and planner.goal != tuple(goal):
+            planner.set_goal(tuple(goal))
+        s = planner.step(dt) if clock[0] >= 2.0 else planner.state
+        return Reference(s.p, s.v, s.a, s.j)
+    ctl = StepController(cfg.gains, (0.2, 0.0, 0.45), ThrustModel(hover_thrust=veh.hover_thrust), reference=ref,
+                         a_ref_max=cfg.limits.max_feedforward_accel, ff_tilt_max_deg=cfg.limits.max_feedforward_tilt_deg,
+                         disturbance_cfg=DisturbanceConfig(enabled=enabled))
+    tr = simulate(ctl, Scenario(p0=(0, 0, z), p_ref=(0, 0, z), duration=20.0, vehicle=veh), seed=0)
+    p = tr.p_seen
+    left = tr.t[np.argmax(np.linalg.norm(p - p[0], axis=1) > 0.5)]
+    inside = np.linalg.norm(p - goal, axis=1) <= 0.5
+    arrival = tr.t[np.argmax(inside)] - left if inside.any() else math.inf
+    return arrival, float(p[:, 0].max() - goal[0]), ctl.step.disturbance
+
+
+@pytest.mark.parametrize("preset", ["px4-sih", "arducopter"])
+def test_the_40m_leg_arrives_within_the_issues_time_with_the_drag_fed_forward(preset):
+    """Issue 19's leg on the stub presets identified on the real stacks: with the feedforward it
+    arrives within 9 s with at most 0.5 m overshoot; without it PX4 SIH's 1 /s drag (and
+    ArduCopter's 0.57 /s) make it seconds late.  The real stacks fly it in tests/test_real_sitl.py."""
+    on, over, dist = _leg_flight(preset, True)
+    off, _, _ = _leg_flight(preset, False)
+    assert on <= 9.0 and over <= 0.5, (on, over)
+    assert off > on + 2.0, (off, on)
+    assert 0.1 < dist.c < 1.5                        # drag learned in cruise, inside its box
+
+
+def test_a_12_m_s_wind_is_held_within_0_3_m_where_the_integral_window_alone_cannot():
+    """The iris in a steady 12 m/s wind (drag 2.9 m/s^2: more than kp, beyond the integral's
+    2 m window) holding a point 10 m away in the closed loop: with b learned it holds within
+    0.3 m; without it the vehicle sits downwind.  (The e2e flight with take-off, gusts and a
+    landing is tests/test_e2e_flight.py.)"""
+    from sitl_stub.closed_loop import Scenario, simulate
+    from sitl_stub.plant import IRIS
+    from sitl_stub.wind import WindModel
+    from vtol_offboard.control_step import StepController
+    from vtol_offboard.thrust import ThrustModel
+    z = -100.0
+    goal = (10.0, 5.0, z)
+    errs = {}
+    for enabled in (True, False):
+        ctl = StepController(Gains(), (0.2, 0.0, 0.45), ThrustModel(0.5), ff_tilt_max_deg=40.0, a_ref_max=10.0,
+                             disturbance_cfg=DisturbanceConfig(enabled=enabled))
+        sc = Scenario(p0=goal, p_ref=goal, duration=30.0, vehicle=IRIS, wind=WindModel(steady=(12.0, 0.0, 0.0)))
+        tr = simulate(ctl, sc, seed=1)
+        errs[enabled] = np.linalg.norm(tr.p - np.array(goal), axis=1)[tr.t > 20.0]
+        if enabled:
+            assert ctl.step.disturbance.b[0] > 0.5       # the wind's push, learned north-going
+    assert np.max(errs[True]) < 0.3, np.max(errs[True])
+    assert np.median(errs[False]) > 0.3

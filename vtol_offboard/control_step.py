@@ -30,6 +30,7 @@ ZERO3 = (0.0, 0.0, 0.0)
 MAX_STEP_DT = 0.1          # s: a longer IMU gap is not integrated over (the law restarts its dt)
 REBOOT_BACKSTEP_US = 1_000_000
 THRUST_LEARN_MAX_SPEED = 1.5   # m/s horizontal: the thrust map learns only below it (sample())
+CANNOT_HOLD_S = 1.0            # s of a hold's feedforward cut by the tilt limit before it is said
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,8 @@ class ControlStep:
         self.disturbance = DisturbanceEstimator(disturbance_cfg)
         self.ff_tilt_max_deg = ff_tilt_max_deg
         self._last_mu = None           # mu_d of the last control step: what acted since
+        self.cut_s = 0.0               # how long the tilt limit has cut a hold's feedforward
+        self._cut_said = False
         self.max_body_rate = float(max_body_rate)
         self.a_ref_max = float(a_ref_max)
         self.acc_filter_s = float(acc_filter_s)
@@ -232,6 +235,7 @@ class ControlStep:
             self._last_mu = None
             return res
         self._last_mu = cmd.mu_d
+        self._authority(res, dt, a_r, cmd.a_ref, ref.v)
         thrust, sat = self._normalised(cmd.thrust)
         lim = self.max_body_rate
         w = cmd.body_rate
@@ -247,6 +251,25 @@ class ControlStep:
         self.saturations += sat
         self.rate_clips += res.sat_rate
         return res
+
+    def _authority(self, res: StepResult, dt: float, asked, used, v_r) -> None:
+        """Say once, after CANNOT_HOLD_S of it, when the feedforward the disturbance needs at a
+        hold is cut by the tilt limit (or the norm bound): the vehicle is being pushed off
+        and cannot come back, and the operator should hear it before the hold times out."""
+        cut = (asked[0] - used[0]) ** 2 + (asked[1] - used[1]) ** 2 > 1e-6
+        at_rest = v_r[0] * v_r[0] + v_r[1] * v_r[1] + v_r[2] * v_r[2] < 0.01
+        if cut and at_rest:
+            self.cut_s += dt
+            if self.cut_s >= CANNOT_HOLD_S and not self._cut_said:
+                self._cut_said = True
+                need, have = math.hypot(asked[0], asked[1]), math.hypot(used[0], used[1])
+                lim = f"the tilt limit {self.ff_tilt_max_deg:g} deg" if self.ff_tilt_max_deg else "the feedforward bound"
+                res.notes.append((4, f"cannot hold: the push needs {need:.1f} m/s^2 horizontally, "
+                                     f"{lim} gives {have:.1f}; drifting downwind"))
+        else:
+            self.cut_s = 0.0
+            if self._cut_said and not cut:
+                self._cut_said = False
 
     def _ground_contact(self, dt, sf_up) -> None:
         """Ground contact seen by the accelerometer, without the attitude or the position: in

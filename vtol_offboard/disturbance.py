@@ -14,7 +14,10 @@ with no attitude, and hands back the acceleration the reference will cost:
           loop's lag from mu_d to the acceleration it makes)
     (D3)  y_hat = b_hat - c_hat F v,   eps = y - y_hat,
           b_hat_dot = gamma_b eps,   c_hat_dot = -gamma_c (eps . F v)     (gradient of eps^2 / 2),
-          each projected onto its box: c_hat in [0, c_max], |b_hat| <= b_max
+          each projected onto its box: c_hat in [0, c_max], |b_hat| <= b_max; which of them
+          moves is chosen by the reference: at rest b; cruising (|v_r| >= cruise_speed, |a_r|
+          small) c, and b only across the leg, b_hat_dot = gamma_b (eps . n) n, n _|_ v_r;
+          accelerating, neither
     (D4)  a_delta = c_hat v_r - b_hat,   j_delta = c_hat a_r   (the feedforward: mu_d = a_r +
           a_delta - ... cancels delta on the reference; the estimates' own rates are left out
           of j_delta: they are bounded by gamma and the box, and slow)
@@ -128,16 +131,30 @@ class DisturbanceEstimator:
         sr2 = v_r[0] * v_r[0] + v_r[1] * v_r[1] + v_r[2] * v_r[2]
         steady = a_r[0] * a_r[0] + a_r[1] * a_r[1] + a_r[2] * a_r[2] < k.cruise_accel * k.cruise_accel
         if steady and sr2 < k.rest_speed * k.rest_speed:
-            bn += dt * self.gamma_b * en
-            be += dt * self.gamma_b * ee
-            nb = math.sqrt(bn * bn + be * be)
-            if nb > k.bias_max:
-                s = k.bias_max / nb
-                bn, be = bn * s, be * s
-            self.b = (bn, be)
-        elif steady and v_r[0] * v_r[0] + v_r[1] * v_r[1] >= k.cruise_speed * k.cruise_speed:
+            self._set_b(bn + dt * self.gamma_b * en, be + dt * self.gamma_b * ee)
+        elif steady and (sh2 := v_r[0] * v_r[0] + v_r[1] * v_r[1]) >= k.cruise_speed * k.cruise_speed:
+            # along the leg the residual is drag (c); across it, a push the drag cannot explain
+            # (a crosswind's change with speed, an estimate that drifts sideways): b's cross part
             c -= dt * self.gamma_c * (en * vf[0] + ee * vf[1])
             self.c = min(max(c, 0.0), k.drag_max)
+            ux, uy = v_r[0] / math.sqrt(sh2), v_r[1] / math.sqrt(sh2)
+            cross = -uy * en + ux * ee
+            bn -= dt * self.gamma_b * cross * uy
+            be += dt * self.gamma_b * cross * ux
+            self._set_b(bn, be)
+
+    def summary(self) -> dict:
+        """What the flight taught, for the flight summary."""
+        return {"enabled": self.cfg.enabled, "drag_c_per_s": round(self.c, 4),
+                "push_b_m_s2": [round(x, 4) for x in self.b]}
+
+    def _set_b(self, bn: float, be: float) -> None:
+        """b_hat, projected onto |b| <= b_max (D3)."""
+        nb = math.sqrt(bn * bn + be * be)
+        if nb > self.cfg.bias_max:
+            s = self.cfg.bias_max / nb
+            bn, be = bn * s, be * s
+        self.b = (bn, be)
 
     def feedforward(self, v_r, a_r) -> tuple[tuple, tuple]:
         """(a_delta, j_delta) of (D4), NED (down component 0), for the reference (v_r, a_r)."""

@@ -941,7 +941,8 @@ class Daemon:
                  "chi_ref": ref.chi, "chi_dot_ref": ref.chi_dot, "heading_goal": seq.heading_goal,
                  "sat_thrust": r.sat_thrust, "sat_rate": r.sat_rate, "imu_time_usec": tus,
                  "latency": (t_out - t_ns) * 1e-9, "phase": phase, "integrate": r.integrated,
-                 "hover_thrust": est.hover_thrust, "thrust_map_rel_std": est.rel_std}
+                 "hover_thrust": est.hover_thrust, "thrust_map_rel_std": est.rel_std,
+                 "a_delta": r.a_delta, "drag_c": self.step.disturbance.c, "dist_b": self.step.disturbance.b}
         self.settling.update(t_v, self.p, goal, phase)   # what /controller/state records
         if self._step_api:
             # one enqueue for the IMU sample, the setpoint and the controller state
@@ -990,6 +991,7 @@ class Daemon:
                              "prior_source": self.step.estimator.prior_source,
                              "learned": self.step.estimator.hover_thrust if self.cfg.thrust.learn else None,
                              "converged": self.step.estimator.converged},
+            "disturbance": self.step.disturbance.summary(),
             "r1_source": self.r1_source,
             "position_source": self._position_source_text(),
             "failsafe_action": self.safety.action.value,   # "land" with position.source = "gps"

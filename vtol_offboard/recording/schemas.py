@@ -280,6 +280,11 @@ CONTROLLER_STATE_FIELDS: dict = {
     "zeta": _vec("integral state zeta of (26') used by the step, NED"),
     "mu_i": _vec("the integral's part of mu_d, -ki_bound h(zeta), NED [m/s^2]"),
     "integrate": {"type": ["boolean", "null"], "description": "the integral advanced on this step"},
+    "a_ff": _vec("the acceleration the law fed forward: a_r + a_delta after the tilt and norm guards "
+                 "(controller.py), NED [m/s^2]"),
+    "a_delta": _vec("the disturbance feedforward c v_r - b (D4), NED [m/s^2]"),
+    "drag_c": _num("the linear drag c learned in cruise (D3) [1/s]"),
+    "dist_b": _vec("the steady push b learned at rest (D3), north and east [m/s^2]", 2),
     "hover_thrust": _num("hover throttle of the thrust map learned in flight [0..1]"),
     "thrust_map_rel_std": _num("relative standard deviation of the learned thrust map"),
 }

@@ -43,7 +43,7 @@ _DERIVED_IN = frozenset({"ATTITUDE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED"
 # (state key, ControlCommand attribute): the producer sends the attributes' values in this order
 CMD_FIELDS = (("mu_d", "mu_d"), ("u_t", "thrust"), ("omega", "body_rate"), ("q_d", "q_d"),
               ("v_hat", "v_hat"), ("v_tilde", "v_tilde"), ("beta", "beta"), ("e_p", "e_p"), ("dt", "dt"),
-              ("e_v", "e_v"), ("zeta", "zeta"), ("mu_i", "mu_i"))
+              ("e_v", "e_v"), ("zeta", "zeta"), ("mu_i", "mu_i"), ("a_ff", "a_ref"))
 _CMD_KEYS = tuple(k for k, _ in CMD_FIELDS)
 _NON_VEHICLE_TYPES = {6, 18, 26, 27}  # GCS, ONBOARD_CONTROLLER, GIMBAL, ADSB
 _MAV_AUTOPILOT_INVALID = 8
