@@ -23,13 +23,14 @@ def fly_model(est, b, c, t_end, *, v_r=(0.0, 0.0, 0.0), mu=lambda t: (0.0, 0.0),
     ml = mu(t0)
     t = t0
     while t < t_end:
-        m = mu(t)
-        est.update(DT, (vn, ve, 0.0), (m[0], m[1], 0.0), True, v_r=v_r)
+        m = mu(t)                    # what the law asks now; it acts over the next DT
         a = 1.0 - math.exp(-DT / lag) if lag > 0 else 1.0
         ml = (ml[0] + (m[0] - ml[0]) * a, ml[1] + (m[1] - ml[1]) * a)
         vn += DT * (ml[0] + b[0] - c * vn)
         ve += DT * (ml[1] + b[1] - c * ve)
         t += DT
+        # as ControlStep does: the new velocity with the mu_d that made it
+        est.update(DT, (vn, ve, 0.0), (m[0], m[1], 0.0), True, v_r=v_r)
     return vn, ve
 
 
@@ -93,7 +94,9 @@ def test_a_non_finite_sample_is_not_learned_and_the_filters_restart():
     est.update(DT, (7.0, -3.0, 0), (1.0, 2.0, 0), True)
     assert est.b == b and est.eps == (0.0, 0.0)
     est.update(DT, (7.0, -3.0, 0), (1.0, 2.0, 0), True)
-    assert abs(est.b[0] - b[0]) < 0.01          # no step from the stale filter state
+    # the residual is made of the present only: the velocity did not change while the law
+    # asked (1, 2), so eps = -mu_d - b, nothing of the stale filters
+    assert est.eps == pytest.approx((-1.0 - b[0], -2.0 - b[1]), abs=1e-9)
 
 
 def test_feedforward_is_d4_and_its_jerk_is_its_derivative():

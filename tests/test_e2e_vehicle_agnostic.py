@@ -81,6 +81,7 @@ class Case:
     sitl_args: tuple
     true_hover: Callable[[float], float]   # the plant's hover throttle at sim time t
     what: str
+    radius: float = RADIUS                  # the hold judged on the truth within this [m]
 
 
 def _const(h):
@@ -100,6 +101,12 @@ CASES = [
          "hover thrust 0.75, MPC_THR_HOVER 0.5"),
     Case("wind_8_gusts", ("--wind", "8,0,0", *_gusts()), _const(NOMINAL_HOVER),
          "8 m/s steady wind from the south plus (1 - cos) gusts of (4, 2, 0) m/s every 7 s"),
+    # issue 19: a wind whose drag (2.9 m/s^2 on the iris) exceeds kp and is met beyond the
+    # integral's 2 m window; held by the disturbance feedforward (docs/tracking.md (D1)-(D4)),
+    # judged within 0.3 m as the issue asks
+    Case("wind_12", ("--wind", "12,0,0"), _const(NOMINAL_HOVER), "12 m/s steady wind from the south", radius=0.3),
+    Case("wind_12_gusts", ("--wind", "12,0,0", *_gusts()), _const(NOMINAL_HOVER),
+         "12 m/s steady wind plus (1 - cos) gusts of (4, 2, 0) m/s every 7 s", radius=0.3),
     # rotor 1 weak from the start: the take-off has to cope with it (hover 0.5 / (1 - 0.25 / 4))
     Case("rotor_75", ("--fault", "rotor_loss.1@0=25"), _const(NOMINAL_HOVER / (1 - 0.25 / 4)),
          "rotor 1 at 75 % from boot"),
@@ -281,7 +288,7 @@ def test_takes_off_holds_within_02m_for_5s_lands_exit_0(case, tmp_path):
     # truth dense over the window (no lost datagram hides an excursion)
     assert "hold_true_max" in m, rep
     assert m["hold_truth_gap_s"] < 0.1 and max(m["hold_truth_cover"]) < 0.1, rep
-    assert m["hold_true_max"] <= RADIUS, rep
+    assert m["hold_true_max"] <= case.radius, rep
     # landed below the goal and disarmed (the vehicle's own heartbeat after the daemon exited)
     last = m["last_truth"]
     assert last[2] > -0.05 and math.hypot(last[0] - GOAL[0], last[1] - GOAL[1]) < 0.5, rep

@@ -58,9 +58,9 @@ class DisturbanceConfig:
     """
 
     enabled: bool = True
-    filter_s: float = 0.5
-    lag_s: float = 0.1
-    bias_time_s: float = 2.0
+    filter_s: float = 0.1
+    lag_s: float = 0.0
+    bias_time_s: float = 0.5
     drag_time_s: float = 1.0
     drag_ref_speed: float = 3.0
     drag_max: float = 2.0
@@ -85,7 +85,7 @@ class DisturbanceEstimator:
     """(D1)-(D4) on the two horizontal axes; ``update`` once per control step, then
     ``feedforward(v_r, a_r)`` for the reference of that step."""
 
-    __slots__ = ("cfg", "gamma_b", "gamma_c", "b", "c", "_vf", "_ml", "_mf", "_live", "eps")
+    __slots__ = ("cfg", "gamma_b", "gamma_c", "b", "c", "_vf", "_vp", "_ml", "_mf", "_live", "eps")
 
     def __init__(self, cfg: DisturbanceConfig | None = None, c0: float = 0.0):
         self.cfg = (cfg or DisturbanceConfig()).validate()
@@ -95,7 +95,7 @@ class DisturbanceEstimator:
         self.b = (0.0, 0.0)            # b_hat, m/s^2, (north, east)
         self.c = min(max(float(c0), 0.0), k.drag_max)   # c_hat, 1/s
         self._live = False
-        self._vf = self._ml = self._mf = (0.0, 0.0)
+        self._vf = self._vp = self._ml = self._mf = (0.0, 0.0)
         self.eps = (0.0, 0.0)          # the last residual eps of (D3), m/s^2
 
     def update(self, dt: float, v, mu_d, adapt: bool, v_r=(0.0, 0.0, 0.0), a_r=(0.0, 0.0, 0.0)) -> None:
@@ -110,15 +110,19 @@ class DisturbanceEstimator:
             return
         if not self._live:             # restart the filters from the present: y starts at 0
             self._live = True
-            self._vf, self._ml, self._mf = (vn, ve), (mn, me), (mn, me)
+            self._vf, self._vp, self._ml, self._mf = (vn, ve), (vn, ve), (mn, me), (mn, me)
             return
         k = self.cfg
         af = 1.0 - math.exp(-dt / k.filter_s)
         al = 1.0 - math.exp(-dt / k.lag_s) if k.lag_s > 0.0 else 1.0
         ml = (self._ml[0] + (mn - self._ml[0]) * al, self._ml[1] + (me - self._ml[1]) * al)
         mf = (self._mf[0] + (ml[0] - self._mf[0]) * af, self._mf[1] + (ml[1] - self._mf[1]) * af)
-        vf = (self._vf[0] + (vn - self._vf[0]) * af, self._vf[1] + (ve - self._vf[1]) * af)
-        self._ml, self._mf, self._vf = ml, mf, vf
+        # v is continuous (the integral of what mu_d made), mu_d is held over dt: F takes v's
+        # mid-interval value, so that (v - F v)/tau_f of a ramp is its slope exactly, not 2 %
+        # short (dt/(2 tau_f) at 250 Hz)
+        un, ue = 0.5 * (vn + self._vp[0]), 0.5 * (ve + self._vp[1])
+        vf = (self._vf[0] + (un - self._vf[0]) * af, self._vf[1] + (ue - self._vf[1]) * af)
+        self._ml, self._mf, self._vf, self._vp = ml, mf, vf, (vn, ve)
         # (D2) y = (v - F v)/tau_f - F L mu_d ;  (D3) eps = y - (b_hat - c_hat F v)
         bn, be = self.b
         c = self.c
