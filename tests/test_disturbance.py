@@ -43,19 +43,28 @@ def test_a_steady_wind_in_a_hold_is_learned_as_b():
     assert est.c == 0.0     # the reference was at rest: c does not move
 
 
-def test_drag_at_cruise_is_learned_as_c_a_push_across_the_leg_as_b_along_it_nothing_more():
+def test_drag_at_cruise_is_learned_as_c_and_b_stays_what_the_hold_taught():
     est = DisturbanceEstimator()
     fly_model(est, b=(0.4, 0.0), c=0.0, t_end=15.0, mu=lambda t: (0.1 * math.sin(t), 0.0))
     b_hold = est.b
     assert b_hold[0] == pytest.approx(0.4, abs=0.02)
-    # cruise at ~5 m/s north against drag c = 1 /s (PX4 SIH's) and a new push east of 0.5:
-    # the law asks 5 + noise - b north and a little east
-    v = fly_model(est, b=(0.4, 0.5), c=1.0, t_end=35.0, t0=15.0, v_r=(5.0, 0.0, 0.0), v0=(5.0, 0.0),
-                  mu=lambda t: (4.6 + 0.3 * math.sin(3 * t), -0.5 + 0.2 * math.sin(2 * t)))
+    # cruise at ~5 m/s north against drag c = 1 /s (PX4 SIH's): the law asks 5 + noise - b
+    v = fly_model(est, b=(0.4, 0.0), c=1.0, t_end=35.0, t0=15.0, v_r=(5.0, 0.0, 0.0), v0=(5.0, 0.0),
+                  mu=lambda t: (4.6 + 0.3 * math.sin(3 * t), 0.2 * math.sin(2 * t)))
     assert v[0] == pytest.approx(5.0, abs=0.3)
     assert est.c == pytest.approx(1.0, abs=0.03)
-    assert est.b[0] == b_hold[0]                 # along the leg: c's, not b's
-    assert est.b[1] == pytest.approx(0.5, abs=0.03)
+    assert est.b == b_hold                       # cruising teaches c only
+
+
+def test_b_learns_only_where_the_integral_cannot_bring_the_vehicle_back():
+    cfg = DisturbanceConfig()
+    near, far = DisturbanceEstimator(cfg), DisturbanceEstimator(cfg)
+    for est, e in ((near, 0.5 * cfg.push_error_m), (far, 2.0 * cfg.push_error_m)):
+        est.update(DT, (0, 0, 0), (0, 0, 0), True, e_p=(e, 0.0, 0.0))
+        for _ in range(2000):        # the law asks 1 m/s^2 north and nothing moves: a push of -1
+            est.update(DT, (0, 0, 0), (1.0, 0, 0), True, e_p=(e, 0.0, 0.0))
+    assert near.b == (0.0, 0.0)                  # inside: the integral's hold, b untouched
+    assert far.b[0] == pytest.approx(-1.0, abs=0.02)
 
 
 def test_an_accelerating_reference_teaches_nothing():

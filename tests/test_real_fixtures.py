@@ -22,8 +22,8 @@ def test_real_sitl_tests_skip_with_the_reason_when_the_stacks_are_absent(tmp_pat
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=110)
     out = r.stdout + r.stderr
     assert r.returncode == 0, out
-    # every real-stack test marked real_sitl (nine flights in test_real_sitl.py, one here)
-    assert "10 skipped" in out and "passed" not in out and "failed" not in out, out
+    # every real-stack test marked real_sitl (eleven flights in test_real_sitl.py, one here)
+    assert "12 skipped" in out and "passed" not in out and "failed" not in out, out
     assert "px4 SITL not found (/nonexistent/px4-sih/bin/px4" in out, out
     assert "arducopter SITL not found (/nonexistent/arducopter/arducopter" in out, out
     assert "set VTOL_REAL_SITL_DIR" in out, out

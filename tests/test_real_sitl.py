@@ -140,6 +140,69 @@ def test_yaw_90_points_east_through_the_hold(kind, real_stack, tmp_path, request
                           + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:]))
 
 
+# ------------------------------------------------------------------ issue 19: the 40 m leg at 5 m/s
+LEG_GOAL = (40.0, 0.0, -8.0)
+# from leaving the take-off point by 0.5 m to the estimate (LOCAL_POSITION_NED, as the stacks'
+# own controllers are judged) within 0.5 m of the goal: issue 19's "Done when" (PX4's own
+# controller 8.2 s, ArduCopter's GUIDED 7.9 s in BENCHMARKS.md; the daemon before the drag
+# feedforward 21.6-23.8 s and 10.6-11.5 s)
+LEG_ARRIVAL_S = {"px4": 10.0, "arducopter": 9.0}
+LEG_OVERSHOOT_M = 0.5
+
+
+def leg_figures(log, goal=LEG_GOAL, radius: float = 0.5, after_s: float = 5.0) -> dict:
+    """The leg judged on the autopilot's estimate: seconds from leaving the mission's start by
+    0.5 m to within ``radius`` of ``goal``, and the overshoot past it along the leg up to
+    ``after_s`` later (``real_metrics.leg_metrics``' definition)."""
+    fa, _ = RM.daemon_arrays(log, goal)
+    out = {"arrival_from_leaving_s": None, "overshoot_m": None}
+    if fa.t_goal is None or not len(fa.t_pos):
+        return out
+    t, p = np.asarray(fa.t_pos, dtype=float), np.asarray(fa.pos, dtype=float)
+    i0 = min(int(np.searchsorted(t, fa.t_goal)), len(t) - 1)
+    after = t >= fa.t_goal
+    gone = after & (np.linalg.norm(p - p[i0], axis=1) > 0.5)
+    inside = after & (np.linalg.norm(p - np.asarray(goal), axis=1) <= radius)
+    if not gone.any() or not inside.any():
+        return out
+    t_left, t_in = float(t[np.argmax(gone)]), float(t[np.argmax(inside)])
+    out["arrival_from_leaving_s"] = round(t_in - t_left, 3)
+    leg = RM.leg_metrics(fa, p[i0], radius=radius, after_s=after_s)
+    out.update(overshoot_m=leg["overshoot_m"], tilt_max_deg=leg["tilt_max_deg"], arrival_s=leg["arrival_s"])
+    return out
+
+
+@pytest.mark.real_sitl
+@pytest.mark.parametrize("kind", [_case("px4", "px4-sih"), _case("arducopter", "arducopter-sitl")])
+def test_the_40m_leg_at_5_m_s_arrives_in_time_without_overshoot(kind, real_stack, tmp_path, request):
+    """``--target 40,0,-8 --speed 5 --hold 5 --land`` in the default configuration: the drag the
+    daemon learns in cruise and feeds forward (docs/tracking.md (D1)-(D4)) brings the vehicle
+    within 0.5 m of the goal no later than 10 s (PX4 SIH) / 9 s (ArduCopter SITL) after it left
+    the take-off point by 0.5 m, at most 0.5 m past the goal, landed, exit 0."""
+    st = real_stack(kind, instance=INSTANCE)
+    log_dir = tmp_path / "logs"
+    argv = daemon_argv("run", "--connect", st.url, "--target", ",".join(f"{x:g}" for x in LEG_GOAL),
+                       "--speed", "5", "--hold", "5", "--land", "--log-dir", str(log_dir),
+                       "--summary-json", str(tmp_path / "summary.json"), *_link_args(st, tmp_path, always=True))
+    code, console = run_daemon(argv, DEADLINE_S[kind], tmp_path, request.node)
+    log = _flight_log(log_dir, code, console)
+    got = leg_figures(log)
+    summary = json.loads((tmp_path / "summary.json").read_text()) if (tmp_path / "summary.json").exists() else {}
+    got["disturbance"] = summary.get("disturbance")
+    got["exit"] = code
+    print(f"{kind} leg: measured {json.dumps(got, default=str)}")
+    failures = []
+    if code != 0:
+        failures.append(f"exit {code}")
+    arr = got["arrival_from_leaving_s"]
+    if arr is None or arr > LEG_ARRIVAL_S[kind]:
+        failures.append(f"within 0.5 m of the goal {arr} s after leaving the take-off point (> {LEG_ARRIVAL_S[kind]:g} s)")
+    if got["overshoot_m"] is None or got["overshoot_m"] > LEG_OVERSHOOT_M:
+        failures.append(f"overshoot {got['overshoot_m']} m (> {LEG_OVERSHOOT_M} m)")
+    assert not failures, (f"{kind} leg: " + "; ".join(failures) + "\nmeasured: " + json.dumps(got, default=str)
+                          + "\nconsole tail:\n" + "\n".join(console.splitlines()[-15:]))
+
+
 # ------------------------------------------------------------------ issue 18: the raw GPS as the source
 # a good flight: PX4 ~60 s (take-off, 11 m, the 20 s hold, landing), ArduCopter ~100 s (it may arm
 # after its EKF has aligned its attitude, ~40 s from a cold start)

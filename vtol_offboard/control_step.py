@@ -30,6 +30,7 @@ ZERO3 = (0.0, 0.0, 0.0)
 MAX_STEP_DT = 0.1          # s: a longer IMU gap is not integrated over (the law restarts its dt)
 REBOOT_BACKSTEP_US = 1_000_000
 THRUST_LEARN_MAX_SPEED = 1.5   # m/s horizontal: the thrust map learns only below it (sample())
+THRUST_LEARN_MAX_PUSH = 1.0    # m/s^2 of learned horizontal push b: nor above it (sample())
 CANNOT_HOLD_S = 1.0            # s of a hold's feedforward cut by the tilt limit before it is said
 
 
@@ -186,9 +187,13 @@ class ControlStep:
         self._ground_contact(dt, sf_up)
         # the thrust estimator learns from what the last command made the rotors do
         if self.learn_thrust:
-            # not while flying fast: the drag's body-z part then enters -b2_z (eq. (12)), at
-            # PX4 SIH's 1 /s and 5 m/s about 2 m/s^2, and would be learned as thrust
-            slow = v is None or v[0] * v[0] + v[1] * v[1] < THRUST_LEARN_MAX_SPEED ** 2
+            # not while the air pushes hard: the drag's body-z part then enters -b2_z (eq. (12)),
+            # at PX4 SIH's 1 /s and 5 m/s about 2 m/s^2, and would be learned as thrust; so not
+            # above THRUST_LEARN_MAX_SPEED, nor in a wind whose learned push exceeds
+            # THRUST_LEARN_MAX_PUSH (12 m/s on the iris: the map came out 9 % high)
+            b = self.disturbance.b
+            slow = ((v is None or v[0] * v[0] + v[1] * v[1] < THRUST_LEARN_MAX_SPEED ** 2)
+                    and b[0] * b[0] + b[1] * b[1] < THRUST_LEARN_MAX_PUSH ** 2)
             self.estimator.update(dt, self.last_thrust, sf_up, airborne=airborne and mode == "control" and slow,
                                   saturated=self.last_sat)
         res = StepResult(mode, dt)
@@ -218,7 +223,7 @@ class ControlStep:
         mu = self._last_mu
         dist.update(dt, v, mu if mu is not None else ZERO3,
                     adapt=mu is not None and airborne and not self.last_sat and self.contact_s == 0.0,
-                    v_r=ref.v, a_r=ref.a)
+                    v_r=ref.v, a_r=ref.a, e_p=(p[0] - ref.p[0], p[1] - ref.p[1], p[2] - ref.p[2]))
         a_d, j_d = dist.feedforward(ref.v, ref.a)
         a_r, j_r = ref.a, ref.j
         if a_d[0] or a_d[1] or j_d[0] or j_d[1]:

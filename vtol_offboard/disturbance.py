@@ -59,13 +59,15 @@ class DisturbanceConfig:
 
     enabled: bool = True
     filter_s: float = 0.1
-    lag_s: float = 0.0
-    bias_time_s: float = 0.5
+    lag_s: float = 0.3
+    bias_time_s: float = 1.0
     drag_time_s: float = 1.0
     drag_ref_speed: float = 3.0
     drag_max: float = 2.0
     bias_max: float = 6.0
     rest_speed: float = 0.3       # m/s: b learns while the reference is slower than this (a hold)
+    push_error_m: float = 1.0     # m: ... and the vehicle is at least this far off it horizontally,
+                                  # where the integral (inside ki_window_m) cannot bring it back
     cruise_speed: float = 1.0     # m/s: c learns while the reference is at least this fast ...
     cruise_accel: float = 0.3     # m/s^2: ... and (b and c alike) accelerates less than this
 
@@ -98,10 +100,12 @@ class DisturbanceEstimator:
         self._vf = self._vp = self._ml = self._mf = (0.0, 0.0)
         self.eps = (0.0, 0.0)          # the last residual eps of (D3), m/s^2
 
-    def update(self, dt: float, v, mu_d, adapt: bool, v_r=(0.0, 0.0, 0.0), a_r=(0.0, 0.0, 0.0)) -> None:
+    def update(self, dt: float, v, mu_d, adapt: bool, v_r=(0.0, 0.0, 0.0), a_r=(0.0, 0.0, 0.0),
+               e_p=(math.inf, 0.0, 0.0)) -> None:
         """One step: v the velocity the law was given (NED, m/s), mu_d the desired
         acceleration that acted over the last dt (NED, m/s^2; the previous command's), v_r and
-        a_r the reference's velocity and acceleration (which of b, c may learn)."""
+        a_r the reference's velocity and acceleration, e_p the position error p - p_r (NED, m):
+        which of b, c may learn."""
         vn, ve = float(v[0]), float(v[1])
         mn, me = float(mu_d[0]), float(mu_d[1])
         if not (adapt and self.cfg.enabled) or (vn - vn) + (ve - ve) + (mn - mn) + (me - me) != 0.0:
@@ -135,17 +139,14 @@ class DisturbanceEstimator:
         sr2 = v_r[0] * v_r[0] + v_r[1] * v_r[1] + v_r[2] * v_r[2]
         steady = a_r[0] * a_r[0] + a_r[1] * a_r[1] + a_r[2] * a_r[2] < k.cruise_accel * k.cruise_accel
         if steady and sr2 < k.rest_speed * k.rest_speed:
-            self._set_b(bn + dt * self.gamma_b * en, be + dt * self.gamma_b * ee)
-        elif steady and (sh2 := v_r[0] * v_r[0] + v_r[1] * v_r[1]) >= k.cruise_speed * k.cruise_speed:
-            # along the leg the residual is drag (c); across it, a push the drag cannot explain
-            # (a crosswind's change with speed, an estimate that drifts sideways): b's cross part
+            # b only where the integral cannot help: pushed off by more than push_error_m.  Inside
+            # it the hold is the integral's, and b stays what it was (a b learning in every hold
+            # made the lockstep holds limit-cycle, docs/tracking.md)
+            if e_p[0] * e_p[0] + e_p[1] * e_p[1] >= k.push_error_m * k.push_error_m:
+                self._set_b(bn + dt * self.gamma_b * en, be + dt * self.gamma_b * ee)
+        elif steady and v_r[0] * v_r[0] + v_r[1] * v_r[1] >= k.cruise_speed * k.cruise_speed:
             c -= dt * self.gamma_c * (en * vf[0] + ee * vf[1])
             self.c = min(max(c, 0.0), k.drag_max)
-            ux, uy = v_r[0] / math.sqrt(sh2), v_r[1] / math.sqrt(sh2)
-            cross = -uy * en + ux * ee
-            bn -= dt * self.gamma_b * cross * uy
-            be += dt * self.gamma_b * cross * ux
-            self._set_b(bn, be)
 
     def summary(self) -> dict:
         """What the flight taught, for the flight summary."""
