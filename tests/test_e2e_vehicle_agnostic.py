@@ -82,6 +82,7 @@ class Case:
     true_hover: Callable[[float], float]   # the plant's hover throttle at sim time t
     what: str
     radius: float = RADIUS                  # the hold judged on the truth within this [m]
+    liftoff_tilt_deg: float = LIFTOFF_TILT_DEG   # most tilt until lift-off is seen
 
 
 def _const(h):
@@ -104,9 +105,11 @@ CASES = [
     # issue 19: a wind whose drag (2.9 m/s^2 on the iris) exceeds kp and is met beyond the
     # integral's 2 m window; held by the disturbance feedforward (docs/tracking.md (D1)-(D4)),
     # judged within 0.3 m as the issue asks
-    Case("wind_12", ("--wind", "12,0,0"), _const(NOMINAL_HOVER), "12 m/s steady wind from the south", radius=0.3),
+    # (standing against 12 m/s takes atan(2.9 / g) = 16.5 deg of tilt: the lift-off may lean so far)
+    Case("wind_12", ("--wind", "12,0,0"), _const(NOMINAL_HOVER), "12 m/s steady wind from the south", radius=0.3,
+         liftoff_tilt_deg=20.0),
     Case("wind_12_gusts", ("--wind", "12,0,0", *_gusts()), _const(NOMINAL_HOVER),
-         "12 m/s steady wind plus (1 - cos) gusts of (4, 2, 0) m/s every 7 s", radius=0.3),
+         "12 m/s steady wind plus (1 - cos) gusts of (4, 2, 0) m/s every 7 s", radius=0.3, liftoff_tilt_deg=20.0),
     # rotor 1 weak from the start: the take-off has to cope with it (hover 0.5 / (1 - 0.25 / 4))
     Case("rotor_75", ("--fault", "rotor_loss.1@0=25"), _const(NOMINAL_HOVER / (1 - 0.25 / 4)),
          "rotor 1 at 75 % from boot"),
@@ -292,7 +295,7 @@ def test_takes_off_holds_within_02m_for_5s_lands_exit_0(case, tmp_path):
     assert m["log"], rep
     assert m["arm_commands"] == 1 and _armed_spans(f) == 1, rep          # armed once, never again
     # lifted off where it stood and level (no skid or slide while the ramp holds zero rates)
-    assert m["liftoff_excursion_m"] <= LIFTOFF_EXCURSION_M and m["liftoff_max_tilt_deg"] <= LIFTOFF_TILT_DEG, rep
+    assert m["liftoff_excursion_m"] <= LIFTOFF_EXCURSION_M and m["liftoff_max_tilt_deg"] <= case.liftoff_tilt_deg, rep
     # the hold: every true position in the daemon's 5 s hold within 0.2 m of the goal, with the
     # truth dense over the window (no lost datagram hides an excursion)
     assert "hold_true_max" in m, rep

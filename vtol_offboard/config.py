@@ -88,8 +88,8 @@ class MagConfig:
 class ReferenceConfig:
     max_speed: float = 3.0        # m/s, horizontal cruise of the trajectory (--speed, a waypoint's speed)
     max_vertical_speed: float = 1.0
-    max_accel: float = 4.0        # m/s^2, of the trajectory (fed forward to the law; issue 19 campaign)
-    max_jerk: float = 8.0         # m/s^3, of the jerk-limited trajectory
+    max_accel: float = 3.0        # m/s^2, of the trajectory (fed forward to the law; issue 19 campaign)
+    max_jerk: float = 6.0         # m/s^3, of the jerk-limited trajectory
     arrive_radius_m: float = 0.2  # a waypoint's hold counts within this distance of the estimate
                                   # (restarts beyond twice it), or within accuracy_factor x the
                                   # position accuracy the autopilot reports, if that is larger
