@@ -34,8 +34,17 @@ def fly_model(est, b, c, t_end, *, v_r=(0.0, 0.0, 0.0), mu=lambda t: (0.0, 0.0),
     return vn, ve
 
 
-def test_a_steady_wind_in_a_hold_is_learned_as_b():
+PUSH = DisturbanceConfig(learn_push=True)
+
+
+def test_by_default_only_the_drag_is_learned():
     est = DisturbanceEstimator()
+    fly_model(est, b=(2.0, 1.0), c=0.0, t_end=5.0, mu=lambda t: (0.5 * math.sin(t), 0.0))
+    assert est.b == (0.0, 0.0) and not est.cfg.learn_push
+
+
+def test_a_steady_wind_in_a_hold_is_learned_as_b():
+    est = DisturbanceEstimator(PUSH)
     # the law holds the vehicle still against b: mu = -b once it is known; here it asks a
     # constant 0.5 north and the rest shows in the velocity
     fly_model(est, b=(2.9, -1.0), c=0.0, t_end=20.0, mu=lambda t: (0.5 * math.sin(t), 0.3 * math.cos(0.7 * t)))
@@ -44,7 +53,7 @@ def test_a_steady_wind_in_a_hold_is_learned_as_b():
 
 
 def test_drag_at_cruise_is_learned_as_c_and_b_stays_what_the_hold_taught():
-    est = DisturbanceEstimator()
+    est = DisturbanceEstimator(PUSH)
     fly_model(est, b=(0.4, 0.0), c=0.0, t_end=15.0, mu=lambda t: (0.1 * math.sin(t), 0.0))
     b_hold = est.b
     assert b_hold[0] == pytest.approx(0.4, abs=0.02)
@@ -57,7 +66,7 @@ def test_drag_at_cruise_is_learned_as_c_and_b_stays_what_the_hold_taught():
 
 
 def test_b_learns_only_where_the_integral_cannot_bring_the_vehicle_back():
-    cfg = DisturbanceConfig()
+    cfg = PUSH
     near, far = DisturbanceEstimator(cfg), DisturbanceEstimator(cfg)
     for est, e in ((near, 0.5 * cfg.push_error_m), (far, 2.0 * cfg.push_error_m)):
         est.update(DT, (0, 0, 0), (0, 0, 0), True, e_p=(e, 0.0, 0.0))
@@ -79,7 +88,7 @@ def test_an_accelerating_reference_teaches_nothing():
 @pytest.mark.parametrize("seed", range(5))
 def test_the_estimates_stay_in_their_box_whatever_they_are_fed(seed):
     rng = np.random.default_rng(seed)
-    cfg = DisturbanceConfig()
+    cfg = PUSH
     est = DisturbanceEstimator(cfg)
     for _ in range(5000):
         v = rng.normal(0, 20, 3)
@@ -93,7 +102,7 @@ def test_the_estimates_stay_in_their_box_whatever_they_are_fed(seed):
 
 
 def test_a_non_finite_sample_is_not_learned_and_the_filters_restart():
-    est = DisturbanceEstimator()
+    est = DisturbanceEstimator(PUSH)
     fly_model(est, b=(1.0, 0.0), c=0.0, t_end=5.0)
     b = est.b
     est.update(DT, (math.nan, 0, 0), (0, 0, 0), True)
@@ -229,9 +238,10 @@ def test_the_40m_leg_arrives_within_the_issues_time_with_the_drag_fed_forward(pr
 
 def test_a_12_m_s_wind_is_held_within_0_3_m_where_the_integral_window_alone_cannot():
     """The iris in a steady 12 m/s wind (drag 2.9 m/s^2: more than kp, beyond the integral's
-    2 m window) holding a point 10 m away in the closed loop: with b learned it holds within
-    0.3 m; without it the vehicle sits downwind.  (The e2e flight with take-off, gusts and a
-    landing is tests/test_e2e_flight.py.)"""
+    2 m window) holding a point 10 m away in the closed loop: with b learned
+    (``learn_push = true``) it holds within 0.3 m; without it the vehicle sits downwind.  (The
+    e2e flights with take-off and landing, in the default configuration, are in
+    tests/test_e2e_vehicle_agnostic.py: wind_12 and wind_12_gusts are expected failures.)"""
     from sitl_stub.closed_loop import Scenario, simulate
     from sitl_stub.plant import IRIS
     from sitl_stub.wind import WindModel
@@ -242,7 +252,7 @@ def test_a_12_m_s_wind_is_held_within_0_3_m_where_the_integral_window_alone_cann
     errs = {}
     for enabled in (True, False):
         ctl = StepController(Gains(), (0.2, 0.0, 0.45), ThrustModel(0.5), ff_tilt_max_deg=40.0, a_ref_max=10.0,
-                             disturbance_cfg=DisturbanceConfig(enabled=enabled))
+                             disturbance_cfg=DisturbanceConfig(enabled=enabled, learn_push=True))
         sc = Scenario(p0=goal, p_ref=goal, duration=30.0, vehicle=IRIS, wind=WindModel(steady=(12.0, 0.0, 0.0)))
         tr = simulate(ctl, sc, seed=1)
         errs[enabled] = np.linalg.norm(tr.p - np.array(goal), axis=1)[tr.t > 20.0]

@@ -276,4 +276,5 @@ def test_mission_legs_mean_speed_within_10pct_of_the_request_or_the_stated_limit
     assert all(r["stated"] for r in rows[1:]), rows      # 45-60 m legs at 5-8 m/s are all limited
     for r in rows:
         want = r["stated"] or r["request"]
-        assert abs(r["mean_speed"] - want) <= 0.1 * want, r
+        # (both are rounded to 0.01 m/s: a tie at exactly 10 % must not fail on the float)
+        assert abs(r["mean_speed"] - want) <= 0.1 * want + 1e-9, r

@@ -124,14 +124,14 @@ CASES = [
 # passed once the integral ran at the take-off point with a 2 m window, the weak rotor from boot
 # once the lift-off ramp steered the attitude with the law).
 XFAIL: dict = {
-    # issue 19 (2026-12-22): the 12 m/s wind is held (wind_12: truth max 0.16 m, exit 0), but
-    # with the (4, 2, 0) m/s gusts on top the estimate never stays within the daemon's 0.2 m for
-    # 5 s: hold_true_p50 0.33 m, max 0.45 m, exit 8.  The push b is learned with a 1 s time
-    # constant behind a 0.3 s lag model, and a faster or lag-free b (0.5 s, which held these
-    # gusts in the closed loop) limit-cycled in the e2e holds (b +-0.3 m/s^2 at 0.5 Hz) and
-    # left the landings 0.7 m off: stability of the learning against the velocity's delay
-    # (gamma_b tau < 1, docs/tracking.md) wins
-    "wind_12_gusts": "12 m/s wind with (4, 2, 0) m/s gusts every 7 s: hold p50 0.33 m, max 0.45 m on the truth, exit 8",
+    # issue 19 (2026-12-22): in the default configuration only the drag is learned
+    # ([disturbance] learn_push = false), so a wind whose push exceeds kp beyond the integral's
+    # 2 m window still leaves the vehicle downwind, as before: measured with learn_push = true,
+    # wind_12 held the truth within 0.16 m (exit 0; the lift-off leant 16.4 deg), wind_12_gusts
+    # p50 0.33 m, max 0.45 m (exit 8); but learn_push made wind_8_gusts (a b learned in the windy
+    # take-off, then frozen) hold p50 0.19 m instead of 0.10 m, so it is not the default
+    "wind_12": "12 m/s steady wind: the push is not learned by default (learn_push = false): the vehicle sits downwind",
+    "wind_12_gusts": "12 m/s wind with (4, 2, 0) m/s gusts every 7 s: not held (with learn_push: p50 0.33 m, exit 8)",
 }
 
 

@@ -368,7 +368,7 @@ def _check_value(section, k, key, v):
             return float(v)
         return float(_num(key, v, lo=0.0, lo_open=True, hi=20.0))
     if s == "disturbance":
-        if k == "enabled":
+        if k in ("enabled", "learn_push"):
             return _bool(key, v)
         if k in ("lag_s", "drag_max", "bias_max"):
             return float(_num(key, v, lo=0.0, hi=60.0))

@@ -30,7 +30,6 @@ ZERO3 = (0.0, 0.0, 0.0)
 MAX_STEP_DT = 0.1          # s: a longer IMU gap is not integrated over (the law restarts its dt)
 REBOOT_BACKSTEP_US = 1_000_000
 THRUST_LEARN_MAX_SPEED = 1.5   # m/s horizontal: the thrust map learns only below it (sample())
-THRUST_LEARN_MAX_PUSH = 1.0    # m/s^2 of learned horizontal push b: nor above it (sample())
 CANNOT_HOLD_S = 1.0            # s of a hold's feedforward cut by the tilt limit before it is said
 
 
@@ -187,13 +186,12 @@ class ControlStep:
         self._ground_contact(dt, sf_up)
         # the thrust estimator learns from what the last command made the rotors do
         if self.learn_thrust:
-            # not while the air pushes hard: the drag's body-z part then enters -b2_z (eq. (12)),
-            # at PX4 SIH's 1 /s and 5 m/s about 2 m/s^2, and would be learned as thrust; so not
-            # above THRUST_LEARN_MAX_SPEED, nor in a wind whose learned push exceeds
-            # THRUST_LEARN_MAX_PUSH (12 m/s on the iris: the map came out 9 % high)
-            b = self.disturbance.b
-            slow = ((v is None or v[0] * v[0] + v[1] * v[1] < THRUST_LEARN_MAX_SPEED ** 2)
-                    and b[0] * b[0] + b[1] * b[1] < THRUST_LEARN_MAX_PUSH ** 2)
+            # not while flying fast: the drag's body-z part then enters -b2_z (eq. (12)), at PX4
+            # SIH's 1 /s and 5 m/s about 2 m/s^2, and would be learned as thrust.  (A strong wind
+            # at a hold does the same through the air speed: 12 m/s on the iris made the map 10 %
+            # high; gating on the lean instead kept a wrong prior from being learned in a
+            # manoeuvre, test_control_step.py, so that stays a known limit)
+            slow = v is None or v[0] * v[0] + v[1] * v[1] < THRUST_LEARN_MAX_SPEED ** 2
             self.estimator.update(dt, self.last_thrust, sf_up, airborne=airborne and mode == "control" and slow,
                                   saturated=self.last_sat)
         res = StepResult(mode, dt)

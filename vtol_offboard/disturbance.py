@@ -48,6 +48,12 @@ class DisturbanceConfig:
     """The [disturbance] section.
 
     enabled:   learn and feed forward (False: a_delta = 0, the law as before).
+    learn_push: let b learn (False by default, so only the drag c is learned and fed forward).
+               Measured in the lockstep e2e flights (docs/tracking.md): with it the iris holds
+               a steady 12 m/s wind (truth within 0.16 m) that it cannot hold without, but b
+               learned in a windy take-off and then frozen made the 8 m/s gusty hold worse
+               (p50 0.10 -> 0.19 m), and a b learning in every hold limit-cycled.  Until that is
+               solved the default flies the holds exactly as before.
     filter_s:  tau_f of F (D2), s: the residual's smoothing.
     lag_s:     tau_l of L (D2), s: mu_d to acceleration through the stack's attitude loop.
     bias_time_s: 1/gamma_b, s: how fast b follows a residual (a gust, a wind change).
@@ -58,6 +64,7 @@ class DisturbanceConfig:
     """
 
     enabled: bool = True
+    learn_push: bool = False      # b learns at all (off by default: see the class docstring)
     filter_s: float = 0.1
     lag_s: float = 0.3
     bias_time_s: float = 1.0
@@ -142,7 +149,7 @@ class DisturbanceEstimator:
             # b only where the integral cannot help: pushed off by more than push_error_m.  Inside
             # it the hold is the integral's, and b stays what it was (a b learning in every hold
             # made the lockstep holds limit-cycle, docs/tracking.md)
-            if e_p[0] * e_p[0] + e_p[1] * e_p[1] >= k.push_error_m * k.push_error_m:
+            if k.learn_push and e_p[0] * e_p[0] + e_p[1] * e_p[1] >= k.push_error_m * k.push_error_m:
                 self._set_b(bn + dt * self.gamma_b * en, be + dt * self.gamma_b * ee)
         elif steady and v_r[0] * v_r[0] + v_r[1] * v_r[1] >= k.cruise_speed * k.cruise_speed:
             c -= dt * self.gamma_c * (en * vf[0] + ee * vf[1])
@@ -150,7 +157,7 @@ class DisturbanceEstimator:
 
     def summary(self) -> dict:
         """What the flight taught, for the flight summary."""
-        return {"enabled": self.cfg.enabled, "drag_c_per_s": round(self.c, 4),
+        return {"enabled": self.cfg.enabled, "learn_push": self.cfg.learn_push, "drag_c_per_s": round(self.c, 4),
                 "push_b_m_s2": [round(x, 4) for x in self.b]}
 
     def _set_b(self, bn: float, be: float) -> None:
