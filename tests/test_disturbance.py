@@ -260,3 +260,13 @@ def test_a_12_m_s_wind_is_held_within_0_3_m_where_the_integral_window_alone_cann
             assert ctl.step.disturbance.b[0] > 0.5       # the wind's push, learned north-going
     assert np.max(errs[True]) < 0.3, np.max(errs[True])
     assert np.median(errs[False]) > 0.3
+
+
+def test_the_gps_source_flies_without_the_feedforward():
+    """position.source = "gps": the velocity is the GPS's own, late and slow; the drag fed
+    forward lost ArduCopter SITL at the end of a leg (config.disturbance_config)."""
+    from vtol_offboard.config import Config, disturbance_config
+    cfg = Config()
+    assert disturbance_config(cfg).enabled
+    assert not disturbance_config(cfg.with_(position={"source": "gps"})).enabled
+    assert disturbance_config(cfg.with_(position={"source": "global"})).enabled

@@ -88,8 +88,8 @@ class MagConfig:
 class ReferenceConfig:
     max_speed: float = 3.0        # m/s, horizontal cruise of the trajectory (--speed, a waypoint's speed)
     max_vertical_speed: float = 1.0
-    max_accel: float = 3.0        # m/s^2, of the trajectory (fed forward to the law; issue 19 campaign)
-    max_jerk: float = 6.0         # m/s^3, of the jerk-limited trajectory
+    max_accel: float = 2.5        # m/s^2, of the trajectory (fed forward to the law; issue 19: kept, README)
+    max_jerk: float = 5.0         # m/s^3, of the jerk-limited trajectory
     arrive_radius_m: float = 0.2  # a waypoint's hold counts within this distance of the estimate
                                   # (restarts beyond twice it), or within accuracy_factor x the
                                   # position accuracy the autopilot reports, if that is larger
@@ -402,6 +402,16 @@ def _check_value(section, k, key, v):
             raise ConfigError(key, "must be a file name (string)", v)
         return v
     raise ConfigError(key, "unknown key", v)  # pragma: no cover
+
+
+def disturbance_config(cfg: Config) -> DisturbanceConfig:
+    """The [disturbance] section as flown: off with ``position.source = "gps"``.  There the
+    velocity it learns from is the GPS's own (5-10 Hz, 0.1-0.2 s late), and on ArduCopter SITL in
+    GUIDED_NOGPS the drag fed forward put the vehicle 0.7 m ahead of a decelerating reference
+    and it lost control at the end of the leg (2 flights of 2; the same flight without it: held,
+    exit 0).  With the autopilot's estimate it is on."""
+    d = cfg.disturbance
+    return replace(d, enabled=False) if cfg.position.source == "gps" and d.enabled else d
 
 
 def planner_accel_budget(cfg: Config) -> float:

@@ -55,7 +55,7 @@ class FlightRooms:
                                 max_body_rate=cfg.limits.max_body_rate, learn_thrust=cfg.thrust.learn,
                                 estimator_cfg=config_mod.estimator_config(cfg.thrust),
                                 takeoff_cfg=cfg.takeoff, prior_source="the configuration",
-                                a_ref_max=cfg.limits.max_feedforward_accel, disturbance_cfg=cfg.disturbance,
+                                a_ref_max=cfg.limits.max_feedforward_accel, disturbance_cfg=config_mod.disturbance_config(cfg),
                                 ff_tilt_max_deg=cfg.limits.max_feedforward_tilt_deg)
         self.fence = Geofence.from_config(cfg.geofence)
         self.safety = SafetyMonitor.from_config(cfg, self.fence)
