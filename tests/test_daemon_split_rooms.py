@@ -60,7 +60,8 @@ class FakeSeq:
 
 def fake_step(contact_s=0.0, ramp=None):
     est = types.SimpleNamespace(hover_thrust=0.42, rel_std=0.1)
-    return types.SimpleNamespace(contact_s=contact_s, ramp=ramp, estimator=est, b1=(0.2, 0.0, 0.45))
+    dist = types.SimpleNamespace(c=0.3, b=(0.1, -0.2))
+    return types.SimpleNamespace(contact_s=contact_s, ramp=ramp, estimator=est, b1=(0.2, 0.0, 0.45), disturbance=dist)
 
 
 # ---------------------------------------------------------------- vehicle inputs: decoding
@@ -162,7 +163,8 @@ def test_step_record_has_the_fields_the_log_has_always_had():
     rec = step_record(vi, fake_step(), FakeSeq(), r, (0, 0, -9.8), 4000, 0.002)
     assert list(rec) == ["p", "v", "v_est", "b1", "b2", "p_ref", "v_ref", "a_ref", "j_ref", "target", "thrust",
                          "chi_ref", "chi_dot_ref", "heading_goal", "sat_thrust", "sat_rate", "imu_time_usec",
-                         "latency", "phase", "integrate", "hover_thrust", "thrust_map_rel_std"]
+                         "latency", "phase", "integrate", "hover_thrust", "thrust_map_rel_std",
+                         "a_delta", "drag_c", "dist_b"]      # issue 19's disturbance feedforward
     assert rec["phase"] == "hold" and rec["target"] == (1.0, 2.0, -3.0) and rec["latency"] == 0.002
 
 
@@ -303,7 +305,7 @@ def test_status_line_text_and_pacing():
 # ---------------------------------------------------------------- the flight summary
 SUMMARY_KEYS = ["exit_code", "phase", "reason", "duration_s", "settle_times_s", "final_position", "final_error_m",
                 "targets", "log", "steps", "thrust_saturations", "rate_clips", "warnings", "mission", "hold_radius_m",
-                "hover_thrust", "r1_source", "position_source", "failsafe_action", "gps", "home", "failsafe",
+                "hover_thrust", "disturbance", "r1_source", "position_source", "failsafe_action", "gps", "home", "failsafe",
                 "failsafe_t", "watchdog_max_age_s", "link", "counters", "recorder_dropped"]
 
 

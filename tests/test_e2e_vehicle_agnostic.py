@@ -81,6 +81,8 @@ class Case:
     sitl_args: tuple
     true_hover: Callable[[float], float]   # the plant's hover throttle at sim time t
     what: str
+    radius: float = RADIUS                  # the hold judged on the truth within this [m]
+    liftoff_tilt_deg: float = LIFTOFF_TILT_DEG   # most tilt until lift-off is seen
 
 
 def _const(h):
@@ -100,6 +102,14 @@ CASES = [
          "hover thrust 0.75, MPC_THR_HOVER 0.5"),
     Case("wind_8_gusts", ("--wind", "8,0,0", *_gusts()), _const(NOMINAL_HOVER),
          "8 m/s steady wind from the south plus (1 - cos) gusts of (4, 2, 0) m/s every 7 s"),
+    # issue 19: a wind whose drag (2.9 m/s^2 on the iris) exceeds kp and is met beyond the
+    # integral's 2 m window; held by the disturbance feedforward (docs/tracking.md (D1)-(D4)),
+    # judged within 0.3 m as the issue asks
+    # (standing against 12 m/s takes atan(2.9 / g) = 16.5 deg of tilt: the lift-off may lean so far)
+    Case("wind_12", ("--wind", "12,0,0"), _const(NOMINAL_HOVER), "12 m/s steady wind from the south", radius=0.3,
+         liftoff_tilt_deg=20.0),
+    Case("wind_12_gusts", ("--wind", "12,0,0", *_gusts()), _const(NOMINAL_HOVER),
+         "12 m/s steady wind plus (1 - cos) gusts of (4, 2, 0) m/s every 7 s", radius=0.3, liftoff_tilt_deg=20.0),
     # rotor 1 weak from the start: the take-off has to cope with it (hover 0.5 / (1 - 0.25 / 4))
     Case("rotor_75", ("--fault", "rotor_loss.1@0=25"), _const(NOMINAL_HOVER / (1 - 0.25 / 4)),
          "rotor 1 at 75 % from boot"),
@@ -113,7 +123,16 @@ CASES = [
 # Cases the controller cannot meet yet, with the numbers measured (none today: the wind case
 # passed once the integral ran at the take-off point with a 2 m window, the weak rotor from boot
 # once the lift-off ramp steered the attitude with the law).
-XFAIL: dict = {}
+XFAIL: dict = {
+    # issue 19 (2026-12-22): in the default configuration only the drag is learned
+    # ([disturbance] learn_push = false), so a wind whose push exceeds kp beyond the integral's
+    # 2 m window still leaves the vehicle downwind, as before: measured with learn_push = true,
+    # wind_12 held the truth within 0.16 m (exit 0; the lift-off leant 16.4 deg), wind_12_gusts
+    # p50 0.33 m, max 0.45 m (exit 8); but learn_push made wind_8_gusts (a b learned in the windy
+    # take-off, then frozen) hold p50 0.19 m instead of 0.10 m, so it is not the default
+    "wind_12": "12 m/s steady wind: the push is not learned by default (learn_push = false): the vehicle sits downwind",
+    "wind_12_gusts": "12 m/s wind with (4, 2, 0) m/s gusts every 7 s: not held (with learn_push: p50 0.33 m, exit 8)",
+}
 
 
 def _params():
@@ -276,12 +295,12 @@ def test_takes_off_holds_within_02m_for_5s_lands_exit_0(case, tmp_path):
     assert m["log"], rep
     assert m["arm_commands"] == 1 and _armed_spans(f) == 1, rep          # armed once, never again
     # lifted off where it stood and level (no skid or slide while the ramp holds zero rates)
-    assert m["liftoff_excursion_m"] <= LIFTOFF_EXCURSION_M and m["liftoff_max_tilt_deg"] <= LIFTOFF_TILT_DEG, rep
+    assert m["liftoff_excursion_m"] <= LIFTOFF_EXCURSION_M and m["liftoff_max_tilt_deg"] <= case.liftoff_tilt_deg, rep
     # the hold: every true position in the daemon's 5 s hold within 0.2 m of the goal, with the
     # truth dense over the window (no lost datagram hides an excursion)
     assert "hold_true_max" in m, rep
     assert m["hold_truth_gap_s"] < 0.1 and max(m["hold_truth_cover"]) < 0.1, rep
-    assert m["hold_true_max"] <= RADIUS, rep
+    assert m["hold_true_max"] <= case.radius, rep
     # landed below the goal and disarmed (the vehicle's own heartbeat after the daemon exited)
     last = m["last_truth"]
     assert last[2] > -0.05 and math.hypot(last[0] - GOAL[0], last[1] - GOAL[1]) < 0.5, rep

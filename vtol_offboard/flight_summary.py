@@ -80,6 +80,7 @@ def summary(f: FlightParts) -> dict:
                          "prior_source": est.prior_source,
                          "learned": est.hover_thrust if f.learn_thrust else None,
                          "converged": est.converged},
+        "disturbance": f.step.disturbance.summary(),
         "r1_source": f.r1_source,
         "position_source": position_source_text(f.position_source),
         "failsafe_action": f.failsafe_action,   # "land" with position.source = "gps"

@@ -213,4 +213,5 @@ def step_record(inputs: VehicleInputs, step, seq, r, acc, tus: int, latency_s: f
             "chi_ref": ref.chi, "chi_dot_ref": ref.chi_dot, "heading_goal": seq.heading_goal,
             "sat_thrust": r.sat_thrust, "sat_rate": r.sat_rate, "imu_time_usec": tus,
             "latency": latency_s, "phase": seq.phase.value, "integrate": r.integrated,
-            "hover_thrust": est.hover_thrust, "thrust_map_rel_std": est.rel_std}
+            "hover_thrust": est.hover_thrust, "thrust_map_rel_std": est.rel_std,
+            "a_delta": r.a_delta, "drag_c": step.disturbance.c, "dist_b": step.disturbance.b}
