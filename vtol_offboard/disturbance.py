@@ -15,19 +15,19 @@ with no attitude, and hands back the acceleration the reference will cost:
     (D3)  y_hat = b_hat - c_hat F v,   eps = y - y_hat,
           b_hat_dot = gamma_b eps,   c_hat_dot = -gamma_c (eps . F v)     (gradient of eps^2 / 2),
           each projected onto its box: c_hat in [0, c_max], |b_hat| <= b_max; which of them
-          moves is chosen by the reference: at rest b; cruising (|v_r| >= cruise_speed, |a_r|
-          small) c, and b only across the leg, b_hat_dot = gamma_b (eps . n) n, n _|_ v_r;
-          accelerating, neither
+          moves is chosen by the reference: cruising (|v_r| >= cruise_speed, |a_r| small) c;
+          at rest b, and only with learn_push and the vehicle push_error_m or more off (where
+          the integral's window cannot help); accelerating, neither
     (D4)  a_delta = c_hat v_r - b_hat,   j_delta = c_hat a_r   (the feedforward: mu_d = a_r +
           a_delta - ... cancels delta on the reference; the estimates' own rates are left out
           of j_delta: they are bounded by gamma and the box, and slow)
 
 The vertical axis is left out on purpose: there the thrust map (thrust_estimator.py) already
 learns the thrust's scale from -b2_z, and the integral the rest; a second vertical estimate
-would fight them.  b moves with the error at any speed (a wind in the hover), c only while the
-vehicle moves (its regressor is F v): on a leg at speed s the two share the residual in the
-ratio gamma_b : gamma_c s^2, so with gamma_c s^2 >> gamma_b a leg's drag goes to c and does not
-linger in b once the vehicle stops (what made an earlier drag estimate overshoot).
+would fight them.  b and c never learn at the same time, so a leg's drag goes to c and does
+not linger in b once the vehicle stops (what made an earlier drag estimate overshoot).  b is
+off by default (``learn_push``): every gating of it tried made some lockstep hold worse
+(docs/tracking.md, "The learning's own stability").
 
 Nothing here winds up: the estimates follow a residual of the model, not the position error,
 and stay in their box whatever the flight does.  Frozen (``adapt=False``: on the ground, in
