@@ -162,7 +162,10 @@ class GcsWatch:
     def __init__(self, url: str, sysid: int):
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink import mavutil
-        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="common")
+        # ArduCopter opens its GCS port only after the daemon has connected to SERIAL0, which a
+        # busy machine delays by seconds: TCP retries for up to 30 s instead of a fixed wait
+        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="common",
+                                               retries=120, reconnect_delay=0.25)
         self.sysid = sysid
         self.reached: list = []
         self.current: list = []
@@ -248,8 +251,6 @@ def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None
             # connects first and downloads once its EKF has a home (~20 s), well after the upload
             p = start() if ardu else None
             try:
-                if ardu:
-                    time.sleep(3.0)
                 gcs = GcsWatch(gcs_url(kind, instance), st.sysid)
                 gcs.start()
                 time.sleep(1.0)     # PX4 answers a GCS link once it has heard it (the heartbeat)

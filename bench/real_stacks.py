@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ENV_DIR = "VTOL_REAL_SITL_DIR"
+ENV_SPEEDUP = "VTOL_ARDUCOPTER_SPEEDUP"
 KINDS = ("px4", "arducopter")
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)   # both stacks' default (Zurich)
@@ -87,6 +88,19 @@ def _px4_shadow_bin(src_bin: Path, dst_bin: Path) -> None:
         (dst_bin / f.name).symlink_to(target)
 
 
+def arducopter_speedup() -> float:
+    """ArduCopter SITL's ``--speedup`` (its simulation clock over the wall clock), from
+    ``VTOL_ARDUCOPTER_SPEEDUP``; 1 (real time) unless set."""
+    raw = os.environ.get(ENV_SPEEDUP, "1")
+    try:
+        x = float(raw)
+    except ValueError:
+        raise ValueError(f"{ENV_SPEEDUP}={raw!r} is not a number (ArduCopter SITL's --speedup, e.g. 1 or 2)") from None
+    if not 0.1 <= x <= 20.0:
+        raise ValueError(f"{ENV_SPEEDUP}={raw!r} is outside 0.1-20 (ArduCopter SITL's --speedup)")
+    return x
+
+
 @dataclass
 class RealStack:
     """One running stack; see the module docstring."""
@@ -128,7 +142,7 @@ class RealStack:
             cwd, url, sysid = root, f"udpin:127.0.0.1:{14540 + instance}", instance + 1
         else:
             src = base / "arducopter"
-            cmd = [str(src / "arducopter"), "--model", "+", "--speedup", "1", "--defaults",
+            cmd = [str(src / "arducopter"), "--model", "+", "--speedup", f"{arducopter_speedup():g}", "--defaults",
                    str(src / "copter.parm"), "-w", "-I", str(instance),
                    "--home", f"{home[0]},{home[1]},{home[2]},0", *extra_args]
             cwd, url, sysid = work, f"tcp:127.0.0.1:{5760 + 10 * instance}", 1

@@ -55,10 +55,10 @@ def pytest_addoption(parser):
 # pytest-xdist runs the suite on several workers (addopts: ``-n auto --dist loadgroup``).  Most of
 # its time is lockstep flights (the daemon and sitl_stub alternate: one core per flight) and
 # real-stack flights (PX4 SIH and ArduCopter SITL run on the wall clock and mostly wait), so the
-# machine takes two workers more than it has cores.  Each real stack's flights share one
-# xdist_group (one instance, one after the other) and are handed out first: they are the longest
-# work units, and started last they would be the suite's tail.
-REAL_STACK_WORKERS = 2
+# machine takes a worker more than it has cores for each real-stack lane: each stack's flights
+# are two xdist_groups (tests/test_real_sitl.py: two instances, one flight at a time on each),
+# handed out first: they are the longest work units, and started last they would be the tail.
+REAL_STACK_WORKERS = 4
 
 
 def pytest_xdist_auto_num_workers(config):
@@ -77,3 +77,30 @@ def _start_order(item) -> tuple:
 
 def pytest_collection_modifyitems(config, items):
     items.sort(key=_start_order)                  # stable: collection order within each class
+
+
+# ---------------------------------------------------------------- where the suite's CPU goes (issue 21)
+# The suite is CPU-bound on 2 cores (lockstep flights: daemon, stub and recorder processes), so
+# wall-clock durations under a busy machine mislead.  With VTOL_TEST_CPU_LOG=FILE each test's CPU
+# (this worker's and its waited-for subprocesses', user + system) is appended to FILE as a JSON
+# line; `python -m bench.suite_cpu FILE` sums it by file and lists the costliest tests.
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    import os
+    path = os.environ.get("VTOL_TEST_CPU_LOG")
+    if not path:
+        yield
+        return
+    import json
+    import resource
+    import time
+
+    def cpu() -> float:
+        s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+    c0, w0 = cpu(), time.monotonic()
+    yield
+    rec = {"nodeid": item.nodeid, "cpu_s": round(cpu() - c0, 3), "wall_s": round(time.monotonic() - w0, 3)}
+    with open(path, "a") as f:
+        f.write(json.dumps(rec) + "\n")

@@ -50,7 +50,13 @@ def test_lockstep_flight_reviews_on_the_vehicle_clock_and_agrees_with_the_daemon
     imu_us = np.array([m["time_usec"] for m in log.messages["/mavlink/in/HIGHRES_IMU"]], dtype=np.int64)
     imu_log = log.times["/mavlink/in/HIGHRES_IMU"]
     assert (imu_log[-1] - imu_log[0]) * 1e-9 == pytest.approx((imu_us[-1] - imu_us[0]) * 1e-6, abs=0.01)
-    assert rep["duration_s"] == pytest.approx(flight_s, rel=0.10), table
+    # the daemon's duration runs from the first vehicle stamp it aligned; the log's from its
+    # first record, and what the daemon recorded before any stamp (its start-up lines, its first
+    # heartbeats) sits at vehicle time 0.  A busy machine stretches that start (the stub free-runs
+    # at 1x until the first setpoint): 5.8 s under a load of 9, so the two agree to within the
+    # part of the log before the first HIGHRES_IMU, not to a fixed share
+    before_stamps = (imu_log[0] - log.t0_ns) * 1e-9
+    assert rep["duration_s"] - before_stamps - 0.5 <= flight_s <= rep["duration_s"] + 0.5, (before_stamps, table)
     imu = rep["streams"]["/mavlink/in/HIGHRES_IMU"]
     assert imu["rate_hz"] == pytest.approx(250.0, rel=0.10), table
     assert rep["streams"]["/mavlink/out/SET_ATTITUDE_TARGET"]["rate_hz"] == pytest.approx(250.0, rel=0.10)

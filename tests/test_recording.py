@@ -388,8 +388,18 @@ def test_flushes_a_chunk_at_least_once_a_second(tmp_path, link):
     rec = FlightRecorder(tmp_path, flush_interval=0.2)
     for i in range(100):
         rec.mavlink_in(msg, T0 + i)
-    time.sleep(1.0)
-    assert rec.flushed == rec.written == 200  # JSON + raw
+    # the recorder process's start (a fresh interpreter) is not what is measured: first wait
+    # until it has the 200 records (JSON + raw) in its MCAP, then time its flush timer (0.2 s)
+    deadline = time.monotonic() + 30.0
+    while rec.written < 200 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert rec.written == 200, rec.stats()
+    written_at = time.monotonic()
+    while rec.flushed < 200 and time.monotonic() < written_at + 5.0:
+        time.sleep(0.005)
+    flushed_after = time.monotonic() - written_at
+    assert rec.flushed == rec.written == 200, rec.stats()
+    assert flushed_after <= 1.0, f"on disk {flushed_after:.2f} s after it was written (flush interval 0.2 s)"
     rep = recover(rec.path, str(tmp_path / "copy.mcap"))  # readable while still open
     assert rep.messages == 200 and not rep.had_summary
     rec.close()
