@@ -128,7 +128,7 @@ class ObserverFreeController:
     """
 
     __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "ff_tan_max", "_vh", "_z", "_k",
-                 "_w2", "_g2s")
+                 "_w2", "_g2s", "_far", "_kis")
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *, g: float = GRAVITY,
                  v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0,
@@ -147,7 +147,12 @@ class ObserverFreeController:
         self._z = ZERO3
         k = self.gains
         self._k = (k.kp, k.kv, k.k1, k.gamma1, k.gamma2, k.ki, k.integral_bound)
+        kp_hi, kv_hi = k.far_gains
+        # (26u): kp, kv scheduled on |e_p| far from the reference (None: the law without it)
+        self._far = ((kp_hi - k.kp, kv_hi - k.kv, k.far_from_m, k.far_to_m - k.far_from_m)
+                     if k.scheduled else None)
         self._w2 = k.ki_window_m * k.ki_window_m
+        self._kis = k.ki_speed_m_s
         self._g2s = None if k.gamma2_floor >= 1.0 else (k.gamma2_floor, k.gamma2_vtilde)
         if not (a_ref_max >= 0.0 and math.isfinite(a_ref_max)):
             raise ValueError(f"a_ref_max must be a finite number >= 0 m/s^2, got {a_ref_max!r}")
@@ -203,9 +208,32 @@ class ObserverFreeController:
         wrx, wry, wrz = ZERO3 if v_ref is None else _vec3("v_ref", v_ref)
         arx, ary, arz = ZERO3 if a_ref is None else _vec3("a_ref", a_ref)
         jrx, jry, jrz = ZERO3 if j_ref is None else _vec3("j_ref", j_ref)
-        if arz > self.a_ref_down_max:
+        kp, kv, k1, gamma1, gamma2, ki, kI = self._k
+        g = self.g
+        ex, ey, ez = px - rx, py - ry, pz - rz
+        ne2 = ex * ex + ey * ey + ez * ez
+        # (26u) far from the reference: kp(s) = kp + s dkp, kv(s) = kv + s dkv, s the C1
+        # smoothstep 3x^2 - 2x^3 of x = (|e_p| - r0) / (r1 - r0) clipped to [0, 1]; its rate
+        # s_dot = 6 x (1 - x) / (r1 - r0) (e_p . e_v) / |e_p| enters (33u) below
+        sdot_c = 0.0
+        down_max = self.a_ref_down_max
+        far = self._far
+        if far is not None and ne2 > far[2] * far[2]:
+            dkp, dkv, r0, dr = far
+            ne = math.sqrt(ne2)
+            xs = (ne - r0) / dr
+            if xs >= 1.0:
+                sf = 1.0
+            else:
+                sf = xs * xs * (3.0 - 2.0 * xs)
+                sdot_c = 6.0 * xs * (1.0 - xs) / (dr * ne)   # x (e_p . e_v) gives s_dot
+            kp += sf * dkp
+            kv += sf * dkv
+            # the down guard shrinks as the gains grow: mu_d3 < g (1 - THRUST_FLOOR) still
+            down_max = max(0.0, down_max - sf * (dkp + dkv))
+        if arz > down_max:
             # keep mu_d3 < g (off L, u_t above the floor): a planner should never ask this much
-            arz, jrz = self.a_ref_down_max, 0.0
+            arz, jrz = down_max, 0.0
         if self.ff_tan_max is not None:
             # the authority budget: the feedforward's own tilt stays within the limit,
             # |a_r,h| <= (g - a_r3) tan(tilt_max); only tilts, never takes thrust away
@@ -226,14 +254,10 @@ class ObserverFreeController:
         m1 /= nb1
         m2 /= nb1
         m3 /= nb1
-        kp, kv, k1, gamma1, gamma2, ki, kI = self._k
-        g = self.g
 
         # (26') mu_d = a_r - kp h(e_p) - kv h(e_v) - kI h(zeta), h(u) = u / sqrt(1 + |u|^2)  (8)
-        # (with v_r = a_r = 0, zeta = 0: the paper's (26))
-        ex, ey, ez = px - rx, py - ry, pz - rz
+        # (with v_r = a_r = 0, zeta = 0: the paper's (26); kp, kv of (26u) far from the reference)
         uvx, uvy, uvz = vx - wrx, vy - wry, vz - wrz
-        ne2 = ex * ex + ey * ey + ez * ez
         nv2 = uvx * uvx + uvy * uvy + uvz * uvz
         se = 1.0 / math.sqrt(1.0 + ne2)
         sv = 1.0 / math.sqrt(1.0 + nv2)
@@ -269,6 +293,12 @@ class ObserverFreeController:
         fx = jrx - kp * ce * (t1 * uvx - ex * ev)
         fy = jry - kp * ce * (t1 * uvy - ey * ev)
         fz = jrz - kp * ce * (t1 * uvz - ez * ev)
+        if sdot_c:
+            # (33u): - s_dot (dkp h(e_p) + dkv h(e_v)), the rate of the schedule (26u)
+            sd = sdot_c * ev
+            fx -= sd * (dkp * hex_ + dkv * hvx)
+            fy -= sd * (dkp * hey + dkv * hvy)
+            fz -= sd * (dkp * hez + dkv * hvz)
         # phi(e_v) is needed twice, so keep its pieces
         cv = sv * sv * sv
         t2 = 1.0 + nv2
@@ -281,6 +311,9 @@ class ObserverFreeController:
         if integrate and ki > 0.0 and ne2 < self._w2 and not (
                 nz2 >= ZETA_MAX * ZETA_MAX and zx * ex + zy * ey + zz * ez > 0.0):
             gi = ki / kI
+            vg = self._kis
+            if vg > 0.0 and nv2 > vg * vg:     # (26u') the taper on |e_v|
+                gi *= max(0.0, 2.0 - math.sqrt(nv2) / vg)
             zdx, zdy, zdz = gi * ex, gi * ey, gi * ez
             cz = sz * sz * sz
             zd = zx * zdx + zy * zdy + zz * zdz

@@ -119,6 +119,40 @@ def beta_schedule(v_tilde, floor: float, v_s: float) -> float:
     return floor + (1.0 - floor) * min(1.0, n / v_s)
 
 
+def far_schedule(e_p, far_from_m: float, far_to_m: float) -> tuple[float, float]:
+    """(s, ds/d|e_p|) of the schedule (26u): s = 3x^2 - 2x^3, x = (|e_p| - r0) / (r1 - r0) in [0, 1].
+
+    kp(s) = kp + s (kp_far - kp), kv(s) = kv + s (kv_far - kv) in (26'): 0 within r0 of the
+    reference (the law as before), 1 beyond r1; C1 in e_p, so mu_d_dot stays bounded."""
+    n = float(np.linalg.norm(e_p))
+    x = min(1.0, max(0.0, (n - far_from_m) / (far_to_m - far_from_m)))
+    return x * x * (3.0 - 2.0 * x), 6.0 * x * (1.0 - x) / (far_to_m - far_from_m)
+
+
+def integral_taper(e_v, ki_speed_m_s: float) -> float:
+    """The factor on zeta_dot (26u'): 1 for |e_v| <= v_g, 0 from 2 v_g, linear between (v_g = 0: 1)."""
+    n = float(np.linalg.norm(e_v))
+    if ki_speed_m_s <= 0.0 or n <= ki_speed_m_s:
+        return 1.0
+    return max(0.0, 2.0 - n / ki_speed_m_s)
+
+
+def scheduled_gains(e_p, e_v, gains) -> tuple[float, float, np.ndarray]:
+    """kp(s), kv(s) of (26u) and the schedule's part of mu_d_dot, (33u):
+    -s_dot ((kp_far - kp) h(e_p) + (kv_far - kv) h(e_v)), s_dot = ds/d|e_p| (e_p . e_v) / |e_p|.
+
+    Returns (kp, kv, 0) when the schedule is off (Gains.scheduled False)."""
+    e_p, e_v = np.asarray(e_p, float), np.asarray(e_v, float)
+    if not gains.scheduled:
+        return gains.kp, gains.kv, np.zeros(3)
+    kp_hi, kv_hi = gains.far_gains
+    dkp, dkv = kp_hi - gains.kp, kv_hi - gains.kv
+    s, ds = far_schedule(e_p, gains.far_from_m, gains.far_to_m)
+    n = float(np.linalg.norm(e_p))
+    s_dot = ds * (e_p @ e_v) / n if n > 0 else 0.0
+    return gains.kp + s * dkp, gains.kv + s * dkv, -s_dot * (dkp * h(e_p) + dkv * h(e_v))
+
+
 def body_rate(M, f_mu, v, R_d, b2, u_t: float, kv: float, beta_) -> np.ndarray:
     """omega = M(mu_d) (f_mu_d - k_v phi(v) R_d^T (b_2 + u_t e_3)) + beta, eq. (34), rad/s FRD.
 
@@ -191,22 +225,25 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     j_ref = z3 if j_ref is None else np.asarray(j_ref, float)
     zeta = z3 if zeta is None else np.asarray(zeta, float)
     kI = gains.integral_bound
+    g = float(g)
     r1 = np.asarray(r1, float) / np.linalg.norm(r1)
     b1 = np.asarray(b1, float) / np.linalg.norm(b1)
     b2 = np.asarray(b2, float)
     e_p = np.asarray(p, float) - np.asarray(p_ref, float)
     e_v = np.asarray(v, float) - v_ref
-    mu_d = desired_acceleration_tracking(e_p, e_v, zeta, a_ref, gains.kp, gains.kv, kI)
+    kp, kv, f_sched = scheduled_gains(e_p, e_v, gains)                    # (26u), (33u)
+    mu_d = desired_acceleration_tracking(e_p, e_v, zeta, a_ref, kp, kv, kI)
     growing = zeta @ zeta >= ZETA_MAX ** 2 and zeta @ e_p > 0
     inside = e_p @ e_p < gains.ki_window_m ** 2
     zeta_dot = gains.ki / kI * e_p if (integrate and gains.ki > 0 and inside and not growing) else z3
+    zeta_dot = zeta_dot * integral_taper(e_v, gains.ki_speed_m_s)                       # (26u')
     u_t = thrust_from_mu_d(mu_d, g)
     eta_d, q_d = desired_attitude(mu_d, g)
     R_d = heading_rotation(chi).T @ rotation_paper(eta_d, q_d)          # (Y2)
     M = M_matrix(mu_d, g, u_t, eta_d)
-    f_mu = f_mu_d_tracking(e_p, e_v, zeta, zeta_dot, mu_d, a_ref, j_ref, gains.kp, gains.kv, kI)
+    f_mu = f_mu_d_tracking(e_p, e_v, zeta, zeta_dot, mu_d, a_ref, j_ref, kp, kv, kI) + f_sched
     sg = beta_schedule(np.asarray(v, float) - v_hat, gains.gamma2_floor, gains.gamma2_vtilde)
     beta_ = beta(R_d, r1, b1, v, v_hat, b2, gains.k1, sg * gains.gamma1, sg * gains.gamma2)
-    omega = body_rate_heading(M, f_mu, e_v, R_d, b2, u_t, gains.kv, beta_, chi, chi_dot)
+    omega = body_rate_heading(M, f_mu, e_v, R_d, b2, u_t, kv, beta_, chi, chi_dot)
     v_hat_next = v_hat + dt * v_hat_dot(v, v_hat, R_d, b2, beta_, gains.k1, g)
     return u_t, omega, v_hat_next

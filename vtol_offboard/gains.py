@@ -57,8 +57,21 @@ class Gains:
     # paper's constant gains.  (Named after gamma2, the gain whose size the rate loop limits.)
     gamma2_floor: float = 0.15
     gamma2_vtilde: float = 1.2
+    # Far from the reference (an upset, a large step without a planner) kp, kv are scheduled on
+    # |e_p| (26u): kp(s) = kp + s (kp_far - kp), kv(s) likewise, s = 0 for |e_p| <= far_from_m
+    # [m], 1 for |e_p| >= far_to_m, a C1 smoothstep between (docs/gains.md, campaign 4).  Near the
+    # reference (holds, legs on the planner) it is the law as before, to the last bit.
+    # kp_far <= kp and kv_far <= kv (e.g. 0) switch it off; (27) is checked on the far gains.
+    # The integral is tapered off with the speed error (26u'): zeta_dot x 1 for |e_v| <=
+    # ki_speed_m_s, x 0 from 2 ki_speed_m_s, linear between; 0 = no taper.  A hold never moves
+    # that fast; an arrival from far does, and integrating it wound zeta up into an overshoot.
+    ki_speed_m_s: float = 0.3
+    kp_far: float = 4.5
+    kv_far: float = 3.5
+    far_from_m: float = 3.0
+    far_to_m: float = 10.0
 
-    _NON_NEGATIVE = ("ki", "ki_bound")
+    _NON_NEGATIVE = ("ki", "ki_bound", "kp_far", "kv_far", "ki_speed_m_s", "far_from_m")
 
     def validate(self, g: float = GRAVITY) -> "Gains":
         """Raise ``ValueError`` naming the violated condition; return self when valid."""
@@ -74,14 +87,29 @@ class Gains:
             raise ValueError(f"gain gamma2_floor is a fraction of gamma2 in (0, 1], got {self.gamma2_floor}")
         if self.ki > 0.0 and self.ki_bound <= 0.0:
             raise ValueError(f"gain ki = {self.ki:g} > 0 needs ki_bound > 0 (the integral's bound in m/s^2)")
-        if not self.kp + self.kv + self.integral_bound < g:
+        if self.scheduled and not 0.0 <= self.far_from_m < self.far_to_m:
+            raise ValueError(f"gains far_from_m, far_to_m must satisfy 0 <= far_from_m < far_to_m, got "
+                             f"{self.far_from_m:g}, {self.far_to_m:g}")
+        kp_hi, kv_hi = self.far_gains
+        if not kp_hi + kv_hi + self.integral_bound < g:
+            far = " (the far gains of (26u))" if self.scheduled else ""
             raise ValueError(
-                f"gains violate condition (27) kp + kv{' + ki_bound' if self.ki > 0 else ''} < g: kp + kv"
-                f"{' + ki_bound' if self.ki > 0 else ''} = {self.kp + self.kv + self.integral_bound:g} "
+                f"gains violate condition (27) kp + kv{' + ki_bound' if self.ki > 0 else ''} < g{far}: kp + kv"
+                f"{' + ki_bound' if self.ki > 0 else ''} = {kp_hi + kv_hi + self.integral_bound:g} "
                 f">= g = {g:g} (the thrust could vanish and the attitude extraction (19)-(21) "
                 f"would reach its singularity)"
             )
         return self
+
+    @property
+    def scheduled(self) -> bool:
+        """Whether kp, kv are scheduled on |e_p| (26u): a far gain above its near one."""
+        return self.kp_far > self.kp or self.kv_far > self.kv
+
+    @property
+    def far_gains(self) -> tuple[float, float]:
+        """(kp, kv) far from the reference, (26u): the largest the law uses (they bound (28))."""
+        return max(self.kp, self.kp_far), max(self.kv, self.kv_far)
 
     @property
     def integral_bound(self) -> float:
@@ -94,4 +122,8 @@ class Gains:
         integral and a feedforward of at most ``a_ref_max`` (down component at most
         ``a_ref_down_max``) it is (28'); the defaults give the paper's (28)."""
         b = self.kp + self.kv + self.integral_bound
-        return g - b - a_ref_down_max, g + b + a_ref_max
+        kp_hi, kv_hi = self.far_gains
+        b_hi = kp_hi + kv_hi + self.integral_bound
+        # far from the reference the controller's down guard shrinks by the gains' growth (26u)
+        lo = min(g - b - a_ref_down_max, g - b_hi - max(0.0, a_ref_down_max - (b_hi - b)))
+        return lo, g + b_hi + a_ref_max
