@@ -39,7 +39,11 @@ LABELS = {"product": "product (defaults, learned thrust map, integral)",
           "px4_truth": "PX4 cascade on true attitude (diagnostic)"}
 BENCH_GAINS = Gains()          # the defaults: what the product flies
 # the paper's law as the product flew it before the extensions: constant gamma2, no integral
-PAPER_GAINS = Gains(k1=20.0, ki=0.0, gamma2_floor=1.0)
+PAPER_GAINS = Gains(k1=20.0, ki=0.0, gamma2_floor=1.0, kp_far=0.0, kv_far=0.0)
+# issue 19's yardstick for recovery from any attitude: the paper's law at constant, aggressive
+# gains (no schedule, no integral); docs/gains.md campaign 4
+PAPER_CONSTANT_GAINS = Gains(kp=6.0, kv=3.5, k1=20.0, gamma1=5.0, gamma2=2.0, ki=0.0, gamma2_floor=1.0,
+                             kp_far=0.0, kv_far=0.0, ki_speed_m_s=0.0)
 AGGRESSIVE = AGGRESSIVE_GAINS  # kp=6, kv=3.5 with k1, gamma1, gamma2 from `gains search`
 GOAL_RATE = 0.995
 
@@ -291,12 +295,21 @@ def main(argv=None) -> int:
     ap.add_argument("--campaign-only", action="store_true")
     ap.add_argument("-n", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=120.0, help="--campaign-only: seconds per run")
+    ap.add_argument("--baselines", action="store_true",
+                    help="--campaign-only: also the paper's constant gains (same seeds) and the oracle (first 200)")
     ap.add_argument("-j", "--processes", type=int, default=2)
     ap.add_argument("--dask", metavar="ADDRESS", default=None, help="dask.distributed scheduler address")
     a = ap.parse_args(argv)
     if a.campaign_only:
-        cert = run_campaign(n=a.n, seed=a.seed, dask_address=a.dask, processes=a.processes)
-        print(campaign_section(cert))
+        cert = run_campaign(n=a.n, seed=a.seed, dask_address=a.dask, processes=a.processes, duration=a.duration)
+        others = []
+        if a.baselines:
+            others = [run_campaign(n=a.n, seed=a.seed, controller="observer_free", gains=PAPER_CONSTANT_GAINS,
+                                   duration=a.duration, dask_address=a.dask, processes=a.processes),
+                      run_campaign(n=min(a.n, 200), seed=a.seed, controller="oracle", gains=BENCH_GAINS,
+                                   duration=a.duration, dask_address=a.dask, processes=a.processes)]
+        print(campaign_section(cert, others))
         return 0 if cert.success_rate >= GOAL_RATE else 1
     print(run(quick=a.quick, dask_address=a.dask, processes=a.processes))
     return 0

@@ -190,7 +190,8 @@ def test_fast_update_equals_reference_equations():
             u_t, omega, _ = eq.reference_step(gains, r1, g, v_hat, 1e-4, p, v, b1, b2, p_ref)
             assert cmd.thrust == pytest.approx(u_t, rel=1e-12)
             np.testing.assert_allclose(cmd.body_rate, omega, rtol=1e-9, atol=1e-9)
-            mu_d = eq.desired_acceleration(p - p_ref, v, gains.kp, gains.kv)
+            kp, kv, _ = eq.scheduled_gains(p - p_ref, v, gains)   # (26u): far from p_ref, the far gains
+            mu_d = eq.desired_acceleration(p - p_ref, v, kp, kv)
             np.testing.assert_allclose(cmd.mu_d, mu_d, atol=1e-12)
             eta_d, q_d = eq.desired_attitude(mu_d, g)
             np.testing.assert_allclose(cmd.q_d, np.r_[eta_d, q_d], atol=1e-12)
@@ -211,7 +212,8 @@ def test_v_hat_integrates_36_over_the_sample_interval():
     ctrl = ObserverFreeController(G, r1=r1, v_hat0=v_hat)
     dt = 1e-7
     cmd = ctrl.update(dt, p, v, b1, b2, p_ref)
-    mu_d = eq.desired_acceleration(p - p_ref, v, G.kp, G.kv)
+    kp, kv, _ = eq.scheduled_gains(p - p_ref, v, G)
+    mu_d = eq.desired_acceleration(p - p_ref, v, kp, kv)
     R_d = eq.desired_rotation(mu_d, g)
     beta = np.array(cmd.beta)
     expected = eq.v_hat_dot(v, v_hat, R_d, b2, beta, G.k1, g)
@@ -317,6 +319,13 @@ def test_tracking_law_is_exactly_the_paper_law_for_a_constant_reference():
         assert b.zeta == (0.0, 0.0, 0.0) and b.mu_i == (0.0, 0.0, 0.0)
 
 
+def _down_guard(ctrl, gains, e_p, e_v):
+    """The down guard on a_r3 at this sample: a_ref_down_max near the reference, less by the
+    far gains' growth (26u) far from it (the controller keeps mu_d3 < g (1 - THRUST_FLOOR))."""
+    kp, kv, _ = eq.scheduled_gains(e_p, e_v, gains)
+    return max(0.0, ctrl.a_ref_down_max - (kp - gains.kp) - (kv - gains.kv))
+
+
 def _random_extended(rng, gains):
     p, v, p_ref = rng.normal(size=3) * 10, rng.normal(size=3) * 3, rng.normal(size=3) * 10
     v_ref, a_ref, j_ref = rng.normal(size=3) * 3, rng.normal(size=3) * 0.4, rng.normal(size=3) * 2
@@ -340,15 +349,15 @@ def test_fast_extended_update_equals_reference_equations():
                 ctrl = ObserverFreeController(gains, r1=r1, v_hat0=v_hat)
                 z0 = zeta if np.linalg.norm(zeta) <= ZETA_MAX else zeta / np.linalg.norm(zeta) * ZETA_MAX
                 ctrl.reset(v_hat, z0)
-                a_ref[2] = min(a_ref[2], 0.9 * ctrl.a_ref_down_max)
+                a_ref[2] = min(a_ref[2], 0.9 * _down_guard(ctrl, gains, p - p_ref, v - v_ref))
                 assert np.linalg.norm(a_ref) < ctrl.a_ref_max and a_ref[2] < ctrl.a_ref_down_max  # no guard
                 cmd = ctrl.update(1e-4, p, v, b1, b2, p_ref, v_ref, a_ref, j_ref, integrate=integrate)
                 u_t, omega, _ = eq.reference_step(gains, r1, g, v_hat, 1e-4, p, v, b1, b2, p_ref,
                                                   v_ref, a_ref, j_ref, z0, integrate)
                 assert cmd.thrust == pytest.approx(u_t, rel=1e-12)
                 np.testing.assert_allclose(cmd.body_rate, omega, rtol=1e-9, atol=1e-9)
-                mu_d = eq.desired_acceleration_tracking(p - p_ref, v - v_ref, z0, a_ref, gains.kp,
-                                                        gains.kv, gains.ki_bound)
+                kp, kv, _ = eq.scheduled_gains(p - p_ref, v - v_ref, gains)
+                mu_d = eq.desired_acceleration_tracking(p - p_ref, v - v_ref, z0, a_ref, kp, kv, gains.ki_bound)
                 np.testing.assert_allclose(cmd.mu_d, mu_d, atol=1e-12)
                 np.testing.assert_allclose(cmd.e_v, v - v_ref, atol=1e-12)
 
@@ -397,7 +406,13 @@ def test_thrust_stays_inside_28_prime_with_feedforward_and_integral():
         ctrl.reset((0, 0, 0), zeta / max(1.0, np.linalg.norm(zeta) / 3.0))
         cmd = ctrl.update(0.004, p, v, b1, b2, p_ref, v_ref, a_ref, j_ref)
         lo, hi = G.thrust_bounds(g, ctrl.a_ref_max, ctrl.a_ref_down_max)
-        assert lo == pytest.approx(0.2 * g) and lo - 1e-9 <= cmd.thrust <= hi + 1e-9
+        # (28u): near the reference the feedforward guard leaves 0.2 g; far from it (26u) the
+        # far gains' own band g - kp_far - kv_far - kI (the down guard is then 0)
+        kp_hi, kv_hi = G.far_gains
+        assert lo == pytest.approx(min(0.2 * g, g - kp_hi - kv_hi - G.ki_bound))
+        assert lo - 1e-9 <= cmd.thrust <= hi + 1e-9
+        if np.linalg.norm(p - p_ref) <= G.far_from_m:
+            assert cmd.thrust >= 0.2 * g - 1e-9
         assert np.linalg.norm(cmd.a_ref) <= ctrl.a_ref_max * (1 + 1e-12)
         assert cmd.a_ref[2] <= ctrl.a_ref_down_max + 1e-12 and cmd.q_d[0] ** 2 > 0.5
         assert np.linalg.norm(cmd.mu_i) < G.ki_bound
@@ -494,7 +509,7 @@ def test_fast_heading_update_equals_reference_equations():
             ctrl = ObserverFreeController(gains, r1=r1, v_hat0=v_hat)
             z0 = zeta if np.linalg.norm(zeta) <= ZETA_MAX else zeta / np.linalg.norm(zeta) * ZETA_MAX
             ctrl.reset(v_hat, z0)
-            a_ref[2] = min(a_ref[2], 0.9 * ctrl.a_ref_down_max)
+            a_ref[2] = min(a_ref[2], 0.9 * _down_guard(ctrl, gains, p - p_ref, v - v_ref))
             a_ref = a_ref if np.linalg.norm(a_ref) < ctrl.a_ref_max else a_ref * 0.5 * ctrl.a_ref_max / np.linalg.norm(a_ref)
             dt = 1e-4
             cmd = ctrl.update(dt, p, v, b1, b2, p_ref, v_ref, a_ref, j_ref, chi=chi, chi_dot=chi_dot)
@@ -570,3 +585,146 @@ def test_non_finite_heading_is_rejected(chi, chi_dot):
     with pytest.raises((InvalidMeasurement, ValueError)):
         ctrl.update(0.004, (0, 0, -5), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -9.8), (0, 0, -5), chi=chi, chi_dot=chi_dot)
     assert ctrl.v_hat == (0.0, 0.0, 0.0)
+
+
+# --- issue 19 item 4: the gains far from the reference (26u), (33u), and the integral's taper (26u')
+
+def test_far_schedule_is_the_law_as_before_within_far_from_m_to_the_last_bit():
+    rng = np.random.default_rng(RNG_SEED + 40)
+    r1 = np.array([0.2, 0.0, 0.45])
+    G, OFF = Gains(), Gains(kp_far=0.0, kv_far=0.0)
+    assert G.scheduled and not OFF.scheduled
+    for _ in range(200):
+        p_ref = rng.normal(size=3) * 10
+        d = rng.normal(size=3)
+        p = p_ref + d / np.linalg.norm(d) * rng.uniform(0, G.far_from_m)
+        v = rng.normal(size=3) * G.ki_speed_m_s / 2 if rng.random() < 0.5 else rng.normal(size=3) * 3
+        b1, b2, v_hat = rng.normal(size=3), rng.normal(size=3) * 8, rng.normal(size=3)
+        a = ObserverFreeController(G, r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
+        b = ObserverFreeController(OFF, r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
+        assert a.body_rate == b.body_rate and a.thrust == b.thrust and a.v_hat == b.v_hat
+        assert ObserverFreeController(G, r1=r1).a_ref_down_max == ObserverFreeController(OFF, r1=r1).a_ref_down_max
+
+
+def test_far_schedule_reaches_the_far_gains_and_is_c1():
+    G = Gains()
+    kp_hi, kv_hi = G.far_gains
+    assert (kp_hi, kv_hi) == (G.kp_far, G.kv_far) and kp_hi > G.kp
+    for n, s_want in ((0.0, 0.0), (G.far_from_m, 0.0), (G.far_to_m, 1.0), (50.0, 1.0),
+                      ((G.far_from_m + G.far_to_m) / 2, 0.5)):
+        s, _ = eq.far_schedule(np.array([n, 0, 0]), G.far_from_m, G.far_to_m)
+        assert s == pytest.approx(s_want)
+    # ds/d|e_p| is the derivative of s, and 0 at both ends (C1: no jump in mu_d_dot)
+    for n in np.linspace(0, 12, 61):
+        h_ = 1e-6
+        sp, _ = eq.far_schedule(np.array([n + h_, 0, 0]), G.far_from_m, G.far_to_m)
+        sm, _ = eq.far_schedule(np.array([n - h_, 0, 0]), G.far_from_m, G.far_to_m)
+        _, ds = eq.far_schedule(np.array([n, 0, 0]), G.far_from_m, G.far_to_m)
+        assert ds == pytest.approx((sp - sm) / (2 * h_), abs=1e-6)
+    for n in (G.far_from_m, G.far_to_m):
+        assert eq.far_schedule(np.array([n, 0, 0]), G.far_from_m, G.far_to_m)[1] == pytest.approx(0.0)
+
+
+def test_f_mu_d_with_the_far_schedule_is_mu_d_dot_along_the_flow():
+    # (33u): with kp(s), kv(s) of (26u), f_mu_d + the schedule's term is mu_d_dot along
+    # p_dot = v, v_dot = mu_d (central difference), in the blend, inside and beyond it
+    rng = np.random.default_rng(RNG_SEED + 41)
+    G = Gains(ki=0.0)
+
+    def mu_of(e_p, e_v):
+        kp, kv, _ = eq.scheduled_gains(e_p, e_v, G)
+        return eq.desired_acceleration(e_p, e_v, kp, kv)
+
+    for n in list(np.linspace(0.5, 12.0, 24)):
+        d = rng.normal(size=3)
+        e_p, e_v = d / np.linalg.norm(d) * n, rng.normal(size=3) * 3
+        kp, kv, f_s = eq.scheduled_gains(e_p, e_v, G)
+        mu = mu_of(e_p, e_v)
+        h_ = 1e-6
+        fd = (mu_of(e_p + h_ * e_v, e_v + h_ * mu) - mu_of(e_p - h_ * e_v, e_v - h_ * mu)) / (2 * h_)
+        f = eq.f_mu_d_tracking(e_p, e_v, np.zeros(3), np.zeros(3), mu, np.zeros(3), np.zeros(3), kp, kv, 0.0)
+        np.testing.assert_allclose(f + f_s, fd, atol=1e-6)
+        if G.far_from_m < n < G.far_to_m:
+            assert np.linalg.norm(f_s) > 1e-6 or abs(e_p @ e_v) < 1e-3   # the term is there
+
+
+def test_fast_update_equals_reference_equations_in_the_far_schedule():
+    # the fast controller's (26u), (33u) against the numpy reference, |e_p| from 0 to 14 m
+    rng = np.random.default_rng(RNG_SEED + 42)
+    r1 = np.array([0.17, 0.01, 0.47])
+    for gains in (Gains(), Gains(ki=0.0, gamma2_floor=1.0), Gains(kp_far=3.0, kv_far=4.0, far_from_m=1.0, far_to_m=4.0)):
+        for _ in range(150):
+            p_ref = rng.normal(size=3) * 5
+            d = rng.normal(size=3)
+            p = p_ref + d / np.linalg.norm(d) * rng.uniform(0, 14)
+            v, v_hat, b1, b2 = rng.normal(size=3) * 3, rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 8
+            ctrl = ObserverFreeController(gains, r1=r1, v_hat0=v_hat)
+            cmd = ctrl.update(1e-4, p, v, b1, b2, p_ref)
+            u_t, omega, _ = eq.reference_step(gains, r1, g, v_hat, 1e-4, p, v, b1, b2, p_ref,
+                                              recovering=ctrl.recovering)
+            assert cmd.thrust == pytest.approx(u_t, rel=1e-12)
+            np.testing.assert_allclose(cmd.body_rate, omega, rtol=1e-9, atol=1e-9)
+
+
+def test_far_gains_are_held_to_27():
+    with pytest.raises(ValueError, match=r"\(27\).*far gains"):
+        Gains(kp_far=5.0, kv_far=3.5).validate()          # 5 + 3.5 + 1.5 >= g
+    Gains(kp_far=5.0, kv_far=3.5, ki=0.0).validate()       # without the integral it fits
+    with pytest.raises(ValueError, match="far_from_m < far_to_m"):
+        Gains(far_from_m=5.0, far_to_m=4.0).validate()
+    # the far gains never lower a gain: kp = 6 > kp_far keeps kp = 6 everywhere (no schedule)
+    assert not Gains(kp=6.0, kv=3.5, ki=0.0).scheduled
+    lo, hi = Gains().thrust_bounds()
+    assert hi == pytest.approx(g + 4.5 + 3.5 + 1.5) and lo == pytest.approx(g - 4.5 - 3.5 - 1.5)
+
+
+def test_integral_taper_on_the_speed_error_only_while_recovering():
+    # (26u'): zeta_dot x 1 for |e_v| <= v_g, 0 from 2 v_g, linear between, once the vehicle has
+    # been beyond far_from_m, until it is back at rest within RECOVERED_M; never in a hold
+    from vtol_offboard.controller import RECOVERED_M
+
+    G = Gains(ki=0.6, ki_bound=1.5)
+    vg = G.ki_speed_m_s
+    far = (0.01, (G.far_from_m + 1.0, 0, 0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    args = lambda v: (0.01, (0.6, 0, 0), v, (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    full = G.ki / G.ki_bound * 0.6 * 0.01
+    for speed, factor in ((0.0, 1.0), (vg, 1.0), (1.5 * vg, 0.5), (2 * vg, 0.0), (5.0, 0.0)):
+        hold = ObserverFreeController(G, r1=(0.2, 0, 0.45))
+        hold.update(*args((0.0, speed, 0.0)))
+        assert not hold.recovering and hold.zeta[0] == pytest.approx(full), speed   # never tapered
+        rec = ObserverFreeController(G, r1=(0.2, 0, 0.45))
+        rec.update(*far)
+        assert rec.recovering and rec.zeta == (0.0, 0.0, 0.0)     # outside the window: no integral
+        cmd = rec.update(*args((0.0, speed, 0.0)))
+        assert rec.recovering and rec.zeta[0] == pytest.approx(factor * full), speed
+        assert eq.integral_taper((0.0, speed, 0.0), vg) == pytest.approx(factor)
+        _, _, _ = eq.reference_step(G, (0.2, 0, 0.45), g, np.zeros(3), 0.01, (0.6, 0, 0), (0.0, speed, 0.0),
+                                    (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0), recovering=True)
+    # back at rest within RECOVERED_M: recovered, the integral as in a hold again
+    rec = ObserverFreeController(G, r1=(0.2, 0, 0.45))
+    rec.update(*far)
+    rec.update(0.01, (0.9 * RECOVERED_M, 0, 0), (0.0, 0.5 * vg, 0.0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    assert not rec.recovering
+    off = ObserverFreeController(Gains(ki=0.6, ki_bound=1.5, ki_speed_m_s=0.0), r1=(0.2, 0, 0.45))
+    off.update(*far)
+    off.update(*args((0.0, 5.0, 0.0)))
+    assert not off.recovering and off.zeta[0] == pytest.approx(full)
+
+
+def test_reference_step_tapers_zeta_dot_when_recovering():
+    G = Gains(ki=0.6, ki_bound=1.5)
+    r1 = np.array([0.2, 0.0, 0.45])
+    a = (G, r1, g, np.zeros(3), 0.004, (0.6, 0.2, 0.0), (0.0, 2.0, 0.0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    u0, w0, _ = eq.reference_step(*a)
+    u1, w1, _ = eq.reference_step(*a, recovering=True)
+    assert u0 == u1 and not np.allclose(w0, w1)      # zeta_dot enters omega through (33')
+    ctrl = ObserverFreeController(G, r1=r1)
+    ctrl.update(0.004, (G.far_from_m + 1, 0, 0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    ctrl.reset(v_hat0=(0, 0, 0))                     # reset clears the flag too
+    assert not ctrl.recovering
+    ctrl.update(0.004, (G.far_from_m + 1, 0, 0), (0, 0, 0), (0.2, 0, 0.45), (0, 0, -g), (0, 0, 0))
+    assert ctrl.recovering
+    vh = np.array(ctrl.v_hat)
+    cmd = ctrl.update(*a[4:])
+    _, w2, _ = eq.reference_step(G, r1, g, vh, *a[4:], recovering=True)
+    np.testing.assert_allclose(cmd.body_rate, w2, rtol=1e-9, atol=1e-9)

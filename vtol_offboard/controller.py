@@ -93,6 +93,7 @@ class ControlCommand:
 ZERO3 = (0.0, 0.0, 0.0)
 ZETA_MAX = 3.0          # |zeta| clamp: |h(zeta)| <= 0.949, so the integral can unwind quickly
 THRUST_FLOOR = 0.2      # of g: the least u_t the feedforward guard leaves (the lower bound of (28'))
+RECOVERED_M = 0.5       # m: back within this of the reference at rest ends a recovery (26u')
 
 
 def _vec3(name: str, x) -> tuple[float, float, float]:
@@ -128,7 +129,7 @@ class ObserverFreeController:
     """
 
     __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "ff_tan_max", "_vh", "_z", "_k",
-                 "_w2", "_g2s", "_far", "_kis")
+                 "_w2", "_g2s", "_far", "_kis", "_rec")
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *, g: float = GRAVITY,
                  v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0,
@@ -145,6 +146,7 @@ class ObserverFreeController:
         self.max_dt = float(max_dt)
         self._vh = _vec3("v_hat0", v_hat0)
         self._z = ZERO3
+        self._rec = False       # recovering (26u'): been beyond far_from_m, not yet back at rest
         k = self.gains
         self._k = (k.kp, k.kv, k.k1, k.gamma1, k.gamma2, k.ki, k.integral_bound)
         kp_hi, kv_hi = k.far_gains
@@ -172,10 +174,17 @@ class ObserverFreeController:
         """The integral state of (26'), NED (its contribution to mu_d is -kI h(zeta))."""
         return self._z
 
+    @property
+    def recovering(self) -> bool:
+        """(26u'): the vehicle has been beyond far_from_m and is not yet back at rest within
+        RECOVERED_M of the reference; the integral is tapered with |e_v| meanwhile."""
+        return self._rec
+
     def reset(self, v_hat0=(0.0, 0.0, 0.0), zeta0=(0.0, 0.0, 0.0)) -> None:
         """Restart the adaptive state (e.g. after a sensor gap the caller could not bridge)."""
         self._vh = _vec3("v_hat0", v_hat0)
         self._z = _vec3("zeta0", zeta0)
+        self._rec = False
 
     def update(self, dt, p, v, b1, b2, p_ref, v_ref=None, a_ref=None, j_ref=None, *,
                integrate: bool = True, chi: float = 0.0, chi_dot: float = 0.0) -> ControlCommand:
@@ -259,6 +268,18 @@ class ObserverFreeController:
         # (with v_r = a_r = 0, zeta = 0: the paper's (26); kp, kv of (26u) far from the reference)
         uvx, uvy, uvz = vx - wrx, vy - wry, vz - wrz
         nv2 = uvx * uvx + uvy * uvy + uvz * uvz
+        # (26u') recovering: set beyond far_from_m (where the schedule starts), cleared back at
+        # rest near the reference (|e_p| < RECOVERED_M, |e_v| <= ki_speed_m_s); only then the
+        # integral is tapered, so a hold or a leg that never left far_from_m is the law as before
+        rec = self._rec
+        vg = self._kis
+        if vg > 0.0 and far is not None:
+            if ne2 >= far[2] * far[2]:
+                rec = True
+            elif rec and ne2 < RECOVERED_M * RECOVERED_M and nv2 <= vg * vg:
+                rec = False
+        else:
+            rec = False
         se = 1.0 / math.sqrt(1.0 + ne2)
         sv = 1.0 / math.sqrt(1.0 + nv2)
         hex_, hey, hez = ex * se, ey * se, ez * se
@@ -312,7 +333,7 @@ class ObserverFreeController:
                 nz2 >= ZETA_MAX * ZETA_MAX and zx * ex + zy * ey + zz * ez > 0.0):
             gi = ki / kI
             vg = self._kis
-            if vg > 0.0 and nv2 > vg * vg:     # (26u') the taper on |e_v|
+            if rec and nv2 > vg * vg:     # (26u') the taper on |e_v| while recovering
                 gi *= max(0.0, 2.0 - math.sqrt(nv2) / vg)
             zdx, zdy, zdz = gi * ex, gi * ey, gi * ez
             cz = sz * sz * sz
@@ -416,6 +437,7 @@ class ObserverFreeController:
             # Unreachable for finite inputs under (27); kept so no NaN can ever leave.
             raise InvalidMeasurement("the law produced a non-finite value; sample rejected")
         self._vh = vh
+        self._rec = rec
         z_used = self._z
         if zdx or zdy or zdz:
             nzx, nzy, nzz = zx + zdx * dt, zy + zdy * dt, zz + zdz * dt

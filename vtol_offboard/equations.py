@@ -207,7 +207,7 @@ def body_rate_heading(M, f_mu, e_v, R_d_chi, b2, u_t: float, kv: float, beta_, c
 
 
 def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_ref=None, j_ref=None,
-                   zeta=None, integrate=True, chi=0.0, chi_dot=0.0):
+                   zeta=None, integrate=True, chi=0.0, chi_dot=0.0, recovering=False):
     """One step of the whole law written straightforwardly in numpy (the benchmark's baseline).
 
     Returns (u_t, omega, v_hat_next).  v_hat is integrated with forward Euler here; the fast
@@ -216,6 +216,8 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     extended law (26'), (33'), (34'); zeta_dot = (ki / kI) e_p inside |e_p| < ki_window_m,
     unless frozen (``integrate`` False) or at the clamp |zeta| = ZETA_MAX and growing.
     ``chi``, ``chi_dot``: the heading reference and its rate, (Y2) and (34'').
+    ``recovering``: the flag of (26u') at this sample (the controller's ``recovering`` after it:
+    set beyond far_from_m, cleared at rest within RECOVERED_M); it tapers zeta_dot with |e_v|.
     """
     from .controller import ZETA_MAX
 
@@ -236,7 +238,8 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     growing = zeta @ zeta >= ZETA_MAX ** 2 and zeta @ e_p > 0
     inside = e_p @ e_p < gains.ki_window_m ** 2
     zeta_dot = gains.ki / kI * e_p if (integrate and gains.ki > 0 and inside and not growing) else z3
-    zeta_dot = zeta_dot * integral_taper(e_v, gains.ki_speed_m_s)                       # (26u')
+    if recovering:                                                                      # (26u')
+        zeta_dot = zeta_dot * integral_taper(e_v, gains.ki_speed_m_s)
     u_t = thrust_from_mu_d(mu_d, g)
     eta_d, q_d = desired_attitude(mu_d, g)
     R_d = heading_rotation(chi).T @ rotation_paper(eta_d, q_d)          # (Y2)

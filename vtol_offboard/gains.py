@@ -62,9 +62,11 @@ class Gains:
     # [m], 1 for |e_p| >= far_to_m, a C1 smoothstep between (docs/gains.md, campaign 4).  Near the
     # reference (holds, legs on the planner) it is the law as before, to the last bit.
     # kp_far <= kp and kv_far <= kv (e.g. 0) switch it off; (27) is checked on the far gains.
-    # The integral is tapered off with the speed error (26u'): zeta_dot x 1 for |e_v| <=
-    # ki_speed_m_s, x 0 from 2 ki_speed_m_s, linear between; 0 = no taper.  A hold never moves
-    # that fast; an arrival from far does, and integrating it wound zeta up into an overshoot.
+    # Recovering from far away (26u': since |e_p| last reached far_from_m, until back at rest within
+    # 0.5 m) the integral is tapered off with the speed error: zeta_dot x 1 for |e_v| <=
+    # ki_speed_m_s, x 0 from 2 ki_speed_m_s, linear between; 0 = no taper.  Integrating the
+    # arrival from far wound zeta up into an overshoot and a slow tail; a hold or a leg that never
+    # left far_from_m is not touched.
     ki_speed_m_s: float = 0.3
     kp_far: float = 4.5
     kv_far: float = 3.5
