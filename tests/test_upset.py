@@ -39,7 +39,7 @@ def test_product_recovers_from_upside_down_starts_within_40_s():
     bad = [(r.seed, round(r.final_error, 2), r.ground_hit) for r in results if not r.converged]
     assert not bad, f"not settled within {DURATION:g} s (seed, final error m, ground hit): {bad}"
     med = statistics.median(r.settling_time for r in results)
-    # measured 2026-12-22 (campaign 4): 12/12, median 16.8 s, slowest 22.1 s with the far
+    # measured 2026-12-22 (campaign 4): 12/12, median 15.6 s, slowest 21.9 s with the far
     # schedule; with it switched off (kp_far = kv_far = 0, ki_speed_m_s = 0: the defaults before)
     # 7/12 within 40 s, median 35.6 s, which fails both assertions
     assert med < 20.0, [(r.seed, round(r.settling_time, 1)) for r in results]

@@ -67,7 +67,7 @@ class Gains:
     # ki_speed_m_s, x 0 from 2 ki_speed_m_s, linear between; 0 = no taper.  Integrating the
     # arrival from far wound zeta up into an overshoot and a slow tail; a hold or a leg that never
     # left far_from_m is not touched.
-    ki_speed_m_s: float = 0.3
+    ki_speed_m_s: float = 0.2
     kp_far: float = 4.5
     kv_far: float = 3.5
     far_from_m: float = 3.0
