@@ -18,6 +18,13 @@ has the derivation, what is proven and what is checked by campaign only):
   aligns R_d^chi r1, r1 turned by chi about the vertical at hover, with b1; omega gets
   Z(chi)^T on its tracking term and chi_dot e3 fed forward (34'').  chi = chi_dot = 0 is the
   law without it, to the last bit (docs/tracking.md, "The heading").
+* far from the reference (issue 19 item 4, docs/gains.md campaign 4): kp, kv scheduled on |e_p|,
+  kp(s) = kp + s (kp_far - kp), kv(s) = kv + s (kv_far - kv)  (26u), s the C1 smoothstep of
+  |e_p| from far_from_m (s = 0: the law as before, to the last bit) to far_to_m (s = 1); the
+  schedule's rate enters f_mu_d as - s_dot (dkp h(e_p) + dkv h(e_v))  (33u), s_dot from e_p and
+  e_v only; the down guard on a_r3 shrinks by s (dkp + dkv), so mu_d3 < g (1 - THRUST_FLOOR)
+  still; and while recovering (26u': since |e_p| reached far_from_m, until at rest within
+  RECOVERED_M) zeta_dot is tapered off with |e_v| (ki_speed_m_s).
 f_mu_d (33) becomes (33'): j_r - kp phi(e_p) e_v - kv phi(e_v) (mu_d - a_r) - kI phi(zeta) zeta_dot,
 and omega (34') uses phi(e_v) in place of phi(v).  With v_r = a_r = j_r = 0 and ki = 0 this is
 (26), (33), (34) to the last bit (tests/test_controller_equations.py holds it so).
@@ -26,7 +33,9 @@ mu_d off L (18) and u_t from vanishing is the *downward* component, mu_d3 < g, n
 (a horizontal a_r only tilts the thrust).  So a_r is clipped to |a_r| <= ``a_ref_max`` and its
 down component to ``a_ref_down_max`` = g (1 - THRUST_FLOOR) - kp - kv - kI; then (28') holds:
 g THRUST_FLOOR <= u_t <= g + kp + kv + kI + a_ref_max.  A planner that respects both never
-sees the guard act.
+sees the guard act.  Far from the reference (26u) the band is the far gains' (28u):
+min(g THRUST_FLOOR, g - kp_far - kv_far - kI) <= u_t <= g + kp_far + kv_far + kI + a_ref_max
+(``Gains.thrust_bounds``).
 
 Frames and units (docs/frames.md): p, v, p_ref in local NED (m, m/s); b1 the
 magnetometer in body FRD, any unit (only its direction is used); b2 the accelerometer's
