@@ -35,6 +35,10 @@ class Gains:
     error; both terms alike, so a magnetometer disturbance tilts no more than with constant gains);
     k1 = 15 (k1 = 10 lost seeds); ki = 0.5 with ki_bound = 1.5 m/s^2 removes the steady errors of
     wind (8 m/s on the iris: 1.3 m/s^2 of drag), weak rotors and accelerometer bias.
+    Far from the reference (an upset, a start 20 m off) kp, kv grow to kp_far = 4.5, kv_far = 3.5
+    beyond 3 m (full at 10 m), and the integral is tapered with the speed error until the vehicle
+    is back at rest (26u), (26u'): the 0.89 m/s cruise of kp = 2 < kv = 3 and the integral's
+    wind-up on arrival were what made recovery slow (docs/gains.md, campaign 4).
     """
 
     kp: float = 2.0
