@@ -206,6 +206,8 @@ def campaign_table(certs) -> str:
         g = c.gains
         gs = (f"kp={g.kp:g} kv={g.kv:g} k1={g.k1:g} g1={g.gamma1:g} g2={g.gamma2:g}"
               + (f" (x{g.gamma2_floor:g} near equilibrium) ki={g.ki:g}" if g.gamma2_floor < 1 or g.ki else "")
+              + (f", far (26u) kp={g.far_gains[0]:g} kv={g.far_gains[1]:g} from {g.far_from_m:g}-{g.far_to_m:g} m"
+                 if g.scheduled else "")
               if c.controller in ("observer_free", "product") else
               (f"kp={g.kp:g} kv={g.kv:g}" if c.controller in ("oracle", "mahony") else "PX4 defaults"))
         worst = f"{c.worst_seed}: {_fmt(c.worst_final_error)}" if c.failures else f"none failed (slowest {c.worst_seed})"
