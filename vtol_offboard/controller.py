@@ -18,6 +18,13 @@ has the derivation, what is proven and what is checked by campaign only):
   aligns R_d^chi r1, r1 turned by chi about the vertical at hover, with b1; omega gets
   Z(chi)^T on its tracking term and chi_dot e3 fed forward (34'').  chi = chi_dot = 0 is the
   law without it, to the last bit (docs/tracking.md, "The heading").
+* far from the reference (issue 19 item 4, docs/gains.md campaign 4): kp, kv scheduled on |e_p|,
+  kp(s) = kp + s (kp_far - kp), kv(s) = kv + s (kv_far - kv)  (26u), s the C1 smoothstep of
+  |e_p| from far_from_m (s = 0: the law as before, to the last bit) to far_to_m (s = 1); the
+  schedule's rate enters f_mu_d as - s_dot (dkp h(e_p) + dkv h(e_v))  (33u), s_dot from e_p and
+  e_v only; the down guard on a_r3 shrinks by s (dkp + dkv), so mu_d3 < g (1 - THRUST_FLOOR)
+  still; and while recovering (26u': since |e_p| reached far_from_m, until at rest within
+  RECOVERED_M) zeta_dot is tapered off with |e_v| (ki_speed_m_s).
 f_mu_d (33) becomes (33'): j_r - kp phi(e_p) e_v - kv phi(e_v) (mu_d - a_r) - kI phi(zeta) zeta_dot,
 and omega (34') uses phi(e_v) in place of phi(v).  With v_r = a_r = j_r = 0 and ki = 0 this is
 (26), (33), (34) to the last bit (tests/test_controller_equations.py holds it so).
@@ -26,7 +33,9 @@ mu_d off L (18) and u_t from vanishing is the *downward* component, mu_d3 < g, n
 (a horizontal a_r only tilts the thrust).  So a_r is clipped to |a_r| <= ``a_ref_max`` and its
 down component to ``a_ref_down_max`` = g (1 - THRUST_FLOOR) - kp - kv - kI; then (28') holds:
 g THRUST_FLOOR <= u_t <= g + kp + kv + kI + a_ref_max.  A planner that respects both never
-sees the guard act.
+sees the guard act.  Far from the reference (26u) the band is the far gains' (28u):
+min(g THRUST_FLOOR, g - kp_far - kv_far - kI) <= u_t <= g + kp_far + kv_far + kI + a_ref_max
+(``Gains.thrust_bounds``).
 
 Frames and units (docs/frames.md): p, v, p_ref in local NED (m, m/s); b1 the
 magnetometer in body FRD, any unit (only its direction is used); b2 the accelerometer's
@@ -93,6 +102,7 @@ class ControlCommand:
 ZERO3 = (0.0, 0.0, 0.0)
 ZETA_MAX = 3.0          # |zeta| clamp: |h(zeta)| <= 0.949, so the integral can unwind quickly
 THRUST_FLOOR = 0.2      # of g: the least u_t the feedforward guard leaves (the lower bound of (28'))
+RECOVERED_M = 0.5       # m: back within this of the reference at rest ends a recovery (26u')
 
 
 def _vec3(name: str, x) -> tuple[float, float, float]:
@@ -128,7 +138,7 @@ class ObserverFreeController:
     """
 
     __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "ff_tan_max", "_vh", "_z", "_k",
-                 "_w2", "_g2s")
+                 "_w2", "_g2s", "_far", "_kis", "_rec")
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *, g: float = GRAVITY,
                  v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0,
@@ -145,9 +155,15 @@ class ObserverFreeController:
         self.max_dt = float(max_dt)
         self._vh = _vec3("v_hat0", v_hat0)
         self._z = ZERO3
+        self._rec = False       # recovering (26u'): been beyond far_from_m, not yet back at rest
         k = self.gains
         self._k = (k.kp, k.kv, k.k1, k.gamma1, k.gamma2, k.ki, k.integral_bound)
+        kp_hi, kv_hi = k.far_gains
+        # (26u): kp, kv scheduled on |e_p| far from the reference (None: the law without it)
+        self._far = ((kp_hi - k.kp, kv_hi - k.kv, k.far_from_m, k.far_to_m - k.far_from_m)
+                     if k.scheduled else None)
         self._w2 = k.ki_window_m * k.ki_window_m
+        self._kis = k.ki_speed_m_s
         self._g2s = None if k.gamma2_floor >= 1.0 else (k.gamma2_floor, k.gamma2_vtilde)
         if not (a_ref_max >= 0.0 and math.isfinite(a_ref_max)):
             raise ValueError(f"a_ref_max must be a finite number >= 0 m/s^2, got {a_ref_max!r}")
@@ -167,10 +183,17 @@ class ObserverFreeController:
         """The integral state of (26'), NED (its contribution to mu_d is -kI h(zeta))."""
         return self._z
 
+    @property
+    def recovering(self) -> bool:
+        """(26u'): the vehicle has been beyond far_from_m and is not yet back at rest within
+        RECOVERED_M of the reference; the integral is tapered with |e_v| meanwhile."""
+        return self._rec
+
     def reset(self, v_hat0=(0.0, 0.0, 0.0), zeta0=(0.0, 0.0, 0.0)) -> None:
         """Restart the adaptive state (e.g. after a sensor gap the caller could not bridge)."""
         self._vh = _vec3("v_hat0", v_hat0)
         self._z = _vec3("zeta0", zeta0)
+        self._rec = False
 
     def update(self, dt, p, v, b1, b2, p_ref, v_ref=None, a_ref=None, j_ref=None, *,
                integrate: bool = True, chi: float = 0.0, chi_dot: float = 0.0) -> ControlCommand:
@@ -203,9 +226,32 @@ class ObserverFreeController:
         wrx, wry, wrz = ZERO3 if v_ref is None else _vec3("v_ref", v_ref)
         arx, ary, arz = ZERO3 if a_ref is None else _vec3("a_ref", a_ref)
         jrx, jry, jrz = ZERO3 if j_ref is None else _vec3("j_ref", j_ref)
-        if arz > self.a_ref_down_max:
+        kp, kv, k1, gamma1, gamma2, ki, kI = self._k
+        g = self.g
+        ex, ey, ez = px - rx, py - ry, pz - rz
+        ne2 = ex * ex + ey * ey + ez * ez
+        # (26u) far from the reference: kp(s) = kp + s dkp, kv(s) = kv + s dkv, s the C1
+        # smoothstep 3x^2 - 2x^3 of x = (|e_p| - r0) / (r1 - r0) clipped to [0, 1]; its rate
+        # s_dot = 6 x (1 - x) / (r1 - r0) (e_p . e_v) / |e_p| enters (33u) below
+        sdot_c = 0.0
+        down_max = self.a_ref_down_max
+        far = self._far
+        if far is not None and ne2 > far[2] * far[2]:
+            dkp, dkv, r0, dr = far
+            ne = math.sqrt(ne2)
+            xs = (ne - r0) / dr
+            if xs >= 1.0:
+                sf = 1.0
+            else:
+                sf = xs * xs * (3.0 - 2.0 * xs)
+                sdot_c = 6.0 * xs * (1.0 - xs) / (dr * ne)   # x (e_p . e_v) gives s_dot
+            kp += sf * dkp
+            kv += sf * dkv
+            # the down guard shrinks as the gains grow: mu_d3 < g (1 - THRUST_FLOOR) still
+            down_max = max(0.0, down_max - sf * (dkp + dkv))
+        if arz > down_max:
             # keep mu_d3 < g (off L, u_t above the floor): a planner should never ask this much
-            arz, jrz = self.a_ref_down_max, 0.0
+            arz, jrz = down_max, 0.0
         if self.ff_tan_max is not None:
             # the authority budget: the feedforward's own tilt stays within the limit,
             # |a_r,h| <= (g - a_r3) tan(tilt_max); only tilts, never takes thrust away
@@ -226,15 +272,23 @@ class ObserverFreeController:
         m1 /= nb1
         m2 /= nb1
         m3 /= nb1
-        kp, kv, k1, gamma1, gamma2, ki, kI = self._k
-        g = self.g
 
         # (26') mu_d = a_r - kp h(e_p) - kv h(e_v) - kI h(zeta), h(u) = u / sqrt(1 + |u|^2)  (8)
-        # (with v_r = a_r = 0, zeta = 0: the paper's (26))
-        ex, ey, ez = px - rx, py - ry, pz - rz
+        # (with v_r = a_r = 0, zeta = 0: the paper's (26); kp, kv of (26u) far from the reference)
         uvx, uvy, uvz = vx - wrx, vy - wry, vz - wrz
-        ne2 = ex * ex + ey * ey + ez * ez
         nv2 = uvx * uvx + uvy * uvy + uvz * uvz
+        # (26u') recovering: set beyond far_from_m (where the schedule starts), cleared back at
+        # rest near the reference (|e_p| < RECOVERED_M, |e_v| <= ki_speed_m_s); only then the
+        # integral is tapered, so a hold or a leg that never left far_from_m is the law as before
+        rec = self._rec
+        vg = self._kis
+        if vg > 0.0 and far is not None:
+            if ne2 >= far[2] * far[2]:
+                rec = True
+            elif rec and ne2 < RECOVERED_M * RECOVERED_M and nv2 <= vg * vg:
+                rec = False
+        else:
+            rec = False
         se = 1.0 / math.sqrt(1.0 + ne2)
         sv = 1.0 / math.sqrt(1.0 + nv2)
         hex_, hey, hez = ex * se, ey * se, ez * se
@@ -269,6 +323,12 @@ class ObserverFreeController:
         fx = jrx - kp * ce * (t1 * uvx - ex * ev)
         fy = jry - kp * ce * (t1 * uvy - ey * ev)
         fz = jrz - kp * ce * (t1 * uvz - ez * ev)
+        if sdot_c:
+            # (33u): - s_dot (dkp h(e_p) + dkv h(e_v)), the rate of the schedule (26u)
+            sd = sdot_c * ev
+            fx -= sd * (dkp * hex_ + dkv * hvx)
+            fy -= sd * (dkp * hey + dkv * hvy)
+            fz -= sd * (dkp * hez + dkv * hvz)
         # phi(e_v) is needed twice, so keep its pieces
         cv = sv * sv * sv
         t2 = 1.0 + nv2
@@ -281,6 +341,9 @@ class ObserverFreeController:
         if integrate and ki > 0.0 and ne2 < self._w2 and not (
                 nz2 >= ZETA_MAX * ZETA_MAX and zx * ex + zy * ey + zz * ez > 0.0):
             gi = ki / kI
+            vg = self._kis
+            if rec and nv2 > vg * vg:     # (26u') the taper on |e_v| while recovering
+                gi *= max(0.0, 2.0 - math.sqrt(nv2) / vg)
             zdx, zdy, zdz = gi * ex, gi * ey, gi * ez
             cz = sz * sz * sz
             zd = zx * zdx + zy * zdy + zz * zdz
@@ -383,6 +446,7 @@ class ObserverFreeController:
             # Unreachable for finite inputs under (27); kept so no NaN can ever leave.
             raise InvalidMeasurement("the law produced a non-finite value; sample rejected")
         self._vh = vh
+        self._rec = rec
         z_used = self._z
         if zdx or zdy or zdz:
             nzx, nzy, nzz = zx + zdx * dt, zy + zdy * dt, zz + zdz * dt
