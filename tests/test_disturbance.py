@@ -190,10 +190,11 @@ def test_a_hold_the_tilt_limit_cannot_give_is_said_once_after_a_second():
     assert "5.0 m/s^2" in said[0][1] and "tilt limit 20 deg" in said[0][1] and "3.6" in said[0][1]
 
 
-def _leg_flight(preset, enabled):
+def _leg_flight(preset, enabled, seed=0, trace=False):
     """The 40 m leg at 5 m/s of issue 19 in the closed loop (no network), the product's
     ControlStep with the defaults' limits, flown on a stub preset: seconds from leaving the
-    start by 0.5 m to the estimate within 0.5 m of the goal, and the overshoot past it."""
+    start by 0.5 m to the estimate within 0.5 m of the goal, and the overshoot past it
+    (``trace``: and the flown ``closed_loop.Trajectory`` after them)."""
     from sitl_stub.closed_loop import Scenario, simulate
     from sitl_stub.presets import PRESETS
     from vtol_offboard.config import Config, planner_accel_budget
@@ -216,11 +217,13 @@ def _leg_flight(preset, enabled):
     ctl = StepController(cfg.gains, (0.2, 0.0, 0.45), ThrustModel(hover_thrust=veh.hover_thrust), reference=ref,
                          a_ref_max=cfg.limits.max_feedforward_accel, ff_tilt_max_deg=cfg.limits.max_feedforward_tilt_deg,
                          disturbance_cfg=DisturbanceConfig(enabled=enabled))
-    tr = simulate(ctl, Scenario(p0=(0, 0, z), p_ref=(0, 0, z), duration=20.0, vehicle=veh), seed=0)
+    tr = simulate(ctl, Scenario(p0=(0, 0, z), p_ref=(0, 0, z), duration=20.0, vehicle=veh), seed=seed)
     p = tr.p_seen
     left = tr.t[np.argmax(np.linalg.norm(p - p[0], axis=1) > 0.5)]
     inside = np.linalg.norm(p - goal, axis=1) <= 0.5
     arrival = tr.t[np.argmax(inside)] - left if inside.any() else math.inf
+    if trace:
+        return arrival, float(p[:, 0].max() - goal[0]), ctl.step.disturbance, tr
     return arrival, float(p[:, 0].max() - goal[0]), ctl.step.disturbance
 
 
@@ -234,6 +237,29 @@ def test_the_40m_leg_arrives_within_the_issues_time_with_the_drag_fed_forward(pr
     assert on <= 9.0 and over <= 0.5, (on, over)
     assert off > on + 2.0, (off, on)
     assert 0.1 < dist.c < 1.5                        # drag learned in cruise, inside its box
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "beta (35)'s accelerometer term gamma2 k1 S(R_d v_tilde) b2 turns the drag's body-x part of b2 "
+    "into a yaw rate: in the leg's cruise the heading drifts 13-20 deg, the thrust's tilt goes "
+    "sideways and the leg ends 0.5-0.7 m off its line (PX4 SIH, 2026-12-22, docs/tracking.md "
+    "'The heading in a drag-loaded cruise'); the fix belongs in controller.py"))
+def test_the_leg_on_px4_sih_keeps_its_heading_and_its_line_whatever_the_seed():
+    """Issue 19's leg on the px4-sih preset (linear drag 1 /s, its rate loop), seeds 0-4: the true
+    heading stays within 8 deg of north (the reference's), the estimate within 0.5 m of the line
+    after the leg, and it arrives within 10 s of leaving.  On PX4 SIH the same leg drifted
+    8-19 deg in yaw (truth, 5 of 5 flights) and 0.4-0.7 m west (the estimate), and 1 of 5 (2 of 4
+    the session before) arrived after 10 s; here seeds 1 and 4 do the same (yaw 19.5 and
+    18 deg, 0.69 and 0.73 m off the line, 11.1 and 11.6 s)."""
+    bad = []
+    for seed in range(5):
+        arrival, _, _, tr = _leg_flight("px4-sih", True, seed=seed, trace=True)
+        w, x, y, z = tr.quat.T
+        yaw = np.degrees(np.abs(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))))
+        side = float(np.max(np.abs(tr.p_seen[tr.t > 10.0, 1])))
+        if arrival > 10.0 or float(np.max(yaw)) > 8.0 or side > 0.5:
+            bad.append((seed, round(arrival, 2), round(float(np.max(yaw)), 1), round(side, 2)))
+    assert not bad, f"(seed, arrival s, |yaw| max deg, off the line m): {bad}"
 
 
 def test_a_12_m_s_wind_is_held_within_0_3_m_where_the_integral_window_alone_cannot():
