@@ -241,7 +241,7 @@ def test_the_40m_leg_arrives_within_the_issues_time_with_the_drag_fed_forward(pr
 
 @pytest.mark.xfail(strict=True, reason=(
     "beta (35)'s accelerometer term gamma2 k1 S(R_d v_tilde) b2 turns the drag's body-x part of b2 "
-    "into a yaw rate: in the leg's cruise the heading drifts 13-20 deg, the thrust's tilt goes "
+    "into a yaw rate: in the leg's cruise the heading drifts 8-19 deg, the thrust's tilt goes "
     "sideways and the leg ends 0.5-0.7 m off its line (PX4 SIH, 2026-12-22, docs/tracking.md "
     "'The heading in a drag-loaded cruise'); the fix belongs in controller.py"))
 def test_the_leg_on_px4_sih_keeps_its_heading_and_its_line_whatever_the_seed():
