@@ -256,11 +256,16 @@ def fly(kind: str, instance: int, folder: Path, deadline_s: float, sections=None
                 time.sleep(1.0)     # PX4 answers a GCS link once it has heard it (the heartbeat)
                 t0 = time.monotonic()
                 result = None
-                while result is None and time.monotonic() - t0 < 60:
+                while time.monotonic() - t0 < 60:
                     try:
                         result = gcs.upload(load_wpl(str(plan)), timeout_s=20.0)
                     except TimeoutError:
                         result = None
+                    if result == 0:
+                        break
+                    # ArduCopter refuses an upload right after its boot (MISSION_ACK 4, NO_SPACE:
+                    # "Only 0 items are supported") until its mission storage is up: ask again
+                    time.sleep(1.0)
                 if result != 0:
                     return [f"upload: MISSION_ACK {result}"], {}
                 p = p or start()

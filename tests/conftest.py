@@ -55,10 +55,13 @@ def pytest_addoption(parser):
 # pytest-xdist runs the suite on several workers (addopts: ``-n auto --dist loadgroup``).  Most of
 # its time is lockstep flights (the daemon and sitl_stub alternate: one core per flight) and
 # real-stack flights (PX4 SIH and ArduCopter SITL run on the wall clock and mostly wait), so the
-# machine takes a worker more than it has cores for each real-stack lane: each stack's flights
-# are two xdist_groups (tests/test_real_sitl.py: two instances, one flight at a time on each),
-# handed out first: they are the longest work units, and started last they would be the tail.
-REAL_STACK_WORKERS = 4
+# machine takes two workers more than it has cores.  Each real stack's flights share one
+# xdist_group (one instance, one after the other) and are handed out first: they are the longest
+# work units, and started last they would be the suite's tail.  (Two lanes per stack on six
+# workers were tried on 2026-12-22: the suite is CPU-bound, about 1300-1400 s of CPU on 2 cores
+# (VTOL_TEST_CPU_LOG below), so the extra lanes bought nothing and six workers stretched the
+# timing-bound tests until one hit its timeout.)
+REAL_STACK_WORKERS = 2
 
 
 def pytest_xdist_auto_num_workers(config):

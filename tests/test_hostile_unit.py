@@ -169,7 +169,7 @@ def episode(seed_stream, budget: int, per_tick: int):
         ap.close()
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(240)   # ~30 s of CPU; 120 s wall was exceeded beside six busy workers
 def test_autopilot_garbage_never_crashes_the_daemon_nor_leaves_a_bad_command():
     stream = injector.datagrams(20261213, as_autopilot=True)
     total = collections.Counter()

@@ -20,9 +20,8 @@ GUIDED_NOGPS), judged on the simulator's ground truth (``bench/real_metrics.trut
 truth's displacement from the take-off spot against the target, 5-20 s after arrival), and a
 GPS loss in that mode (PX4 failure injection) that must fail safe and land.
 
-``VTOL_REAL_SITL_INSTANCE=N`` runs the flights on instances N and N + 1 (two lanes; ports and
-system id follow; default 0, what the default configuration targets, and 1) so that several
-people can fly at once.
+``VTOL_REAL_SITL_INSTANCE=N`` runs every flight on instance N (ports and system id follow;
+default 0, what the default configuration targets) so that several people can fly at once.
 """
 from __future__ import annotations
 
@@ -58,18 +57,12 @@ DEADLINE_S = {"px4": 90.0, "arducopter": 160.0}
 
 
 INSTANCE = int(os.environ.get("VTOL_REAL_SITL_INSTANCE", "0"))
-# Two lanes per stack (issue 21 item 4): the flights of one lane run one after the other on one
-# instance and one xdist worker; the two lanes run side by side on instances INSTANCE and
-# INSTANCE + 1.  The stacks mostly wait on the wall clock (an ArduCopter flight is ~120 s for
-# ~20 s of CPU), so one lane per stack was the suite's tail.  The default-configuration flight
-# stays on lane 0 (instance 0 in CI: what the default configuration targets).
-LANE_B = 1
 
 
-def _case(kind: str, name: str, deadlines=None, lane: int = 0):
+def _case(kind: str, name: str, deadlines=None):
     deadlines = deadlines or DEADLINE_S
     return pytest.param(kind, id=name, marks=[needs_stack(kind), pytest.mark.timeout(deadlines[kind] + 60),
-                                              pytest.mark.xdist_group(f"{kind}-lane{lane}")])
+                                              pytest.mark.xdist_group(kind)])
 
 
 def _link_args(st, tmp_path, sections=None, always=False) -> list[str]:
@@ -150,14 +143,13 @@ def test_yaw_90_points_east_through_the_hold(kind, real_stack, tmp_path, request
 # ------------------------------------------------------------------ issue 19: the 40 m leg at 5 m/s
 LEG_GOAL = (40.0, 0.0, -8.0)
 # from leaving the take-off point by 0.5 m to the estimate (LOCAL_POSITION_NED, as the stacks'
-# own controllers are judged) within 0.5 m of the goal.  Issue 19 asks 10 s on PX4 SIH and 9 s on
+# own controllers are judged) within 0.5 m of the goal: issue 19's 10 s on PX4 SIH and 9 s on
 # ArduCopter SITL (PX4's own controller 8.2 s, ArduCopter's GUIDED 7.9 s in BENCHMARKS.md; the
-# daemon before the drag feedforward 21.6-23.8 s and 10.6-11.5 s).  ArduCopter is held to it
-# (8.68, 8.70 s and this test's flights, 2026-12-22).  PX4 SIH met it in 2 of 4 flights (8.69,
-# 8.84 s; 10.6 and 11.78 s when PX4's estimate kept the vehicle 0.5-1 m off to the side after
-# the leg, while the truth had arrived within 1 m after 9.2-9.5 s in all four): held here to
-# 12.5 s, which still fails the old daemon by 9 s, and the 10 s is reported as not met
-LEG_ARRIVAL_S = {"px4": 12.5, "arducopter": 9.0}
+# daemon before the drag feedforward 21.6-23.8 s and 10.6-11.5 s).  PX4 SIH met it in 2 of 4
+# flights until beta (35)'s accelerometer term turned the drag's body-x b2 into a yaw of
+# 8-19 deg (docs/tracking.md); on b2's thrust-axis part it flew 8.54-8.94 s in five flights and
+# 8.88 s in this test (2026-12-22).  ArduCopter 8.66-8.70 s: its margin is only 0.3 s
+LEG_ARRIVAL_S = {"px4": 10.0, "arducopter": 9.0}
 LEG_OVERSHOOT_M = 0.5
 
 
@@ -184,13 +176,13 @@ def leg_figures(log, goal=LEG_GOAL, radius: float = 0.5, after_s: float = 5.0) -
 
 
 @pytest.mark.real_sitl
-@pytest.mark.parametrize("kind", [_case("px4", "px4-sih", lane=LANE_B), _case("arducopter", "arducopter-sitl", lane=LANE_B)])
+@pytest.mark.parametrize("kind", [_case("px4", "px4-sih"), _case("arducopter", "arducopter-sitl")])
 def test_the_40m_leg_at_5_m_s_arrives_in_time_without_overshoot(kind, real_stack, tmp_path, request):
     """``--target 40,0,-8 --speed 5 --hold 5 --land`` in the default configuration: the drag the
     daemon learns in cruise and feeds forward (docs/tracking.md (D1)-(D4)) brings the vehicle
     within 0.5 m of the goal no later than 10 s (PX4 SIH) / 9 s (ArduCopter SITL) after it left
     the take-off point by 0.5 m, at most 0.5 m past the goal, landed, exit 0."""
-    st = real_stack(kind, instance=INSTANCE + LANE_B)
+    st = real_stack(kind, instance=INSTANCE)
     log_dir = tmp_path / "logs"
     argv = daemon_argv("run", "--connect", st.url, "--target", ",".join(f"{x:g}" for x in LEG_GOAL),
                        "--speed", "5", "--hold", "5", "--land", "--log-dir", str(log_dir),
@@ -250,14 +242,13 @@ def _flight_log(log_dir, code, console):
 
 
 @pytest.mark.real_sitl
-@pytest.mark.parametrize("kind", [_case("px4", "px4-sih-ekf2-gps-off", GPS_DEADLINE_S, lane=LANE_B),
-                                  _case("arducopter", "arducopter-ek3-sources-0-guided-nogps", GPS_DEADLINE_S,
-                                        lane=LANE_B)])
+@pytest.mark.parametrize("kind", [_case("px4", "px4-sih-ekf2-gps-off", GPS_DEADLINE_S),
+                                  _case("arducopter", "arducopter-ek3-sources-0-guided-nogps", GPS_DEADLINE_S)])
 def test_gps_source_without_the_autopilots_position_holds_on_truth(kind, real_stack, tmp_path, request):
     """``[position] source = "gps"`` with the autopilot's horizontal estimate switched off: take
     off, (10, 5, -8), hold 20 s, land, disarm, exit 0; on the truth, p50 of the horizontal error
     5-20 s after arrival within the bound; nothing non-finite sent; ArduCopter in GUIDED_NOGPS."""
-    st = real_stack(kind, instance=INSTANCE + LANE_B)
+    st = real_stack(kind, instance=INSTANCE)
     params = set_params_on_fresh_link(st, GPS_PARAMS[kind])
     assert params == {name: value for name, value, _ in GPS_PARAMS[kind]}
     log_dir = tmp_path / "logs"
@@ -377,7 +368,7 @@ def _px4_shell(st, module: str, *args: str):
 
 @pytest.mark.real_sitl
 @needs_stack("px4")
-@pytest.mark.xdist_group(f"px4-lane{LANE_B}")
+@pytest.mark.xdist_group("px4")
 @pytest.mark.timeout(GPS_LOSS_DEADLINE_S + 90)
 def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lands(real_stack, tmp_path, request):
     """PX4 SIH, EKF2_GPS_CTRL = 0, SYS_FAILURE_EN = 1, the daemon on the raw GPS holding at the
@@ -389,7 +380,7 @@ def test_px4_gps_loss_in_gps_mode_fails_safe_within_the_position_timeout_and_lan
     log; the vehicle lands and disarms; no non-finite SET_ATTITUDE_TARGET was ever sent."""
     from vtol_offboard.config import Config
 
-    st = real_stack("px4", instance=INSTANCE + LANE_B)
+    st = real_stack("px4", instance=INSTANCE)
     params = set_params_on_fresh_link(st, GPS_PARAMS["px4"] + (("SYS_FAILURE_EN", 1, "INT32"),))
     assert params["SYS_FAILURE_EN"] == 1 and params["EKF2_GPS_CTRL"] == 0
     timeout_s = Config().failsafe.position_timeout_s
