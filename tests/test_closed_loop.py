@@ -112,17 +112,16 @@ def test_default_gains_recover_from_178_deg_roll():
     assert 5.0 < tr.altitude_loss() < 40.0
 
 
-def test_default_gains_recover_even_from_exactly_upside_down():
-    # Exactly upside down at rest at the reference: Q_d = identity and Q = (0, 1, 0, 0) give
-    # eta_e(t0) = 0, the initial condition Theorem 1 excludes (an equilibrium of the noise-free
-    # law).  Until 2026-12-22 the vehicle thrust downwards and hit the ground from 100 m within
-    # 5 s (seeds 1, 2; this was an expected failure).  With beta (35)'s accelerometer term on b2's
-    # thrust-axis part and the far schedule (26u) it recovers: seeds 1-5 settled in 19.5-24.4 s,
-    # losing 33-39 m.
-    for seed in (1, 2):
-        tr = _inverted_start(180.0, seed=seed)
-        assert tr.converged(0.1) and not tr.ground_hit, (seed, tr.final_error(), tr.altitude_loss())
-        assert tr.altitude_loss() < 45.0, (seed, tr.altitude_loss())
+@pytest.mark.xfail(strict=True, reason=(
+    "exactly upside down at rest at the reference: Q_d = identity and Q = (0, 1, 0, 0) give "
+    "eta_e(t0) = 0, the initial condition Theorem 1 excludes (an equilibrium of the noise-free "
+    "law). Sensor noise does not break the symmetry fast enough: the vehicle thrusts downwards "
+    "and hits the ground from 100 m (seed 1; seed 2 recovers only after losing 93.5 m with the far "
+    "schedule of docs/gains.md campaign 4). 179.9 deg loses ~60 m and has not "
+    "settled after 60 s; 179 deg loses 31 m and settles in 45 s (docs/gains.md)."))
+def test_default_gains_from_exactly_upside_down_the_excluded_initial_condition():
+    tr = _inverted_start(180.0)
+    assert tr.converged(0.1), (tr.final_error(), tr.altitude_loss(), tr.ground_hit)
 
 
 def test_aggressive_gains_converge():

@@ -341,10 +341,13 @@ def test_holding_the_last_fix_loses_the_iris_the_prediction_is_what_flies():
 def test_without_the_acceleration_bias_arducopters_late_5_hz_receiver_drifts_off():
     """Why ``accel_bias_tau_s``: between ArduCopter SITL's 5 Hz fixes (155 ms late) v - v_hat
     sees an attitude error only in pulses, and the attitude drifts off with the gains at their
-    floor; the bias keeps the error in the prediction between fixes (above: it holds)."""
+    floor; the bias keeps the error in the prediction between fixes (above: it holds).  Flown
+    with the far schedule (26u) off: since 2026-12-22 its larger kp, kv beyond 3 m also catch
+    this drift (p50 0.09 m without the bias, seed 0), which is a rescue, not the mechanism the
+    bias is for (without both: p50 25 m)."""
     from bench.gps_campaign import fly
     from vtol_offboard.gains import Gains
-    p50, _, crashed = fly("arducopter", G.GpsConfig(accel_bias_tau_s=0.0), Gains(), seed=0)
+    p50, _, crashed = fly("arducopter", G.GpsConfig(accel_bias_tau_s=0.0), Gains(kp_far=0.0, kv_far=0.0), seed=0)
     assert crashed or p50 > 1.0, p50
 
 

@@ -389,7 +389,7 @@ class ObserverFreeController:
             ox, oy = zc * ox + zs * oy, zc * oy - zs * ox
         oz += chi_dot   # ... + chi_dot e3: the heading's rate, fed forward (Y4)
 
-        # (35) beta = gamma1 S(R_d r1) b1 + gamma2 k1 S(R_d (v - v_hat)) (b2 . e3) e3
+        # (35) beta = gamma1 S(R_d r1) b1 + gamma2 k1 S(R_d (v - v_hat)) b2
         r1x, r1y, r1z = self.r1
         cx, cy, cz = qy * r1z, -qx * r1z, qx * r1y - qy * r1x
         ccx, ccy, ccz = qy * cz, -qx * cz, qx * cy - qy * cx
@@ -414,12 +414,9 @@ class ObserverFreeController:
             sg = lo + (1.0 - lo) * (nt / vs if nt < vs else 1.0)
             gk *= sg
             gamma1 *= sg
-        # the accelerometer term with b2's thrust-axis part (b2 . e3) e3 only: the paper's term
-        # exactly when delta = 0 (b2 = -u_t e3); a drag's body-x part of b2 would give it a yaw
-        # component, which turned PX4 SIH 8-19 deg off its heading in a 5 m/s leg
-        bx = gamma1 * (Rr_y * m3 - Rr_z * m2) + gk * Rt_y * az
-        by = gamma1 * (Rr_z * m1 - Rr_x * m3) - gk * Rt_x * az
-        bz = gamma1 * (Rr_x * m2 - Rr_y * m1)
+        bx = gamma1 * (Rr_y * m3 - Rr_z * m2) + gk * (Rt_y * az - Rt_z * ay)
+        by = gamma1 * (Rr_z * m1 - Rr_x * m3) + gk * (Rt_z * ax - Rt_x * az)
+        bz = gamma1 * (Rr_x * m2 - Rr_y * m1) + gk * (Rt_x * ay - Rt_y * ax)
 
         # (34') omega = M(mu_d) (f_mu_d - kv phi(e_v) R_d^T (b2 + u_t e3)) + beta
         ox += bx

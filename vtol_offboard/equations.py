@@ -99,10 +99,8 @@ def f_mu_d(e_p, v, kp: float, kv: float) -> np.ndarray:
 
 
 def beta(R_d, r1, b1, v, v_hat, b2, k1: float, gamma1: float, gamma2: float) -> np.ndarray:
-    """beta = gamma_1 S(R_d r_1) b_1 + gamma_2 k_1 S(R_d (v - v_hat)) (b_2 . e_3) e_3, eq. (35) with
-    b_2's thrust-axis part in its second term (the paper's b_2 = -u_t e_3 when delta = 0), rad/s."""
-    b2z = np.array([0.0, 0.0, np.asarray(b2, float)[2]])
-    return gamma1 * np.cross(R_d @ r1, b1) + gamma2 * k1 * np.cross(R_d @ (np.asarray(v) - v_hat), b2z)
+    """beta = gamma_1 S(R_d r_1) b_1 + gamma_2 k_1 S(R_d (v - v_hat)) b_2, eq. (35), rad/s."""
+    return gamma1 * np.cross(R_d @ r1, b1) + gamma2 * k1 * np.cross(R_d @ (np.asarray(v) - v_hat), b2)
 
 
 def beta_schedule(v_tilde, floor: float, v_s: float) -> float:
