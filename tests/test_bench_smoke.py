@@ -79,3 +79,39 @@ def test_profile_table_gives_each_function_its_time_per_controller_step():
     assert len(rows) == 1, table
     _, where, calls, own, cum, _ = [c.strip() for c in rows[0].split("|")]
     assert calls == "100" and float(cum) >= float(own) > 0.0, rows[0]
+
+
+def test_suite_cpu_sums_by_file_and_ranks_the_costliest(tmp_path, capsys):
+    from bench import suite_cpu
+    log = tmp_path / "cpu.jsonl"
+    log.write_text('{"nodeid": "tests/a.py::x", "cpu_s": 3.0, "wall_s": 4.0}\n'
+                   '{"nodeid": "tests/a.py::y", "cpu_s": 1.0, "wall_s": 1.0}\n'
+                   '{"nodeid": "tests/b.py::z", "cpu_s": 4.0, "wall_s": 9.0}\n')
+    assert suite_cpu.main([str(log), "--top", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "3 tests, CPU 8 s (wall on 2 cores at least 4 s)" in out
+    assert "| tests/a.py | 2 | 4.0 | 50.0 % | 5.0 |" in out and "| tests/b.py | 1 | 4.0 | 50.0 % | 9.0 |" in out
+    ranked = [line for line in out.splitlines() if line.startswith("| tests/") and "::" in line]
+    assert ranked == ["| tests/b.py::z | 4.0 | 9.0 |", "| tests/a.py::x | 3.0 | 4.0 |"]
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text("")
+    assert suite_cpu.main([str(empty)]) == 2
+    assert "has no tests" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("raw, want", [(None, 1.0), ("2", 2.0), ("0.5", 0.5)])
+def test_arducopter_speedup_comes_from_the_environment(monkeypatch, raw, want):
+    from bench import real_stacks
+    if raw is None:
+        monkeypatch.delenv(real_stacks.ENV_SPEEDUP, raising=False)
+    else:
+        monkeypatch.setenv(real_stacks.ENV_SPEEDUP, raw)
+    assert real_stacks.arducopter_speedup() == want
+
+
+@pytest.mark.parametrize("raw, says", [("fast", "is not a number"), ("50", "outside 0.1-20")])
+def test_a_bad_arducopter_speedup_is_named(monkeypatch, raw, says):
+    from bench import real_stacks
+    monkeypatch.setenv(real_stacks.ENV_SPEEDUP, raw)
+    with pytest.raises(ValueError, match=says):
+        real_stacks.arducopter_speedup()
