@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -63,6 +64,7 @@ TAKEOFF_ALT = 5.0
 KINDS = ("px4", "arducopter")
 MASK_POSITION_ONLY = 0x0FF8     # ignore velocity, acceleration, yaw, yaw rate (bits 3..11)
 MASK_POSITION_VELOCITY = 0x0FC0  # ignore acceleration, force, yaw, yaw rate (bits 6..11)
+MASK_YAW_IGNORED = 0x0400        # bit 10: cleared when a native flight is given a yaw
 LEG_GOAL = (40.0, 0.0, -8.0)     # issue 13: the 40 m leg at 5 m/s
 LEG_SPEED = 5.0
 DAEMON_DEADLINE_S = {"px4": 150.0, "arducopter": 210.0}   # wall, from the daemon's start
@@ -242,8 +244,11 @@ def set_params_on_fresh_link(st, params) -> dict:
 
 
 def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = None, params=(),
-               label: str | None = None, prepare=None) -> dict:
+               label: str | None = None, prepare=None, yaw_deg: float | None = None) -> dict:
     """Fly the mission with the stack's own position controller; metrics and what happened.
+
+    ``yaw_deg`` (NED degrees) is sent as the setpoint's yaw (type_mask bit 10 cleared), the
+    native counterpart of the daemon's ``--yaw``; None leaves the yaw to the stack (held).
 
     ``speed`` None: the goal is one position setpoint (a step).  Otherwise the leg: a setpoint
     moving from where the vehicle is to ``goal`` at ``speed`` (m/s) with that velocity as
@@ -286,9 +291,13 @@ def fly_native(kind: str, instance: int = 0, goal=GOAL, speed: float | None = No
                     x, y, z = a + s * d
                     v = tuple(speed * d) if s < length else (0.0, 0.0, 0.0)
                     mask = MASK_POSITION_VELOCITY
+                yaw = 0.0
+                if yaw_deg is not None:
+                    mask &= ~MASK_YAW_IGNORED
+                    yaw = math.radians(yaw_deg)
                 conn.mav.set_position_target_local_ned_send(int((rec.t_vehicle or 0) * 1e3) & 0xFFFFFFFF,
                                                             sysid, comp, 1, mask,
-                                                            x, y, z, *v, 0, 0, 0, 0, 0)
+                                                            x, y, z, *v, 0, 0, 0, yaw, 0)
                 last["sp"] = now
 
         def request_streams():
@@ -420,14 +429,15 @@ def config_toml(sysid: int, sections: dict | None = None) -> str:
 def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bool = False,
                goal=GOAL, speed: float | None = None, params=(), config: dict | None = None,
                estimate: str = "autopilot", label: str = "vtol-offboard (default config)",
-               prepare=None) -> dict:
+               prepare=None, yaw_deg: float | None = None) -> dict:
     """``vtol-offboard run`` on a fresh stack; metrics from its log (the log is deleted afterwards
     unless ``keep_logs``; then its path is in ``info["log"]``).  ``speed``: ``--speed`` for the leg
     (issue 13), leg metrics from the mission's first sample.  ``params``: (name, value, type) set
     over MAVLink (and read back) after the stack is up, before the daemon starts.  ``config``:
     extra TOML sections (``config_toml``); ``[streams] truth_hz = 50`` is always given, so every
     flight is judged on the simulator's truth as well.  ``estimate``: the position the estimate
-    columns use ("autopilot": LOCAL_POSITION_NED; "daemon": the daemon's own, /controller/state)."""
+    columns use ("autopilot": LOCAL_POSITION_NED; "daemon": the daemon's own, /controller/state).
+    ``yaw_deg``: ``--yaw`` (NED degrees); None flies without one (the nose north)."""
     from vtol_offboard.review.logfile import FlightLog
 
     _progress(f"{kind} {label}: starting instance {instance}")
@@ -448,6 +458,8 @@ def fly_daemon(kind: str, instance: int = 0, hold_s: float = 20.0, keep_logs: bo
                 "--log-dir", str(work), "--summary-json", str(summary), "--config", str(cfg)]
         if speed is not None:
             argv += ["--speed", f"{speed:g}"]
+        if yaw_deg is not None:
+            argv += ["--yaw", f"{yaw_deg:g}"]
         info["command"] = "vtol-offboard " + " ".join(argv[3:])
         code, out = run_daemon_process(argv, DAEMON_DEADLINE_S[kind], tag=f"{kind} daemon")
         info["exit_code"], info["console_tail"] = code, out[-15:]

@@ -115,3 +115,23 @@ def test_a_bad_arducopter_speedup_is_named(monkeypatch, raw, says):
     monkeypatch.setenv(real_stacks.ENV_SPEEDUP, raw)
     with pytest.raises(ValueError, match=says):
         real_stacks.arducopter_speedup()
+
+
+def test_yaw_real_table_gives_medians_over_flights_and_the_hold_ratio():
+    from bench import yaw_real
+    flights = {"native_yaw": [{"true_yaw_deg": 89.5, "attitude_yaw_error_p50_deg": 0.4, "hold_p50_m": 0.4}],
+               "daemon_yaw": [{"true_yaw_deg": 90.8, "attitude_yaw_error_p50_deg": 8.8, "hold_p50_m": 0.30},
+                              {"true_yaw_deg": 92.6, "attitude_yaw_error_p50_deg": 2.1, "hold_p50_m": 0.20},
+                              {"error": "RuntimeError: no heartbeat"}],
+               "daemon": [{"true_yaw_deg": -6.1, "attitude_yaw_error_p50_deg": 6.5, "hold_p50_m": 0.10}]}
+    out = yaw_real.markdown({"px4": flights}, "python -m bench.yaw_real --kinds px4")
+    assert "| daemon --yaw 90 | 2/3 | 91.7 (90.8–92.6) | 5.5 (2.1–8.8) | - | 0.250 (0.200–0.300) | - |" in out
+    assert "| native, yaw 90 | 1/1 | 89.5 (89.5–89.5) |" in out
+    assert "medians on the estimate: 2.50x" in out      # 0.25 / 0.10
+
+
+def test_yaw_real_refuses_no_flights(capsys):
+    from bench import yaw_real
+    with pytest.raises(SystemExit):
+        yaw_real.main(["--flights", "0"])
+    assert "--flights must be at least 1 (got 0)" in capsys.readouterr().err
