@@ -502,7 +502,8 @@ def test_fast_heading_update_equals_reference_equations():
 
     rng = np.random.default_rng(RNG_SEED + 11)
     r1 = np.array([0.17, 0.01, 0.47])
-    for gains in (Gains(), Gains(ki=0.8), Gains(ki=0.5, gamma2_floor=0.15, gamma2_vtilde=1.2)):
+    for gains in (Gains(), Gains(ki=0.8), Gains(ki=0.5, gamma2_floor=0.15, gamma2_vtilde=1.2),
+                  Gains(gamma_heading=0.5)):
         for _ in range(150):
             p, v, p_ref, v_ref, a_ref, j_ref, b1, b2, v_hat, zeta = _random_extended(rng, gains)
             chi, chi_dot = rng.uniform(-7.0, 7.0), rng.normal() * 1.5
@@ -728,3 +729,39 @@ def test_reference_step_tapers_zeta_dot_when_recovering():
     cmd = ctrl.update(*a[4:])
     _, w2, _ = eq.reference_step(G, r1, g, vh, *a[4:], recovering=True)
     np.testing.assert_allclose(cmd.body_rate, w2, rtol=1e-9, atol=1e-9)
+
+
+def test_heading_feedback_35h_reads_the_heading_not_a_tilt():
+    # at the hold's attitude (mu_d = 0, R_d^chi = Z(chi)^T), a true heading off chi by psi and a
+    # tilt eps left between R and R_d: the sine of (35h) is sin(psi) to second order in eps,
+    # while the z part of S(R_d r1) b1 reads the tilt as about eps tan(I) of heading (I = 63.5 deg)
+    r1 = np.array([0.2153, 0.0138, 0.4334])
+    r1n = r1 / np.linalg.norm(r1)
+    chi = 1.2
+    R_d = eq.heading_rotation(chi).T @ rotation_paper(1.0, np.zeros(3))
+    for psi in (0.0, 0.05, -0.2):
+        for eps in (0.0, 0.03, -0.05):
+            R = rotation_paper(np.cos(eps / 2), np.array([np.sin(eps / 2), 0.0, 0.0])) @ eq.heading_rotation(chi + psi).T
+            b1, b2 = R @ r1, R @ np.array([0.0, 0.0, -g])       # hovering: the thrust carries g
+            assert eq.heading_sine(R_d, r1, b1, b2) == pytest.approx(-np.sin(psi), abs=1e-12 + 0.5 * eps * eps)
+            if psi == 0.0 and eps:                                     # the plain term reads the tilt
+                plain = np.cross(R_d @ r1n, b1 / np.linalg.norm(b1))[2]
+                assert abs(eq.heading_sine(R_d, r1, b1, b2)) < 0.1 * abs(plain)
+    assert eq.heading_sine(R_d, r1, R_d @ r1, np.zeros(3)) == 0.0  # free fall: no vertical
+
+
+def test_heading_feedback_off_by_default_and_its_gain_checked():
+    assert Gains().gamma_heading == 0.0
+    with pytest.raises(ValueError, match="gamma_heading must be >= 0"):
+        Gains(gamma_heading=-0.1).validate()
+    # on, it turns the nose back: 10 deg east of the reference -> a westward (negative) yaw rate
+    r1 = (0.2153, 0.0138, 0.4334)
+    psi = np.radians(10.0)
+    b1 = tuple(eq.heading_rotation(psi).T @ np.array(r1))
+    rates = []
+    for gh in (0.0, 0.5):
+        ctrl = ObserverFreeController(Gains(gamma_heading=gh), r1=r1)
+        for _ in range(3):
+            cmd = ctrl.update(0.004, (0, 0, 0), (0, 0, 0), b1, (0, 0, -g), (0, 0, 0))
+        rates.append(cmd.body_rate[2])
+    assert rates[1] - rates[0] == pytest.approx(-0.5 * np.sin(psi), rel=0.02)

@@ -119,6 +119,31 @@ def _vec3(name: str, x) -> tuple[float, float, float]:
     return a, b, c
 
 
+def _heading_sine(m1, m2, m3, ax, ay, az, Rr_x, Rr_y, Rr_z, eta, qx, qy, zc, zs) -> float:
+    """(35h): the sine of the heading error about the measured vertical.
+
+    Each field's horizontal part is taken about its own vertical: the measured field b1 (unit,
+    body) about d_m = -b2/|b2|, the expected one R_d r1 (unit, body) about d_d = R_d e3 (the
+    rotation of (Y2), so (eta, q_d1, q_d2) turned by chi: (zc, zs) = (cos, sin) chi).  The sine is
+    (h_d x h_m) . d_m / (|h_d| |h_m|).  Unlike the z part of S(R_d r1) b1, a tilt left between R
+    and R_d does not enter it (in a field inclined by I that part reads a tilt e as a heading of
+    about e tan I).  0 when |b2| < 1 m/s^2 (free fall: no vertical) or a field is vertical."""
+    na = math.sqrt(ax * ax + ay * ay + az * az)
+    if na <= 1.0:
+        return 0.0
+    dmx, dmy, dmz = -ax / na, -ay / na, -az / na
+    ddx, ddy, ddz = -2.0 * eta * qy, 2.0 * eta * qx, 1.0 - 2.0 * (qx * qx + qy * qy)
+    ddx, ddy = zc * ddx + zs * ddy, zc * ddy - zs * ddx
+    pm = m1 * dmx + m2 * dmy + m3 * dmz
+    hmx, hmy, hmz = m1 - pm * dmx, m2 - pm * dmy, m3 - pm * dmz
+    pd = Rr_x * ddx + Rr_y * ddy + Rr_z * ddz
+    hdx, hdy, hdz = Rr_x - pd * ddx, Rr_y - pd * ddy, Rr_z - pd * ddz
+    nn = math.sqrt((hmx * hmx + hmy * hmy + hmz * hmz) * (hdx * hdx + hdy * hdy + hdz * hdz))
+    if nn < 1e-9:
+        return 0.0
+    return ((hdy * hmz - hdz * hmy) * dmx + (hdz * hmx - hdx * hmz) * dmy + (hdx * hmy - hdy * hmx) * dmz) / nn
+
+
 class ObserverFreeController:
     """The law (26), (19)-(21), (24), (33)-(36) with its adaptive state v_hat, and the
     feedforward / integral extensions (26'), (33'), (34') of the module docstring.
@@ -138,7 +163,7 @@ class ObserverFreeController:
     """
 
     __slots__ = ("gains", "g", "r1", "max_dt", "a_ref_max", "a_ref_down_max", "ff_tan_max", "_vh", "_z", "_k",
-                 "_w2", "_g2s", "_far", "_kis", "_rec")
+                 "_w2", "_g2s", "_far", "_kis", "_rec", "_gh")
 
     def __init__(self, gains: Gains | None = None, r1=(0.2, 0.0, 0.45), *, g: float = GRAVITY,
                  v_hat0=(0.0, 0.0, 0.0), max_dt: float = 0.5, a_ref_max: float = 5.0,
@@ -165,6 +190,7 @@ class ObserverFreeController:
         self._w2 = k.ki_window_m * k.ki_window_m
         self._kis = k.ki_speed_m_s
         self._g2s = None if k.gamma2_floor >= 1.0 else (k.gamma2_floor, k.gamma2_vtilde)
+        self._gh = k.gamma_heading     # (35h): 0 leaves beta as it was
         if not (a_ref_max >= 0.0 and math.isfinite(a_ref_max)):
             raise ValueError(f"a_ref_max must be a finite number >= 0 m/s^2, got {a_ref_max!r}")
         self.a_ref_max = float(a_ref_max)
@@ -417,6 +443,9 @@ class ObserverFreeController:
         bx = gamma1 * (Rr_y * m3 - Rr_z * m2) + gk * (Rt_y * az - Rt_z * ay)
         by = gamma1 * (Rr_z * m1 - Rr_x * m3) + gk * (Rt_z * ax - Rt_x * az)
         bz = gamma1 * (Rr_x * m2 - Rr_y * m1) + gk * (Rt_x * ay - Rt_y * ax)
+        if self._gh:
+            bz += self._gh * _heading_sine(m1, m2, m3, ax, ay, az, Rr_x, Rr_y, Rr_z, eta, qx, qy,
+                                           zc if yaw else 1.0, zs if yaw else 0.0)
 
         # (34') omega = M(mu_d) (f_mu_d - kv phi(e_v) R_d^T (b2 + u_t e3)) + beta
         ox += bx

@@ -61,6 +61,11 @@ class Gains:
     # paper's constant gains.  (Named after gamma2, the gain whose size the rate loop limits.)
     gamma2_floor: float = 0.15
     gamma2_vtilde: float = 1.2
+    # (35h) an extra heading feedback about the measured vertical, gamma_h [1/s] per unit sine of
+    # the heading error, unscheduled; 0 (the default) is today's law.  An experiment (issue 20,
+    # BENCHMARKS.md "The heading on the real stacks"): on PX4 SIH it ends the creep to 95 deg
+    # after a turn, but not yet the turn's overshoot; not through the campaigns.
+    gamma_heading: float = 0.0
     # Far from the reference (an upset, a large step without a planner) kp, kv are scheduled on
     # |e_p| (26u): kp(s) = kp + s (kp_far - kp), kv(s) likewise, s = 0 for |e_p| <= far_from_m
     # [m], 1 for |e_p| >= far_to_m, a C1 smoothstep between (docs/gains.md, campaign 4).  Near the
@@ -77,7 +82,7 @@ class Gains:
     far_from_m: float = 3.0
     far_to_m: float = 10.0
 
-    _NON_NEGATIVE = ("ki", "ki_bound", "kp_far", "kv_far", "ki_speed_m_s", "far_from_m")
+    _NON_NEGATIVE = ("ki", "ki_bound", "kp_far", "kv_far", "ki_speed_m_s", "far_from_m", "gamma_heading")
 
     def validate(self, g: float = GRAVITY) -> "Gains":
         """Raise ``ValueError`` naming the violated condition; return self when valid."""
