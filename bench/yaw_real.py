@@ -56,16 +56,20 @@ def row(info: dict) -> dict:
             "truth_hold_p50_m": truth.get("truth_h_p50_m")}
 
 
+def _values(rows: list[dict], key: str) -> list:
+    return [r[key] for r in rows if r.get(key) is not None]
+
+
 def median(rows: list[dict], key: str):
-    vals = [r[key] for r in rows if r.get(key) is not None]
+    vals = _values(rows, key)
     return statistics.median(vals) if vals else None
 
 
 def spread(rows: list[dict], key: str, fmt: str) -> str:
-    vals = [r[key] for r in rows if r.get(key) is not None]
+    vals = _values(rows, key)
     if not vals:
         return "-"
-    return f"{fmt.format(statistics.median(vals))} ({fmt.format(min(vals))}–{fmt.format(max(vals))})"
+    return f"{fmt.format(median(rows, key))} ({fmt.format(min(vals))}–{fmt.format(max(vals))})"
 
 
 COLUMNS = (("true yaw in the hold [deg]", "true_yaw_deg", "{:.1f}"),

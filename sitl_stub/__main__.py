@@ -102,10 +102,6 @@ def build_parser() -> argparse.ArgumentParser:
                     help="IMU sample rate = simulation tick [Hz] (default 250; HIGHRES_IMU up to this)")
     ap.add_argument("--speed", type=float, default=1.0, help="real-time factor when free-running (default 1)")
     ap.add_argument("--lockstep", action="store_true", help="advance one IMU period per companion SET_ATTITUDE_TARGET")
-    ap.add_argument("--faults-from-first-setpoint", action="store_true",
-                    help="with --lockstep: count every --fault START from the companion's first "
-                         "setpoint instead of from boot, so that a lockstep flight meets its faults "
-                         "at the same point however long the client took to start")
     ap.add_argument("--lockstep-timeout", type=float, default=0.2, metavar="S",
                     help="wall seconds without a setpoint before free-running again (default 0.2)")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="exit after S seconds of simulation time")
@@ -185,7 +181,6 @@ def main(argv=None) -> int:
                        gcs_port=args.gcs_port if args.gcs_port is not None else 18570 + n,
                        gcs_remote=args.gcs_remote or ("127.0.0.1", 14550),
                        speed=args.speed, lockstep=args.lockstep, lockstep_timeout=args.lockstep_timeout,
-                       faults_from_first_setpoint=args.faults_from_first_setpoint,
                        duration=args.duration, sysid=args.sysid, verbose=args.verbose, signing_key=key)
     srv = Server(sim, cfg)
     if args.mission:

@@ -222,9 +222,6 @@ class FaultSchedule:
     def __init__(self, faults: Sequence[Fault] = (), params=None):
         self.faults: List[Fault] = list(faults)
         self.params = params  # a ParamStore or None
-        # simulation time the faults' START count from (0: boot; the server moves it to the
-        # companion's first lockstep setpoint with --faults-from-first-setpoint)
-        self.epoch = 0.0
 
     @classmethod
     def from_strings(cls, texts: Sequence[str], params=None) -> "FaultSchedule":
@@ -232,7 +229,6 @@ class FaultSchedule:
 
     def active(self, t: float) -> ActiveFaults:
         a = ActiveFaults()
-        t = t - self.epoch
         for f in self.faults:
             if f.kind == "battery_sag":        # a ramp that is kept after its DURATION
                 a.thrust_gain *= 1.0 - f.value[0] / 100.0 * f.progress(t)

@@ -156,10 +156,6 @@ class ServerConfig:
     speed: float = 1.0
     lockstep: bool = False
     lockstep_timeout: float = 0.2   # wall s without a SET_ATTITUDE_TARGET -> free-run again
-    # fault START times count from the companion's first lockstep setpoint, not from boot: a
-    # lockstep flight then meets its faults at the same point of the flight however long the
-    # client's start-up took in the free-run before it (a gust schedule against the hold)
-    faults_from_first_setpoint: bool = False
     duration: Optional[float] = None  # stop after this much simulation time (s)
     sysid: int = 1
     compid: int = 1
@@ -814,9 +810,6 @@ class Server:
                             self.log(f"[{self.sim.t:8.3f}] {link.name}: error handling {m.get_type()}: {e!r}")
                         trigger = False
                     if trigger and self.cfg.lockstep:
-                        if self.lockstep_steps == 0 and self.cfg.faults_from_first_setpoint:
-                            self.sim.schedule.epoch = self.sim.t
-                            self.log(f"[{self.sim.t:8.3f}] faults: START counted from the first setpoint from now on")
                         self.lockstep_engaged = True
                         self._last_lockstep_wall = time.monotonic()
                         self.lockstep_steps += 1

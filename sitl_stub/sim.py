@@ -73,7 +73,6 @@ class FaultWind:
 
     def __init__(self, base: Optional[WindModel], schedule: FaultSchedule):
         self.base = base
-        self.schedule = schedule
         self.params = schedule.params
         self.gusts = []
         self.steps = []
@@ -86,12 +85,11 @@ class FaultWind:
 
     def velocity(self, t: float) -> tuple:
         wn, we, wd = self.base.velocity(t) if self.base is not None else (0.0, 0.0, 0.0)
-        tf = t - self.schedule.epoch    # the faults' own clock (FaultSchedule.epoch)
         for g in self.gusts:
-            a = g.velocity(tf)
+            a = g.velocity(t)
             wn += a[0]; we += a[1]; wd += a[2]
         for t0, a in self.steps:
-            if tf >= t0:
+            if t >= t0:
                 wn += a[0]; we += a[1]; wd += a[2]
         if self.params is not None:
             wn += self.params.get("SIM_FLT_GUST", 0.0)

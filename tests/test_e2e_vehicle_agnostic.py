@@ -58,12 +58,8 @@ LAND_DETECT_S = IRIS.land_detect_time   # s on the ground at low thrust before t
 # ------------------------------------------------------------------ the cases
 def _gusts(every=7.0, first=5.0, last=75.0, length=3.0, vec="4,2,0"):
     """(1 - cos) gusts of (4, 2, 0) m/s (peak 12 m/s over the 8 m/s wind), 3 s long, one every
-    7 s: the 4 s between two gusts are shorter than the hold, so every 5 s hold has a gust in it.
-    Timed from the daemon's first setpoint (--faults-from-first-setpoint): counted from boot,
-    the gusts met the flight 0.2-0.5 s earlier or later with the daemon's start-up in the
-    free-run before it, and whether a hold fitted between two gust peaks changed with that
-    (CI 2026-12-25: take-off at 4.15 s, held 4.8 s of 5 within 30 s, exit 8; 4.33-4.95 s passed)."""
-    out, t = ["--faults-from-first-setpoint"], first
+    7 s: the 4 s between two gusts are shorter than the hold, so every 5 s hold has a gust in it."""
+    out, t = [], first
     while t <= last:
         out += ["--fault", f"wind_gust@{t:g}:{length:g}={vec}"]
         t += every

@@ -231,14 +231,3 @@ def test_battery_sag_parameter_at_run_time():
     assert _thrust_per_command(h, 5.5, 7.0) / before == pytest.approx(0.90, abs=0.005)
     assert _thrust_per_command(h, 7.5, 9.0) / before == pytest.approx(1.0, abs=0.005)   # cleared: back
     h.close()
-
-
-def test_fault_start_counts_from_the_schedules_epoch():
-    from sitl_stub.sim import FaultWind
-    s = FaultSchedule.from_strings(["gps_loss@1:1", "wind_gust@2:2=4,0,0"])
-    w = FaultWind(None, s)
-    assert s.active(1.5).gps_lost and not s.active(2.5).gps_lost
-    assert w.velocity(3.0)[0] == pytest.approx(4.0)            # the (1 - cos) gust's peak, mid-gust
-    s.epoch = 10.0                                              # --faults-from-first-setpoint at t = 10 s
-    assert not s.active(1.5).gps_lost and s.active(11.5).gps_lost
-    assert w.velocity(3.0) == (0.0, 0.0, 0.0) and w.velocity(13.0)[0] == pytest.approx(4.0)

@@ -111,23 +111,3 @@ def test_lockstep_skips_the_samples_the_px4_sih_preset_does_not_send(sitl):
     dt = [round((b - a) * 1000) for a, b in zip(stamps[200:], stamps[201:])]
     assert dt and set(dt) <= {4, 8, 12, 16}, sorted(set(dt))
     assert 0.05 < sum(d > 4 for d in dt) / len(dt) < 0.2
-
-
-def test_faults_count_from_the_first_setpoint_when_asked(sitl):
-    """--faults-from-first-setpoint: the free-run before the client's first setpoint (its
-    start-up, wall-clock long) does not move the faults against the flight: their START counts
-    from the simulation time of that first setpoint."""
-    from sitl_fixtures import send_rates, wait_msg
-    stub = sitl("--lockstep", "--faults-from-first-setpoint", "--fault", "wind_gust@1:1=3,0,0",
-                "--lockstep-timeout", "2")
-    comp = stub.companion()
-    wait_msg(comp, "HEARTBEAT")
-    comp.mav.heartbeat_send(18, 8, 0, 0, 4)                     # the client speaks: the free-run starts
-    late = wait_msg(comp, "HIGHRES_IMU", 10, cond=lambda m: m.time_usec > 1_500_000)
-    assert late is not None                                     # past the gust's boot-relative START
-    send_rates(comp, thrust=0.0)                                # the first setpoint: the faults' epoch
-    err = stub.stop()
-    lines = [line for line in err.splitlines() if "faults: START counted from the first setpoint" in line]
-    assert len(lines) == 1, err[-2000:]
-    t_epoch = float(lines[0].split("]")[0].strip("[ "))
-    assert t_epoch >= late.time_usec * 1e-6 - 0.01              # after the free-run, not at boot

@@ -263,7 +263,7 @@ def _validate_section(name: str, cls, table: dict, source: str):
 def _check_value(section, k, key, v):
     s = section
     if s == "gains":
-        if k in ("ki", "ki_bound", "kp_far", "kv_far", "ki_speed_m_s", "far_from_m", "gamma_heading"):
+        if k in Gains._NON_NEGATIVE:     # the gains that may be 0 (Gains.validate says the same)
             return float(_num(key, v, lo=0.0))
         if k == "ki_window_m":
             return float(_num(key, v, lo=0.0, lo_open=True))
