@@ -112,16 +112,15 @@ def test_default_gains_recover_from_178_deg_roll():
     assert 5.0 < tr.altitude_loss() < 40.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "exactly upside down at rest at the reference: Q_d = identity and Q = (0, 1, 0, 0) give "
-    "eta_e(t0) = 0, the initial condition Theorem 1 excludes (an equilibrium of the noise-free "
-    "law). Sensor noise does not break the symmetry fast enough: the vehicle thrusts downwards "
-    "and hits the ground from 100 m (seed 1; seed 2 recovers only after losing 93.5 m with the far "
-    "schedule of docs/gains.md campaign 4). 179.9 deg loses ~60 m and has not "
-    "settled after 60 s; 179 deg loses 31 m and settles in 45 s (docs/gains.md)."))
 def test_default_gains_from_exactly_upside_down_the_excluded_initial_condition():
+    # Q_d = identity and Q = (0, 1, 0, 0) give eta_e(t0) = 0, the initial condition Theorem 1
+    # excludes (an equilibrium of the noise-free law).  With the paper's beta it stayed there
+    # until the ground (seed 1, 100 m).  With (35h) on (gamma_heading 0.5, the accelerometer
+    # term's yaw part off) the noise breaks the symmetry: seeds 1-4 converge after losing
+    # 89.5-95.7 m of the 100 m (2026-12-25), the law's cost of a fall it cannot stop (28)
     tr = _inverted_start(180.0)
     assert tr.converged(0.1), (tr.final_error(), tr.altitude_loss(), tr.ground_hit)
+    assert not tr.ground_hit and tr.altitude_loss() < 100.0
 
 
 def test_aggressive_gains_converge():

@@ -181,7 +181,8 @@ def test_f_mu_d_is_mu_d_dot_when_the_acceleration_is_tracked():
 def test_fast_update_equals_reference_equations():
     rng = np.random.default_rng(RNG_SEED)
     r1 = np.array([0.17, 0.01, 0.47])
-    for gains in (Gains(ki=0.0, gamma2_floor=1.0), Gains(kp=6, kv=3.5, k1=30, gamma1=8, gamma2=3, ki=0.0, gamma2_floor=1.0)):
+    for gains in (Gains(ki=0.0, gamma2_floor=1.0, gamma_heading=0.0),
+                  Gains(kp=6, kv=3.5, k1=30, gamma1=8, gamma2=3, ki=0.0, gamma2_floor=1.0, gamma_heading=0.0)):
         for _ in range(200):
             p, v, p_ref = rng.normal(size=3) * 10, rng.normal(size=3) * 3, rng.normal(size=3) * 10
             b1, b2, v_hat = rng.normal(size=3), rng.normal(size=3) * 8, rng.normal(size=3) * 2
@@ -465,8 +466,8 @@ def test_beta_schedule_reaches_the_paper_gains_for_large_v_tilde_and_is_off_at_f
         p, v, p_ref = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
         b1, b2 = rng.normal(size=3), rng.normal(size=3) * 8
         v_hat = v - rng.normal(size=3) * 0.05                                 # |v_tilde| small
-        full = ObserverFreeController(Gains(gamma2_floor=1.0, ki=0.0), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
-        sched = ObserverFreeController(Gains(ki=0.0), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
+        full = ObserverFreeController(Gains(gamma2_floor=1.0, ki=0.0, gamma_heading=0.0), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
+        sched = ObserverFreeController(Gains(ki=0.0, gamma_heading=0.0), r1=r1, v_hat0=v_hat).update(0.004, p, v, b1, b2, p_ref)
         k = beta_schedule(v - v_hat, Gains().gamma2_floor, Gains().gamma2_vtilde)
         np.testing.assert_allclose(sched.beta, k * np.asarray(full.beta), rtol=1e-12, atol=1e-12)
     # the fast law with the schedule off is the paper's law to the last bit
@@ -750,8 +751,32 @@ def test_heading_feedback_35h_reads_the_heading_not_a_tilt():
     assert eq.heading_sine(R_d, r1, R_d @ r1, np.zeros(3)) == 0.0  # free fall: no vertical
 
 
-def test_heading_feedback_off_by_default_and_its_gain_checked():
-    assert Gains().gamma_heading == 0.0
+def test_heading_feedback_35h_takes_the_expected_field_about_the_asked_specific_force():
+    # in a leg's deceleration, in drag or in wind the accelerometer's axis is not the desired
+    # thrust axis R_d e3: with the vehicle at R_d and the specific force the reference asks for
+    # (b2 = R_d (a_ref - g e3)), the sine is 0; taken about R_d e3 it would read the difference
+    # (here 0.25 g of horizontal specific force, 14 deg) as a heading of several degrees
+    r1 = np.array([0.2153, 0.0138, 0.4334])
+    chi = 0.7
+    a_ref = np.array([-2.0, 1.2, 0.3])
+    for mu_d in (np.zeros(3), np.array([1.5, -0.8, 0.4])):          # thrust tilted by drag, wind
+        eta_d, q_d = eq.desired_attitude(mu_d, g)
+        R_d = eq.heading_rotation(chi).T @ rotation_paper(eta_d, q_d)
+        b1, b2 = R_d @ r1, R_d @ (a_ref - np.array([0.0, 0.0, g]))
+        assert eq.heading_sine(R_d, r1, b1, b2, a_ref, g) == pytest.approx(0.0, abs=1e-12)
+        assert abs(eq.heading_sine(R_d, r1, b1, b2)) > np.sin(np.radians(3.0))
+        for psi in (0.1, -0.3):      # a heading error about that axis is read as it is
+            f = a_ref - np.array([0.0, 0.0, g])
+            axis = -f / np.linalg.norm(f)
+            K = skew(axis)
+            Rz = np.eye(3) + np.sin(psi) * K + (1 - np.cos(psi)) * K @ K   # rotate by psi about the axis (world)
+            R = R_d @ Rz.T
+            b1, b2 = R @ r1, R @ f
+            assert eq.heading_sine(R_d, r1, b1, b2, a_ref, g) == pytest.approx(-np.sin(psi), abs=1e-9)
+
+
+def test_heading_feedback_on_by_default_and_its_gain_checked():
+    assert Gains().gamma_heading == 0.5
     with pytest.raises(ValueError, match="gamma_heading must be >= 0"):
         Gains(gamma_heading=-0.1).validate()
     # on, it turns the nose back: 10 deg east of the reference -> a westward (negative) yaw rate

@@ -4,6 +4,7 @@ what it feeds forward against its equation and its derivative."""
 from __future__ import annotations
 
 import math
+import statistics
 
 import numpy as np
 import pytest
@@ -229,29 +230,28 @@ def _leg_flight(preset, enabled, seed=0, trace=False):
 
 @pytest.mark.parametrize("preset", ["px4-sih", "arducopter"])
 def test_the_40m_leg_arrives_within_the_issues_time_with_the_drag_fed_forward(preset):
-    """Issue 19's leg on the stub presets identified on the real stacks: with the feedforward it
-    arrives within 9 s with at most 0.5 m overshoot; without it PX4 SIH's 1 /s drag (and
-    ArduCopter's 0.57 /s) make it seconds late.  The real stacks fly it in tests/test_real_sitl.py."""
-    on, over, dist = _leg_flight(preset, True)
+    """Issue 19's leg on the stub presets identified on the real stacks, seeds 0-7: with the
+    feedforward every flight arrives within 9 s, the overshoot's median is at most 0.25 m and its
+    largest 0.55 m; without it PX4 SIH's 1 /s drag (and ArduCopter's 0.57 /s) make it seconds
+    late.  Measured 2026-12-25 on px4-sih: arrivals 8.52-9.00 s, overshoots -0.01 to 0.51 m
+    (seed 0: 0.513 m; 0.492 m with the paper's beta, when seeds 1, 2, 4, 5 arrived 9.5-11.6 s
+    late, so a single seed said little).  The real stacks fly it in tests/test_real_sitl.py."""
+    runs = [_leg_flight(preset, True, seed=seed) for seed in range(8)]
+    arrivals, overs = [r[0] for r in runs], [r[1] for r in runs]
+    assert max(arrivals) <= 9.0 and statistics.median(overs) <= 0.25 and max(overs) <= 0.55, (arrivals, overs)
     off, _, _ = _leg_flight(preset, False)
-    assert on <= 9.0 and over <= 0.5, (on, over)
-    assert off > on + 2.0, (off, on)
-    assert 0.1 < dist.c < 1.5                        # drag learned in cruise, inside its box
+    assert off > arrivals[0] + 2.0, (off, arrivals[0])
+    assert all(0.1 < r[2].c < 1.5 for r in runs)     # drag learned in cruise, inside its box
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "beta (35)'s accelerometer term gamma2 k1 S(R_d v_tilde) b2 turns the drag's body-x part of b2 "
-    "into a yaw rate: in the leg's cruise the heading drifts 8-19 deg, the thrust's tilt goes "
-    "sideways and the leg ends 0.5-0.7 m off its line (PX4 SIH, 2026-12-22, docs/tracking.md "
-    "'The heading in a drag-loaded cruise'); b2's thrust-axis part in that term passes this but cost "
-    "PX4 SIH's --yaw 90 hold 6-7.5 deg, so it was reverted"))
 def test_the_leg_on_px4_sih_keeps_its_heading_and_its_line_whatever_the_seed():
     """Issue 19's leg on the px4-sih preset (linear drag 1 /s, its rate loop), seeds 0-4: the true
     heading stays within 8 deg of north (the reference's), the estimate within 0.5 m of the line
     after the leg, and it arrives within 10 s of leaving.  On PX4 SIH the same leg drifted
     8-19 deg in yaw (truth, 5 of 5 flights) and 0.4-0.7 m west (the estimate), and 1 of 5 (2 of 4
-    the session before) arrived after 10 s; here seeds 1 and 4 do the same (yaw 19.5 and
-    18 deg, 0.69 and 0.73 m off the line, 11.1 and 11.6 s)."""
+    the session before) arrived after 10 s; here, with the paper's beta, seeds 1 and 4 did the
+    same (yaw 19.5 and 18 deg, 0.69 and 0.73 m off the line, 11.1 and 11.6 s).  (35h) on (the
+    accelerometer term's yaw part off): yaw at most 4.2-6.4 deg, 0.25-0.29 m off the line."""
     bad = []
     for seed in range(5):
         arrival, _, _, tr = _leg_flight("px4-sih", True, seed=seed, trace=True)

@@ -11,7 +11,7 @@ import pytest
 from vtol_offboard.autopilot.px4 import PX4
 from vtol_offboard.autopilot.sequence import Phase, Sequencer
 from vtol_offboard.config import Config, ConfigError, from_dict
-from vtol_offboard.heading import HeadingLimits, HeadingReference, heading_deg, travel_heading, wrap_pi
+from vtol_offboard.heading import HeadingLimits, HeadingReference, YawLoopLag, heading_deg, travel_heading, wrap_pi
 from vtol_offboard.reference import MissionTracker, Waypoint, mission_from_dict, parse_yaw, yaw_fields
 
 DEG = math.pi / 180.0
@@ -71,6 +71,41 @@ def test_heading_limits_name_the_bad_one(bad):
 
 
 # ------------------------------------------------------------------ parsing: --yaw, mission yaw, Waypoint
+def test_a_yaw_rate_loop_with_the_lag_turns_the_vehicle_along_the_lagged_heading():
+    # the vehicle's yaw rate w lags the rate it is given by tau (w' = (chi_dot - w) / tau): given
+    # the reference's chi_dot it ends up on chi_s = YawLoopLag(tau), not on chi, which it trails
+    # by ~chi_dot tau through the turn (what the law's heading feedback would fight)
+    tau, dt = 0.4, 0.004
+    ref, lag = HeadingReference(0.0), YawLoopLag(tau)
+    psi = w = 0.0
+    off_lagged = off_chi = 0.0
+    for k in range(int(6.0 / dt)):
+        chi, chi_dot = ref.step(dt, math.pi / 2)
+        chi_s = lag.step(dt, chi)
+        a = math.exp(-dt / tau)
+        psi += w * tau * (1 - a) + chi_dot * (dt - tau * (1 - a))      # exact over the step (chi_dot held)
+        w = chi_dot + (w - chi_dot) * a
+        off_lagged = max(off_lagged, abs(wrap_pi(psi - chi_s)))
+        off_chi = max(off_chi, abs(wrap_pi(psi - chi)))
+    assert off_chi > math.radians(15.0)                 # 45 deg/s x 0.4 s behind chi
+    assert off_lagged < math.radians(0.5)
+    assert chi_s == pytest.approx(math.pi / 2, abs=1e-3)
+
+
+def test_the_yaw_loop_lag_is_exact_at_zero_and_turns_the_short_way():
+    lag = YawLoopLag(0.0)
+    for chi in (0.3, -3.1, 2.0):
+        assert lag.step(0.004, chi) == chi
+    lag = YawLoopLag(0.5, chi0=math.radians(170.0))
+    for _ in range(3000):
+        x = lag.step(0.004, math.radians(-170.0))
+        assert abs(x) >= math.radians(170.0) - 1e-12      # through 180, never through 0
+    assert wrap_pi(x - math.radians(-170.0)) == pytest.approx(0.0, abs=1e-9)
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="YawLoopLag.tau"):
+            YawLoopLag(bad)
+
+
 def test_yaw_values_parse_and_bad_ones_name_the_problem():
     assert parse_yaw("90") == 90.0 and parse_yaw(-360) == -360.0 and parse_yaw(" Travel ") == "travel"
     assert yaw_fields(None) == {} and yaw_fields("travel") == {"yaw_travel": True}
@@ -117,7 +152,8 @@ def test_cli_yaw_builds_the_waypoint_and_refuses_without_a_target():
 @pytest.mark.parametrize("key, value, rule", [("yaw_rate_max_deg_s", 0, "> 0.0"),
                                               ("yaw_rate_max_deg_s", 400, "<= 360"),
                                               ("yaw_accel_max_deg_s2", "fast", "must be a number"),
-                                              ("yaw_travel_min_speed", -1.0, "> 0.0")])
+                                              ("yaw_travel_min_speed", -1.0, "> 0.0"),
+                                              ("yaw_lag_s", -0.1, ">= 0.0"), ("yaw_lag_s", 3.0, "<= 2.0")])
 def test_config_yaw_limits_are_checked(key, value, rule):
     with pytest.raises(ConfigError, match=rf"reference\.{key}: .*{rule}"):
         from_dict({"reference": {key: value}})
@@ -165,6 +201,16 @@ def test_a_fixed_yaw_turns_smoothly_to_it_on_the_leg():
     assert max(abs(b - a) for a, b in zip(rates, rates[1:])) <= r.yaw_accel_max_deg_s2 * DEG * 0.004 + 1e-12
     assert all(b >= a for a, b in zip(chis, chis[1:]))                       # one way, no overshoot
     assert refs[10][1].v != (0.0, 0.0, 0.0)                                  # the leg did not wait
+
+
+def test_with_a_yaw_lag_the_law_steers_to_the_lagged_heading_and_gets_the_rate_unlagged():
+    cfg = Config().with_(reference={"yaw_lag_s": 0.4})
+    plain = _fly(_in_mission([Waypoint(10.0, 5.0, -8.0, 5.0, yaw_deg=90.0)]), 6.0)
+    lagged = _fly(_in_mission([Waypoint(10.0, 5.0, -8.0, 5.0, yaw_deg=90.0)], cfg), 6.0)
+    assert [x.chi_dot for _, x in lagged] == [x.chi_dot for _, x in plain]     # fed forward as it was
+    lag = YawLoopLag(0.4)
+    assert [x.chi for _, x in lagged] == [lag.step(0.004, x.chi) for _, x in plain]
+    assert lagged[-1][1].chi == pytest.approx(math.pi / 2, abs=1e-3)
 
 
 def test_a_travel_leg_turns_first_then_flies_facing_its_velocity():

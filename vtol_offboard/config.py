@@ -106,6 +106,11 @@ class ReferenceConfig:
     # to moves smoothly
     yaw_rate_max_deg_s: float = 45.0
     yaw_accel_max_deg_s2: float = 90.0
+    # the autopilot's yaw-rate loop lag [s]: the law steers to the heading reference lagged by
+    # this, its rate fed forward unlagged (heading.YawLoopLag, docs/tracking.md (Y5)); 0: no
+    # lag.  Measured (delay + lag of the gyro's yaw rate behind the commanded): PX4 SIH 0.4 s,
+    # ArduCopter SITL 0.2 s, sitl_stub's iris 0.16-0.18 s (BENCHMARKS.md)
+    yaw_lag_s: float = 0.0
     yaw_travel_min_speed: float = 1.0   # m/s: yaw = "travel" faces the reference's horizontal
                                         # velocity when faster than this; slower, the heading holds
 
@@ -345,6 +350,8 @@ def _check_value(section, k, key, v):
             return float(_num(key, v, lo=0.0, lo_open=True, hi=1440.0))
         if k == "yaw_travel_min_speed":
             return float(_num(key, v, lo=0.0, lo_open=True, hi=15.0))
+        if k == "yaw_lag_s":
+            return float(_num(key, v, lo=0.0, hi=2.0))
         return float(_num(key, v, lo=0.0, lo_open=True))
     if s == "failsafe":
         if k == "action":

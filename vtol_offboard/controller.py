@@ -119,20 +119,28 @@ def _vec3(name: str, x) -> tuple[float, float, float]:
     return a, b, c
 
 
-def _heading_sine(m1, m2, m3, ax, ay, az, Rr_x, Rr_y, Rr_z, eta, qx, qy, zc, zs) -> float:
+def _heading_sine(m1, m2, m3, ax, ay, az, Rr_x, Rr_y, Rr_z, eta, qx, qy, zc, zs, ux, uy, uz) -> float:
     """(35h): the sine of the heading error about the measured vertical.
 
-    Each field's horizontal part is taken about its own vertical: the measured field b1 (unit,
-    body) about d_m = -b2/|b2|, the expected one R_d r1 (unit, body) about d_d = R_d e3 (the
-    rotation of (Y2), so (eta, q_d1, q_d2) turned by chi: (zc, zs) = (cos, sin) chi).  The sine is
-    (h_d x h_m) . d_m / (|h_d| |h_m|).  Unlike the z part of S(R_d r1) b1, a tilt left between R
-    and R_d does not enter it (in a field inclined by I that part reads a tilt e as a heading of
-    about e tan I).  0 when |b2| < 1 m/s^2 (free fall: no vertical) or a field is vertical."""
+    Each field's horizontal part is taken about its own specific-force axis: the measured field
+    b1 (unit, body) about d_m = -b2/|b2|, the expected one R_d r1 (unit, body) about
+    d_d = R_d u, u = (g e3 - a_ref)/|g e3 - a_ref| the specific force the reference asks for
+    (the rotation of (Y2), so (eta, q_d1, q_d2) turned by chi: (zc, zs) = (cos, sin) chi).  At
+    rest u = e3; in a leg's acceleration, in drag and in wind the accelerometer's axis is not the
+    thrust axis R_d e3, and taking the expected field about that would read the difference as a
+    heading.  The sine is (h_d x h_m) . d_m / (|h_d| |h_m|).  Unlike the z part of S(R_d r1) b1,
+    a tilt left between R and R_d does not enter it (in a field inclined by I that part reads a
+    tilt e as a heading of about e tan I).  0 when |b2| < 1 m/s^2 (free fall: no vertical) or a
+    field is vertical."""
     na = math.sqrt(ax * ax + ay * ay + az * az)
     if na <= 1.0:
         return 0.0
     dmx, dmy, dmz = -ax / na, -ay / na, -az / na
-    ddx, ddy, ddz = -2.0 * eta * qy, 2.0 * eta * qx, 1.0 - 2.0 * (qx * qx + qy * qy)
+    # d_d = R_d u = u + 2 q x (q x u) - 2 eta q x u, q = (q_d1, q_d2, 0), then Z(chi)^T
+    cx, cy, cz = qy * uz, -qx * uz, qx * uy - qy * ux
+    ddx = ux + 2.0 * (qy * cz) - 2.0 * eta * cx
+    ddy = uy + 2.0 * (-qx * cz) - 2.0 * eta * cy
+    ddz = uz + 2.0 * (qx * cy - qy * cx) - 2.0 * eta * cz
     ddx, ddy = zc * ddx + zs * ddy, zc * ddy - zs * ddx
     pm = m1 * dmx + m2 * dmy + m3 * dmz
     hmx, hmy, hmz = m1 - pm * dmx, m2 - pm * dmy, m3 - pm * dmz
@@ -444,8 +452,14 @@ class ObserverFreeController:
         by = gamma1 * (Rr_z * m1 - Rr_x * m3) + gk * (Rt_z * ax - Rt_x * az)
         bz = gamma1 * (Rr_x * m2 - Rr_y * m1) + gk * (Rt_x * ay - Rt_y * ax)
         if self._gh:
+            # (35h) takes the heading over from the accelerometer term's yaw part, which reads a
+            # drag's or a deceleration's body-horizontal b2 as a heading (15 deg/s on PX4 SIH as a
+            # leg stops): the heading is then the magnetometer's, about the specific force
+            bz -= gk * (Rt_x * ay - Rt_y * ax)
+            ux, uy, uz = -arx, -ary, g - arz     # the reference's specific force, up (g e3 - a_ref)
+            nu = math.sqrt(ux * ux + uy * uy + uz * uz)
             bz += self._gh * _heading_sine(m1, m2, m3, ax, ay, az, Rr_x, Rr_y, Rr_z, eta, qx, qy,
-                                           zc if yaw else 1.0, zs if yaw else 0.0)
+                                           zc if yaw else 1.0, zs if yaw else 0.0, ux / nu, uy / nu, uz / nu)
 
         # (34') omega = M(mu_d) (f_mu_d - kv phi(e_v) R_d^T (b2 + u_t e3)) + beta
         ox += bx

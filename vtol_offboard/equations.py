@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .gains import GRAVITY
 from .geometry import E3, rotation_paper, skew
 
 
@@ -103,18 +104,20 @@ def beta(R_d, r1, b1, v, v_hat, b2, k1: float, gamma1: float, gamma2: float) -> 
     return gamma1 * np.cross(R_d @ r1, b1) + gamma2 * k1 * np.cross(R_d @ (np.asarray(v) - v_hat), b2)
 
 
-def heading_sine(R_d, r1, b1, b2) -> float:
-    """(35h) the sine of the heading error about the measured vertical (body frame): the
-    horizontal parts h_m of b1 about d_m = -b2/|b2| and h_d of R_d r1 about d_d = R_d e3, and
-    sin = (h_d x h_m) . d_m / (|h_d| |h_m|); 0 without a vertical (|b2| <= 1 m/s^2) or a
-    horizontal part."""
+def heading_sine(R_d, r1, b1, b2, a_ref=None, g: float = GRAVITY) -> float:
+    """(35h) the sine of the heading error about the specific-force axis (body frame): the
+    horizontal parts h_m of b1 about d_m = -b2/|b2| and h_d of R_d r1 about
+    d_d = R_d (g e3 - a_ref)/|g e3 - a_ref| (the specific force the reference asks for; R_d e3 at
+    rest), and sin = (h_d x h_m) . d_m / (|h_d| |h_m|); 0 without a vertical (|b2| <= 1 m/s^2)
+    or a horizontal part."""
     b2 = np.asarray(b2, float)
     if np.linalg.norm(b2) <= 1.0:
         return 0.0
     d_m = -b2 / np.linalg.norm(b2)
     m = np.asarray(b1, float) / np.linalg.norm(b1)
     Rr = R_d @ (np.asarray(r1, float) / np.linalg.norm(r1))
-    d_d = R_d @ np.array([0.0, 0.0, 1.0])
+    u = np.array([0.0, 0.0, float(g)]) - (np.zeros(3) if a_ref is None else np.asarray(a_ref, float))
+    d_d = R_d @ (u / np.linalg.norm(u))
     h_m, h_d = m - (m @ d_m) * d_m, Rr - (Rr @ d_d) * d_d
     nn = np.linalg.norm(h_m) * np.linalg.norm(h_d)
     return 0.0 if nn < 1e-9 else float(np.cross(h_d, h_m) @ d_m / nn)
@@ -265,7 +268,8 @@ def reference_step(gains, r1, g, v_hat, dt, p, v, b1, b2, p_ref, v_ref=None, a_r
     sg = beta_schedule(np.asarray(v, float) - v_hat, gains.gamma2_floor, gains.gamma2_vtilde)
     beta_ = beta(R_d, r1, b1, v, v_hat, b2, gains.k1, sg * gains.gamma1, sg * gains.gamma2)
     if gains.gamma_heading:                                             # (35h)
-        beta_ = beta_ + gains.gamma_heading * heading_sine(R_d, r1, b1, b2) * np.array([0.0, 0.0, 1.0])
+        acc_yaw = sg * gains.gamma2 * gains.k1 * np.cross(R_d @ (np.asarray(v, float) - v_hat), b2)[2]
+        beta_ = beta_ + (gains.gamma_heading * heading_sine(R_d, r1, b1, b2, a_ref, g) - acc_yaw) * np.array([0.0, 0.0, 1.0])
     omega = body_rate_heading(M, f_mu, e_v, R_d, b2, u_t, kv, beta_, chi, chi_dot)
     v_hat_next = v_hat + dt * v_hat_dot(v, v_hat, R_d, b2, beta_, gains.k1, g)
     return u_t, omega, v_hat_next

@@ -61,11 +61,13 @@ class Gains:
     # paper's constant gains.  (Named after gamma2, the gain whose size the rate loop limits.)
     gamma2_floor: float = 0.15
     gamma2_vtilde: float = 1.2
-    # (35h) an extra heading feedback about the measured vertical, gamma_h [1/s] per unit sine of
-    # the heading error, unscheduled; 0 (the default) is today's law.  An experiment (issue 20,
-    # BENCHMARKS.md "The heading on the real stacks"): on PX4 SIH it ends the creep to 95 deg
-    # after a turn, but not yet the turn's overshoot; not through the campaigns.
-    gamma_heading: float = 0.0
+    # (35h) a heading feedback about the specific force's axis, gamma_h [1/s] per unit sine of
+    # the heading error, unscheduled; on, it also takes the yaw part off beta's accelerometer
+    # term (which reads a drag's or a deceleration's horizontal b2 as a heading).  The heading
+    # feedback at hover is otherwise ~0.03 /s, and an autopilot's yaw-rate bias (PX4 SIH's rate
+    # loop holds EKF2's bias-corrected rate: ~1 deg/s off) creeps the heading 5 deg in a hold
+    # (BENCHMARKS.md "The heading on the real stacks").  0 is the paper's beta, to the last bit.
+    gamma_heading: float = 0.5
     # Far from the reference (an upset, a large step without a planner) kp, kv are scheduled on
     # |e_p| (26u): kp(s) = kp + s (kp_far - kp), kv(s) likewise, s = 0 for |e_p| <= far_from_m
     # [m], 1 for |e_p| >= far_to_m, a C1 smoothstep between (docs/gains.md, campaign 4).  Near the

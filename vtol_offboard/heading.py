@@ -8,6 +8,15 @@ braking so that it stops on the goal without overshoot, always the short way rou
 Pure, deterministic, no clock, no I/O: ``HeadingReference.step(dt, goal)`` advances by the IMU
 sample's dt.  Angles in radians, NED: 0 = north, pi/2 = east; chi is kept in (-pi, pi].
 
+``YawLoopLag``: the heading the law steers to, chi_s, is chi passed through a first-order lag
+of time constant tau (the autopilot's yaw-rate loop: it turns the vehicle ~tau behind the rate it
+is given), while chi_dot, unlagged, is what is fed forward.  A rate loop with that lag then turns
+the vehicle along chi_s and the law's heading feedback has nothing to undo; without it the
+vehicle ends a turn ~chi_dot tau behind the attitude reference, the feedback adds rate, and the
+lagged loop overshoots the turn (PX4 SIH: delay 0.14 s + tau 0.26 s, 15 deg past 90, then a
+creep the weak feedback at hover leaves for tens of seconds; docs/tracking.md (Y5)).  tau = 0
+is chi itself, to the last bit.
+
 ``travel_heading(v)``: the direction of a horizontal velocity (the heading that faces the
 direction of travel), or None below a minimum speed (the heading then holds).
 """
@@ -89,6 +98,34 @@ class HeadingReference:
         self.chi = wrap_pi(self.chi + 0.5 * (w + w_new) * dt)
         self.chi_dot = w_new
         return self.chi, self.chi_dot
+
+
+class YawLoopLag:
+    """chi_s, the reference heading lagged by the yaw-rate loop's time constant (module docstring).
+
+    ``step(dt, chi)``: chi_s += (1 - exp(-dt / tau)) wrap(chi - chi_s), the short way round;
+    tau = 0 returns chi unchanged.  ``reset(chi)`` puts chi_s on chi (at rest)."""
+
+    __slots__ = ("tau", "chi_s")
+
+    def __init__(self, tau: float = 0.0, chi0: float = 0.0):
+        tau = float(tau)
+        if not (0.0 <= tau < math.inf):
+            raise ValueError(f"YawLoopLag.tau: must be a finite number >= 0, got {tau!r}")
+        self.tau = tau
+        self.chi_s = float(chi0)
+
+    def reset(self, chi: float) -> None:
+        self.chi_s = float(chi)
+
+    def step(self, dt: float, chi: float) -> float:
+        if self.tau == 0.0:
+            self.chi_s = chi
+            return chi
+        if 0.0 < dt < math.inf:
+            e = wrap_pi(chi - self.chi_s)
+            self.chi_s = wrap_pi(self.chi_s + (1.0 - math.exp(-dt / self.tau)) * e)
+        return self.chi_s
 
 
 def travel_heading(v, min_speed: float) -> float | None:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 
 from ..control_step import Reference
-from ..heading import HeadingLimits, HeadingReference, travel_heading
+from ..heading import HeadingLimits, HeadingReference, YawLoopLag, travel_heading
 from ..reference import Geofence, MissionTracker, Waypoint
 from ..safety import Action, Decision, Reason
 from ..trajectory import Planner, TrajectoryLimits
@@ -132,6 +132,8 @@ class Sequencer:
         # leg on; "travel" legs wait at their start (_leg_pending) until the nose points along them
         self.heading = HeadingReference(0.0, HeadingLimits(math.radians(r.yaw_rate_max_deg_s),
                                                            math.radians(r.yaw_accel_max_deg_s2)))
+        # what the law steers to: chi through the autopilot's yaw-rate loop lag
+        self.heading_lag = YawLoopLag(r.yaw_lag_s)
         self.travel = False
         self._leg_pending = None     # (goal, speed) of a "travel" leg waiting for the heading
         self._legs = _HeadingGate(self)
@@ -309,7 +311,8 @@ class Sequencer:
         if self.travel and self._leg_pending is None:
             goal = travel_heading(ref.v, self.cfg.reference.yaw_travel_min_speed)
         chi, chi_dot = self.heading.step(dt, goal)
-        return Reference(ref.p, ref.v, ref.a, ref.j, chi, chi_dot)
+        # the attitude reference lags chi by the yaw loop's lag; chi_dot, fed forward, leads it
+        return Reference(ref.p, ref.v, ref.a, ref.j, self.heading_lag.step(dt, chi), chi_dot)
 
     def _start_leg(self, goal, speed=None) -> None:
         """The mission tracker starts the leg to its current waypoint: its yaw decides the

@@ -78,7 +78,7 @@ _VECTOR_RE = re.compile(r"MagConfig\(vector=\(([^)]*)\)")
 
 
 # what a log recorded before a gain existed was flown without it: the paper's law
-_PAPER_DEFAULTS = {"ki": 0.0, "gamma2_floor": 1.0}
+_PAPER_DEFAULTS = {"ki": 0.0, "gamma2_floor": 1.0, "gamma_heading": 0.0}
 
 
 def recorded_gains(log) -> Gains | None:
