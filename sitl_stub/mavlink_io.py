@@ -568,22 +568,31 @@ class Server:
         announce = self.ardupilot and home is not None and home != self._home_announced
         if announce:
             self._home_announced = home
+        imu_due = []
         for link in self.links:
             link.loss_pct = f.loss_pct.get(link.name, 0.0)
             link.latency_s = f.latency_s.get(link.name, 0.0)
             link.jitter_s = f.jitter_s.get(link.name, 0.0)
             for mid in self.streams[link].due(tick):
-                self.send(link, mid)
+                if mid == HIGHRES_IMU:
+                    imu_due.append(link)
+                else:
+                    self.send(link, mid)
             self._gps_stream(link, tick)
             if announce:
                 self.send(link, HOME_POSITION)
-            link.flush(sim.t)
         texts = self.v.pop_statustext()
         for st in texts:
             for link in self.links:
                 link.send(link.mav.statustext_encode(st.severity, st.text.encode()[:50]), sim.t)
             if self.cfg.verbose:
                 self.log(f"[{sim.t:8.3f}] {st.text}")
+        # the IMU sample goes last: a client stepping on it has the rest of the tick before it
+        # (in lockstep, what reaches its step then does not depend on how its reads fall)
+        for link in self.links:
+            if link in imu_due:
+                self.send(link, HIGHRES_IMU)
+            link.flush(sim.t)
 
     def _gps_stream(self, link: Link, tick: int) -> None:
         """GPS_RAW_INT at the asked interval, following the receiver's fixes (docs/gps.md).

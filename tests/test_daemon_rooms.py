@@ -5,7 +5,7 @@ driven here with explicit times, as the daemon drives them."""
 import pytest
 
 from vtol_offboard.streams import StreamNegotiation
-from vtol_offboard.vehicle_clock import VehicleClock
+from vtol_offboard.vehicle_clock import SupervisionGrid, VehicleClock
 
 
 # ---------------------------------------------------------------- the vehicle clock
@@ -27,6 +27,22 @@ def test_real_time_now_runs_on_the_wall_between_samples_lockstep_stands_still():
         c.align("imu", 10.0, wall=0.0)
     assert rt.now(0.25) == pytest.approx(10.25)
     assert ls.now(0.25) == 10.0          # the simulation waits for the setpoint
+
+
+def test_lockstep_supervision_falls_on_a_grid_of_vehicle_time_whatever_the_wall_says():
+    # two runs of the same samples at different wall paces supervise at the same vehicle times
+    runs = []
+    for wall_per_sample in (0.0005, 0.013):
+        g = SupervisionGrid(period=0.01, stand_by_s=0.5)
+        runs.append([k for k in range(1, 200) if g.due(k * 0.004, wall=k * wall_per_sample)])
+    assert runs[0] == runs[1]
+    ts = [k * 0.004 for k in runs[0]]
+    assert all(0.008 - 1e-9 <= b - a <= 0.012 + 1e-9 for a, b in zip(ts, ts[1:]))   # each grid point once (+- a sample)
+    g = SupervisionGrid(period=0.01, stand_by_s=0.5)
+    assert not g.wall_stands_by(100.0)                 # before any sample: the wall timer supervises
+    assert g.due(1.0, wall=100.0) and g.wall_stands_by(100.4)
+    assert not g.due(1.004, wall=100.41)
+    assert not g.wall_stands_by(100.6)                 # the samples stopped: the wall timer takes over
 
 
 def test_monotone_now_never_steps_back_when_a_sample_comes_late():

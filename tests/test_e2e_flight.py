@@ -151,3 +151,29 @@ def test_yaw_travel_faces_the_direction_of_a_40_m_leg(tmp_path):
         assert len(fast) >= 100, (len(fast), rep)       # ~13 s of the leg above 1 m/s at 10 Hz
         assert max(fast) < 10.0, f"heading off the leg by up to {max(fast):.2f} deg\n{rep}"
         print(f"travel: {len(fast)} samples above {v_min} m/s, heading off the leg by <= {max(fast):.2f} deg")
+
+
+def _control_phase_starts(log) -> dict:
+    """{phase: first IMU time (s, the simulation's clock)} from /controller/state."""
+    out = {}
+    for m in log.messages.get("/controller/state", []):
+        out.setdefault(m["phase"], m["imu_time_usec"] * 1e-6)
+    return out
+
+
+def test_the_same_lockstep_flight_twice_is_the_same_flight(tmp_path):
+    """README: a lockstep flight is reproducible.  The daemon's supervision (the sequencer's
+    ticks and the commands they send) runs on the vehicle clock in lockstep, before the step's
+    setpoint, and the stub sends each tick's IMU sample last, so two runs of the same seed start
+    every phase within a few IMU samples of each other (0-0.04 s measured; what is left comes
+    from the start, where the stub free-runs on the wall clock until the first setpoint).  On
+    the wall timer the arming and the mode switch, each confirmed by the next 1 Hz HEARTBEAT,
+    moved the mission's start anywhere within 14.8-16.8 s between runs (wind_8_gusts' flake)."""
+    runs = []
+    for k in range(2):
+        with E2EFlight(target="10,5,-8", hold=1.0, land=True, log_dir=tmp_path / f"run{k}", seed=3) as f:
+            assert f.wait(timeout=90) == 0, f.report()
+        runs.append(_control_phase_starts(f.open_log()))
+    assert set(runs[0]) == set(runs[1]) >= {"takeoff", "mission", "land"}, runs
+    for name in runs[0]:
+        assert runs[0][name] == pytest.approx(runs[1][name], abs=0.1), (name, runs)

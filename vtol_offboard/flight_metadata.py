@@ -58,3 +58,13 @@ def startup_lines(cfg, where: str, rec_path, r1, r1_source) -> list:
     if r1 is not None:
         lines.append(f"r1 from the {r1_source}: N {r1[0]:.4f} E {r1[1]:.4f} D {r1[2]:.4f}")
     return lines
+
+
+def versions() -> dict | None:
+    """The package versions for the log's metadata (``recording.recorder._versions``); None if
+    they cannot be read (a nicety, never a reason to fail)."""
+    try:
+        from .recording.recorder import _versions
+        return _versions()
+    except Exception:  # noqa: BLE001
+        return None

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import select
 import socket
 import struct
 import time
@@ -135,6 +136,13 @@ class Link:
 
     def fileno(self) -> int:
         return self.conn.fd if getattr(self.conn, "fd", None) is not None else self.conn.port.fileno()
+
+    def readable_now(self) -> bool:
+        """True when a datagram waits on the socket (never blocks; False if it is closed)."""
+        try:
+            return bool(select.select([self.fileno()], [], [], 0)[0])
+        except (OSError, ValueError):
+            return False
 
     def close(self):
         try:

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import asyncio
 import datetime
-import select
 import signal
 import time
+import traceback
 
 from . import dispatch, flight_metadata, flight_summary, intake
 from . import safety as safety_mod
@@ -31,10 +31,12 @@ from .mission_protocol import encode_send
 from .null_recorder import NullRecorder, make_recorder  # noqa: F401 - NullRecorder: tests use it
 from .safety import Reason
 from .status_line import StatusPacing, snapshot_of, status_line
+from .vehicle_clock import SupervisionGrid
 from .vehicle_inputs import step_record
 
 SEVERITY_LEVEL = {0: "fatal", 1: "fatal", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
 EXIT_INTERNAL_ERROR = 70   # EX_SOFTWARE: a bug; the log and the console have the traceback's place
+SUPERVISE_PERIOD_S = 0.01  # the supervision's period (wall; vehicle time in lockstep)
 
 
 def _via(room, *names):
@@ -61,6 +63,8 @@ class Daemon:
         self._stop = None
         self.summary = {}
         self.link: Link | None = None
+        self._grid = SupervisionGrid(SUPERVISE_PERIOD_S)   # lockstep: supervised on the vehicle clock
+        self._supervise_errors = 0
 
     (seq, dialect, mission, step, gps, safety, fence, r1, r1_source, home_sel, home, streams, clock, inputs,
      settling, waypoints, land, dry_run, mission_source) = _via(
@@ -202,37 +206,37 @@ class Daemon:
             await asyncio.sleep(period)
 
     async def _supervisor_task(self):
-        errors = 0
-        while True:
-            await asyncio.sleep(0.01)
-            try:
-                self._supervise()
-                errors = 0
-            except Exception as exc:  # noqa: BLE001 - report, fail safe, never hang silently
-                errors += 1
-                import traceback
-                where = traceback.extract_tb(exc.__traceback__)[-1]
-                self._say(2, f"internal error: {exc!r} at {where.filename.rsplit('/', 1)[-1]}:{where.lineno}")
-                if self.seq is not None and self.seq.commanding:
-                    self.seq.failsafe(self.now(), safety_mod.Decision(Reason.NON_FINITE, self.safety.action,
-                                                                      f"internal error {exc!r}"))
-                    try:
-                        self._tick()   # the hold/land command goes out
-                    except Exception:  # noqa: BLE001
-                        pass
-                if errors >= 3 or self.seq is None or not self.seq.commanding:
-                    # nothing sensible is left to supervise: end, with the error as the reason
-                    self.exit_code = EXIT_INTERNAL_ERROR
-                    self._stop.set()
-                    return
+        while not self._stop.is_set():
+            await asyncio.sleep(SUPERVISE_PERIOD_S)
+            if self._grid.wall_stands_by(time.monotonic()):
+                continue    # lockstep: the IMU path supervises on the vehicle clock
+            self._supervise_guarded(drain=True)
 
-    def _supervise(self):
+    def _supervise_guarded(self, drain: bool):
+        try:
+            self._supervise(drain)
+            self._supervise_errors = 0
+        except Exception as exc:  # noqa: BLE001 - report, fail safe, never hang silently
+            self._supervise_errors += 1
+            where = traceback.extract_tb(exc.__traceback__)[-1]
+            self._say(2, f"internal error: {exc!r} at {where.filename.rsplit('/', 1)[-1]}:{where.lineno}")
+            if self.seq is not None and self.seq.commanding:
+                self.seq.failsafe(self.now(), safety_mod.Decision(Reason.NON_FINITE, self.safety.action,
+                                                                  f"internal error {exc!r}"))
+                try:
+                    self._tick()   # the hold/land command goes out
+                except Exception:  # noqa: BLE001
+                    pass
+            if self._supervise_errors >= 3 or self.seq is None or not self.seq.commanding:
+                # nothing sensible is left to supervise: end, with the error as the reason
+                self.exit_code = EXIT_INTERNAL_ERROR
+                self._stop.set()
+
+    def _supervise(self, drain: bool = True):
         if self.seq is None:
             return
-        # What is already waiting on the link is read before any watchdog judges it: after a
-        # stall of this process the timer can run before the reader, with fresh samples
-        # unread in the socket (docs/failsafes.md, "Stream gaps on the real stacks").
-        self._drain_link()
+        if drain:   # what waits on the link is read before a watchdog judges it: after a stall the timer
+            self._drain_link()  # can run before the reader (docs/failsafes.md, "Stream gaps on the real stacks")
         self._check_safety()
         self._request_streams()
         if self.dialect is not None and self.link.bound and self.home.request_due(self.home_sel, time.monotonic()):
@@ -250,18 +254,13 @@ class Daemon:
     def _drain_link(self):
         """Process what is already readable on the link (never blocks; a read takes at most
         1000 messages, so a long backlog takes a few); False when nothing was waiting."""
-        drained = False
-        for _ in range(5):
-            try:
-                if not select.select([self.link.fileno()], [], [], 0)[0]:
-                    break
-            except (OSError, ValueError):
-                break
-            drained = True
+        n = 0
+        while n < 5 and self.link.readable_now():
+            n += 1
             self._on_readable()
-        if drained:
+        if n:
             self.counters["supervisor_drains"] += 1
-        return drained
+        return n > 0
 
     def _request_streams(self):
         if self.dialect is None or not self.link.bound:
@@ -305,11 +304,7 @@ class Daemon:
         full = flight_metadata.with_r1(self._meta, self.r1, self.r1_source, force=force, started=started)
         if full is not None:
             if started is not None:
-                try:
-                    from .recording.recorder import _versions
-                    full["versions"] = _versions()
-                except Exception:  # noqa: BLE001 - the versions are a nicety
-                    pass
+                full["versions"] = flight_metadata.versions()
             self.rec.metadata("vtol-offboard", full)
 
     # ---------------------------------------------------------------- input path
@@ -348,6 +343,11 @@ class Daemon:
         if not self.link.accept(msg):
             return
         if typ == "HIGHRES_IMU":
+            if self.cfg.link.lockstep and not self._superseded and self.step.last_us is not None \
+                    and not self._stop.is_set() and self._grid.due(self.now(), time.monotonic()):
+                # before the setpoint: its commands reach the simulator ahead of the step they
+                # wait on, so their answers come before the next sample, in every run
+                self._supervise_guarded(drain=False)
             self._imu_recorded = False
             try:
                 self._on_imu(msg, t_ns)

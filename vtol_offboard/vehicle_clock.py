@@ -13,6 +13,11 @@ Owns:
 - a monotone "now" for the recorder and the settling meter.  In real time, "now" steps back by
   the sample jitter when a sample comes late; this one never goes below a value it gave.
 
+``SupervisionGrid``: in lockstep the supervision (watchdogs, the sequencer's tick, commands)
+runs from the IMU path whenever the vehicle clock crosses the next point of a fixed grid, so its
+commands go out at the same simulated time in every run; the wall timer stands by, and takes
+over when no sample has come for ``stand_by_s`` of wall time (link loss is wall time).
+
 Pure: the wall time is always an argument (the daemon passes its ``monotonic()``, which a test
 can replace), and nothing here reads a clock.
 """
@@ -73,3 +78,25 @@ class VehicleClock:
     def duration(self, wall: float) -> float | None:
         """Vehicle time since the first stamp; None before it."""
         return None if self.t_first is None else self.now(wall) - self.t_first
+
+
+@dataclass
+class SupervisionGrid:
+    """When the IMU path supervises in lockstep (module docstring).  Times in seconds."""
+
+    period: float = 0.01
+    stand_by_s: float = 0.5
+    next_t: float | None = None     # the next grid point of vehicle time
+    last_wall: float = -math.inf    # the wall time it last supervised
+
+    def due(self, t: float, wall: float) -> bool:
+        """True when vehicle time ``t`` reached the next grid point (then the one after is next)."""
+        if self.next_t is not None and t < self.next_t:
+            return False
+        self.next_t = (math.floor(t / self.period + 1e-9) + 1) * self.period   # 0.58 / 0.01 = 57.999...
+        self.last_wall = wall
+        return True
+
+    def wall_stands_by(self, wall: float) -> bool:
+        """True while the IMU path supervised within ``stand_by_s`` of wall time."""
+        return wall - self.last_wall < self.stand_by_s
