@@ -109,3 +109,22 @@ def test_the_rate_check_runs_once_three_seconds_after_the_imu_started():
                    (4, "WARNING: GPS_RAW_INT arrives at 4 Hz, 10 Hz requested", True)]
     assert s.rate_check(20.0, rows, 0.8) == []                # once
     assert s.started_t == 10.0
+
+
+def test_in_lockstep_the_sequencer_answers_samples_while_it_waits_and_configures():
+    # a lockstep simulator free-runs on the wall clock until the first setpoint: idle setpoints
+    # from the first samples put the estimate wait and the parameter reads on its clock; on a
+    # real-time link nothing is sent before the idle phase, as before
+    from vtol_offboard.autopilot.px4 import PX4
+    from vtol_offboard.autopilot.sequence import Phase, Sequencer
+    from vtol_offboard.config import Config
+    from vtol_offboard.reference import Waypoint
+    for lockstep, want in ((True, "idle"), (False, "none")):
+        s = Sequencer(PX4(), Config().with_(link={"lockstep": lockstep}), [Waypoint(1.0, 0.0, -2.0)])
+        for ph in (Phase.WAIT_ESTIMATE, Phase.CONFIGURE):
+            s._enter(ph, 0.0)
+            assert s.setpoints == want, (lockstep, ph)
+        s._enter(Phase.IDLE, 0.0)
+        assert s.setpoints == "idle"
+        s._enter(Phase.WAIT_HEARTBEAT, 0.0)
+        assert s.setpoints == "none"

@@ -164,16 +164,25 @@ def _control_phase_starts(log) -> dict:
 def test_the_same_lockstep_flight_twice_is_the_same_flight(tmp_path):
     """README: a lockstep flight is reproducible.  The daemon's supervision (the sequencer's
     ticks and the commands they send) runs on the vehicle clock in lockstep, before the step's
-    setpoint, and the stub sends each tick's IMU sample last, so two runs of the same seed start
-    every phase within a few IMU samples of each other (0-0.04 s measured; what is left comes
-    from the start, where the stub free-runs on the wall clock until the first setpoint).  On
-    the wall timer the arming and the mode switch, each confirmed by the next 1 Hz HEARTBEAT,
-    moved the mission's start anywhere within 14.8-16.8 s between runs (wind_8_gusts' flake)."""
+    setpoint; it answers every sample from the first (idle setpoints while it waits and reads
+    the parameters, so the stub's clock is its own from there); the stub sends each tick's IMU
+    sample last.  Two runs of the same seed then start every phase within 0.05 s (0-0.024 s
+    measured; three runs beside two busy loops agreed to the sample, pytest's runs not always)
+    and are within 0.05 m of each other when the landing starts.  On the wall timer the arming
+    and the mode switch, each confirmed by the next 1 Hz HEARTBEAT, moved the mission's start
+    by 0.2-0.4 s on a quiet machine (this test failed 3 of 3 there) and anywhere within
+    14.8-16.8 s under the suite's load.  What is left was not found: the GCS link's streams
+    start on the harness's wall clock, and whether they share the stub's random stream was not
+    checked."""
     runs = []
     for k in range(2):
         with E2EFlight(target="10,5,-8", hold=1.0, land=True, log_dir=tmp_path / f"run{k}", seed=3) as f:
             assert f.wait(timeout=90) == 0, f.report()
-        runs.append(_control_phase_starts(f.open_log()))
-    assert set(runs[0]) == set(runs[1]) >= {"takeoff", "mission", "land"}, runs
-    for name in runs[0]:
-        assert runs[0][name] == pytest.approx(runs[1][name], abs=0.1), (name, runs)
+        ph = _control_phase_starts(f.open_log())
+        at_land = min((s for s in f.truth if math.isfinite(s.t)), key=lambda s: abs(s.t - ph["land"]))
+        runs.append((ph, at_land))
+    (ph0, p0), (ph1, p1) = runs
+    assert set(ph0) == set(ph1) >= {"takeoff", "mission", "land"}, runs
+    for name in ph0:
+        assert ph0[name] == pytest.approx(ph1[name], abs=0.05), (name, runs)
+    assert math.dist(p0.p, p1.p) < 0.05, runs

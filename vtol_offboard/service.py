@@ -344,7 +344,7 @@ class Daemon:
             return
         if typ == "HIGHRES_IMU":
             if self.cfg.link.lockstep and not self._superseded and self.step.last_us is not None \
-                    and not self._stop.is_set() and self._grid.due(self.now(), time.monotonic()):
+                    and self._grid.due(self.now(), time.monotonic()):
                 # before the setpoint: its commands reach the simulator ahead of the step they
                 # wait on, so their answers come before the next sample, in every run
                 self._supervise_guarded(drain=False)

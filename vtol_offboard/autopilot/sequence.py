@@ -289,6 +289,10 @@ class Sequencer:
             return "control"
         if self.phase in IDLE_PHASES:
             return "idle"
+        if self.cfg.link.lockstep and self.phase in (Phase.WAIT_ESTIMATE, Phase.CONFIGURE):
+            # a lockstep simulator free-runs on the wall clock until the first setpoint: answering
+            # from the first samples puts the wait and the parameter reads on its clock too
+            return "idle"
         return "none"
 
     @property
