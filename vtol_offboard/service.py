@@ -8,7 +8,8 @@ Control path (``_on_readable`` -> ``_on_imu``): the link's fd is registered with
 position/velocity and sends SET_ATTITUDE_TARGET at once, with ``time_boot_ms`` set to the IMU
 sample's time (for latency pairing).  Nothing on this path waits: the recorder has a bounded
 queue of its own and console lines go to a deque printed by another task.  The watchdog clock
-``now()`` is the vehicle clock (vehicle_clock.py); link loss is on the wall clock.  The
+``now()`` is the vehicle clock (vehicle_clock.py); link loss is on the wall clock.  In lockstep
+the supervision runs on the IMU path, before the setpoint, on a grid of vehicle time.  The
 recorder gets both clocks for every item: the wall clock (the MCAP publish_time) and the
 vehicle clock (the log_time, ``recording.clock``).
 """
