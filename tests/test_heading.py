@@ -213,20 +213,6 @@ def test_with_a_yaw_lag_the_law_steers_to_the_lagged_heading_and_gets_the_rate_u
     assert lagged[-1][1].chi == pytest.approx(math.pi / 2, abs=1e-3)
 
 
-def test_a_first_waypoints_fixed_yaw_is_turned_to_in_the_climb():
-    for wp, goal in ((Waypoint(10.0, 5.0, -8.0, 5.0, yaw_deg=90.0), math.pi / 2),
-                     (Waypoint(10.0, 5.0, -8.0, 5.0, yaw_travel=True), 0.0),    # travel: turns at the leg
-                     (Waypoint(10.0, 5.0, -8.0, 5.0), 0.0)):
-        s = Sequencer(PX4(), Config(), [wp])
-        s.armed = s.in_control_mode = True
-        s.on_position(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        s._start_flight(None, 0.0)
-        s.on_liftoff(1.0, (0.0, 0.0, -0.3), (0.0, 0.0, -0.5))
-        assert s.phase is Phase.TAKEOFF and s.heading_goal == pytest.approx(goal)
-        refs = [s.step_reference(0.004) for _ in range(1000)]        # 4 s of the climb
-        assert refs[-1].chi == pytest.approx(goal) and refs[-1].p[2] < -0.3
-
-
 def test_a_travel_leg_turns_first_then_flies_facing_its_velocity():
     cfg = Config()
     s = _in_mission([Waypoint(0.0, -40.0, -5.0, 0.0, yaw_travel=True)], cfg)   # 40 m west

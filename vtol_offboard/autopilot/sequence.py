@@ -377,13 +377,6 @@ class Sequencer:
         # ramp is caught by the law, not carried on by a reference started at its velocity
         self.planner.reset(tuple(p))
         self.planner.set_goal(self.tracker.current.p)
-        # a first waypoint's fixed heading is turned to in the climb: the integral then learns
-        # the steady forces at the take-off point facing the way the mission starts (ArduCopter
-        # SITL's steady command differs by 0.16 m/s^2 between north and east, and relearning it
-        # in the hold doubled the hold's error)
-        w0 = self.waypoints[0] if self.waypoints else None
-        if w0 is not None and w0.yaw_deg is not None and not w0.yaw_travel:
-            self.heading.set_goal(math.radians(w0.yaw_deg))
         self._enter(Phase.TAKEOFF, t)
 
     def on_liftoff_failed(self, t, reason) -> None:
