@@ -450,12 +450,13 @@ class ObserverFreeController:
             gamma1 *= sg
         bx = gamma1 * (Rr_y * m3 - Rr_z * m2) + gk * (Rt_y * az - Rt_z * ay)
         by = gamma1 * (Rr_z * m1 - Rr_x * m3) + gk * (Rt_z * ax - Rt_x * az)
-        bz = gamma1 * (Rr_x * m2 - Rr_y * m1) + gk * (Rt_x * ay - Rt_y * ax)
-        if self._gh:
+        bz = gamma1 * (Rr_x * m2 - Rr_y * m1)
+        if not self._gh:
+            bz += gk * (Rt_x * ay - Rt_y * ax)
+        else:
             # (35h) takes the heading over from the accelerometer term's yaw part, which reads a
             # drag's or a deceleration's body-horizontal b2 as a heading (15 deg/s on PX4 SIH as a
             # leg stops): the heading is then the magnetometer's, about the specific force
-            bz -= gk * (Rt_x * ay - Rt_y * ax)
             ux, uy, uz = -arx, -ary, g - arz     # the reference's specific force, up (g e3 - a_ref)
             nu = math.sqrt(ux * ux + uy * uy + uz * uz)
             bz += self._gh * _heading_sine(m1, m2, m3, ax, ay, az, Rr_x, Rr_y, Rr_z, eta, qx, qy,

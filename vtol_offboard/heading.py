@@ -104,7 +104,7 @@ class YawLoopLag:
     """chi_s, the reference heading lagged by the yaw-rate loop's time constant (module docstring).
 
     ``step(dt, chi)``: chi_s += (1 - exp(-dt / tau)) wrap(chi - chi_s), the short way round;
-    tau = 0 returns chi unchanged.  ``reset(chi)`` puts chi_s on chi (at rest)."""
+    tau = 0 returns chi unchanged."""
 
     __slots__ = ("tau", "chi_s")
 
@@ -114,9 +114,6 @@ class YawLoopLag:
             raise ValueError(f"YawLoopLag.tau: must be a finite number >= 0, got {tau!r}")
         self.tau = tau
         self.chi_s = float(chi0)
-
-    def reset(self, chi: float) -> None:
-        self.chi_s = float(chi)
 
     def step(self, dt: float, chi: float) -> float:
         if self.tau == 0.0:
